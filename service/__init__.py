@@ -1,0 +1,1 @@
+"""Inference service: model store, batcher, HTTP and Zenoh transports."""

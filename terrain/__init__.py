@@ -1,0 +1,1 @@
+"""Training side: data, model, training, evaluation and export. The service never imports this."""

@@ -1,0 +1,126 @@
+"""Scan -> network input: region-of-interest crop, then farthest point sampling to a fixed size.
+
+This is the one preprocessing function. Training calls it to build the network's inputs and the
+service calls it on every request, with the `PreprocessSpec` stored in the model's manifest, so the
+two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+SAMPLERS = ("bucket_fps_kdline", "naive_fps")
+
+
+class PreprocessError(ValueError):
+    """The scan cannot be turned into a network input (e.g. too few points in the region of interest)."""
+
+
+@dataclass(frozen=True)
+class PreprocessSpec:
+    """How a raw scan becomes the network's (n_points, 3) input. Stored in every manifest.
+
+    The default region of interest is the SemanticKITTI scene-completion volume in the sensor frame
+    (x forward, y left, z up; metres): the volume where the ground truth exists and predictions live.
+    """
+
+    roi_min_m: tuple[float, float, float] = (0.0, -25.6, -2.0)
+    roi_max_m: tuple[float, float, float] = (51.2, 25.6, 4.4)
+    n_points: int = 2048  # N_in: the network's fixed input size
+    min_points: int = 256  # fewer points than this in the ROI -> PreprocessError (HTTP 422)
+    sampler: str = "bucket_fps_kdline"  # fpsample's bucket FPS; "naive_fps" is the slow reference
+    bucket_height: int = 7  # kd-tree height of the bucket sampler (fpsample's `h`)
+    extra: dict[str, Any] = field(default_factory=dict)  # reserved for forward-compatible options
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if not 1 <= self.min_points <= self.n_points:
+            raise ValueError(f"need 1 <= min_points <= n_points, got {self.min_points}, {self.n_points}")
+        if any(lo >= hi for lo, hi in zip(self.roi_min_m, self.roi_max_m)):
+            raise ValueError(f"empty ROI: min {self.roi_min_m} max {self.roi_max_m}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PreprocessSpec:
+        known = {k: d[k] for k in cls.__dataclass_fields__ if k in d}
+        for key in ("roi_min_m", "roi_max_m"):
+            if key in known:
+                known[key] = tuple(float(v) for v in known[key])
+        return cls(**known)
+
+
+@dataclass(frozen=True)
+class Preprocessed:
+    points_xyz: np.ndarray  # (n_points, 3) float32, sensor frame, metres
+    n_in_roi: int  # finite points inside the ROI before sampling
+    n_nonfinite: int  # rows dropped because a coordinate was NaN or inf
+
+
+def crop_roi(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
+    """Rows of (N, 3) `points_xyz` inside the half-open box [roi_min_m, roi_max_m)."""
+    lo = np.asarray(spec.roi_min_m, dtype=np.float32)
+    hi = np.asarray(spec.roi_max_m, dtype=np.float32)
+    inside = np.all((points_xyz >= lo) & (points_xyz < hi), axis=1)
+    return points_xyz[inside]
+
+
+def naive_fps(points_xyz: np.ndarray, n_samples: int, start_idx: int = 0) -> np.ndarray:
+    """Reference farthest point sampling, O(N * n_samples). Returns (n_samples,) int64 indices."""
+    n = points_xyz.shape[0]
+    pts = points_xyz.astype(np.float64)
+    idx = np.empty(n_samples, dtype=np.int64)
+    dist = np.full(n, np.inf)
+    cur = start_idx
+    for i in range(n_samples):
+        idx[i] = cur
+        dist = np.minimum(dist, np.sum((pts - pts[cur]) ** 2, axis=1))
+        cur = int(np.argmax(dist))
+    return idx
+
+
+def fps_indices(points_xyz: np.ndarray, n_samples: int, spec: PreprocessSpec) -> np.ndarray:
+    """Indices of `n_samples` farthest-point samples of (N, 3) points, N >= n_samples, deterministic."""
+    if spec.sampler == "naive_fps":
+        return naive_fps(points_xyz, n_samples)
+    import fpsample  # local import: keeps `terrain_spec.scan` importable without the C extension
+
+    idx = fpsample.bucket_fps_kdline_sampling(
+        np.ascontiguousarray(points_xyz, dtype=np.float32), n_samples, spec.bucket_height, start_idx=0
+    )
+    return np.asarray(idx, dtype=np.int64)
+
+
+def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
+    """Turn an (N, 3+) scan (x, y, z[, ...]) into the network's (spec.n_points, 3) float32 input.
+
+    Non-finite rows are dropped (and counted), the rest cropped to the ROI and farthest-point
+    sampled. With fewer than `n_points` but at least `min_points` points in the ROI, the sampled
+    set is padded by repeating points (cyclically, deterministic), which leaves the point set
+    unchanged. Raises PreprocessError when fewer than `min_points` points remain.
+    """
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise PreprocessError(f"expected an (N, 3) or (N, 4) point array, got shape {arr.shape}")
+    xyz = np.ascontiguousarray(arr[:, :3], dtype=np.float32)
+    finite = np.isfinite(xyz).all(axis=1)
+    n_nonfinite = int(xyz.shape[0] - finite.sum())
+    if n_nonfinite:
+        xyz = xyz[finite]
+    roi = crop_roi(xyz, spec)
+    n_roi = roi.shape[0]
+    if n_roi < spec.min_points:
+        raise PreprocessError(
+            f"scan has {n_roi} finite points inside the region of interest "
+            f"{list(spec.roi_min_m)}..{list(spec.roi_max_m)} m; the model needs at least {spec.min_points}"
+        )
+    if n_roi > spec.n_points:
+        sampled = roi[fps_indices(roi, spec.n_points, spec)]
+    else:
+        sampled = roi[np.arange(spec.n_points) % n_roi]
+    return Preprocessed(points_xyz=np.ascontiguousarray(sampled), n_in_roi=n_roi, n_nonfinite=n_nonfinite)
