@@ -1,0 +1,189 @@
+"""Benchmark of the model path: preprocessing, TorchScript forward at batch 1/4/8, training step.
+
+    .venv/bin/python bench/bench_model.py [--model-dir model_store/pointr-terrain/1] [--repeats 20]
+
+Writes `bench/results/model.json` (medians of repeated runs, in milliseconds) and prints a summary.
+Everything runs on the CPU with torch.set_num_threads(2), the service's and trainer's setting here.
+Timings on a shared machine are noisy: the JSON records the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
+SCAN = DATA / "00" / "velodyne" / "000000.bin"
+
+
+def timed(fn: Callable[[], object], repeats: int, warmup: int = 2) -> dict[str, float]:
+    """Median / min / max wall time of `fn` in ms over `repeats` runs after `warmup` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(1000.0 * (time.perf_counter() - t0))
+    return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "repeats": repeats}
+
+
+def latest_model_dir(store: Path, name: str) -> Path:
+    versions = sorted(int(p.name) for p in (store / name).glob("*") if p.is_dir() and p.name.isdigit())
+    if not versions:
+        raise SystemExit(f"no version folder under {store / name}")
+    return store / name / str(versions[-1])
+
+
+def real_scans(n: int) -> list[np.ndarray]:
+    """n real scans (sequences 00-07, frames 0..), (N, 4) float32 each."""
+    paths = sorted(DATA.glob("*/velodyne/*.bin"), key=lambda p: (p.stem, p.parent.parent.name))[:n]
+    return [np.fromfile(p, dtype="<f4").reshape(-1, 4) for p in paths]
+
+
+def bench_preprocess(spec, repeats: int) -> dict[str, object]:
+    from terrain_spec.preprocess import crop_roi, preprocess
+
+    scan = np.fromfile(SCAN, dtype="<f4").reshape(-1, 4)
+    xyz = np.ascontiguousarray(scan[:, :3])
+    return {
+        "scan": str(SCAN.relative_to(REPO.parent)),
+        "n_points": int(scan.shape[0]),
+        "n_in_roi": int(crop_roi(xyz, spec).shape[0]),
+        "sampler": spec.sampler,
+        "n_out": spec.n_points,
+        "total": timed(lambda: preprocess(scan, spec), repeats),
+        "roi_crop_only": timed(lambda: crop_roi(xyz, spec), repeats),
+    }
+
+
+def bench_forward(module, inputs: np.ndarray, batches: tuple[int, ...], repeats: int) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for b in batches:
+        x = torch.from_numpy(np.ascontiguousarray(inputs[:b]))
+
+        def fwd(x=x):
+            with torch.inference_mode():
+                module(x)
+
+        t = timed(fwd, repeats, warmup=3)
+        t["ms_per_scan"] = t["median_ms"] / b
+        out[str(b)] = t
+    return out
+
+
+def bench_train_step(manifest, inputs: np.ndarray, scans: list[np.ndarray], batch: int, repeats: int) -> dict:
+    """forward + loss + backward + clip + AdamW step of an eager TerrainNet with the shipped config.
+
+    The ML side's training loop has no importable one-step function, so this mirrors its loop body
+    (terrain/train/train.py) with its default LossConfig, weight decay and gradient clip."""
+    from terrain.model.config import ModelConfig
+    from terrain.model.loss import LossConfig, terrain_loss
+    from terrain.model.network import TerrainNet
+    from terrain.train.train import TrainConfig
+
+    cfg_d = {k: v for k, v in manifest.model_config.items() if k != "n_parameters"}
+    model = TerrainNet(ModelConfig.from_dict(cfg_d)).train()
+    tcfg = TrainConfig(train_cache="", out_dir="")
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=tcfg.weight_decay)
+    loss_cfg = LossConfig()
+    reps = (batch + len(inputs) - 1) // len(inputs)
+    points = torch.from_numpy(np.concatenate([inputs] * reps)[:batch])  # (B, n_points, 3)
+    # targets: 2048 points per sample on the ground ahead (content does not change the cost)
+    rng = np.random.default_rng(0)
+    y = np.stack([np.column_stack([rng.uniform(20, 50, 2048), rng.uniform(-4, 4, 2048), np.full(2048, -1.7)])] * batch)
+    y_xyz = torch.from_numpy(y.astype(np.float32))
+    y_valid = torch.ones(batch, dtype=torch.bool)
+    mask = torch.zeros(batch, 256, 256, dtype=torch.int32)
+    mask[:, 100:250, 108:148] = 1
+
+    def step() -> None:
+        pred, conf = model(points)
+        terms = terrain_loss(pred, conf, y_xyz, y_valid, mask, model.n_queries, loss_cfg)
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        opt.step()
+
+    t = timed(step, repeats, warmup=1)
+    t["batch"] = batch
+    t["ms_per_sample"] = t["median_ms"] / batch
+    return t
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--store", default=str(REPO / "model_store"))
+    ap.add_argument("--model", default="pointr-terrain")
+    ap.add_argument("--model-dir", default=None, help="version folder (default: the latest of --model)")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--train-repeats", type=int, default=5)
+    ap.add_argument("--train-batch", type=int, default=16)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--skip-train", action="store_true")
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "model.json"))
+    args = ap.parse_args(argv)
+
+    from terrain_spec import ModelManifest, preprocess
+
+    torch.set_num_threads(args.threads)
+    vdir = Path(args.model_dir) if args.model_dir else latest_model_dir(Path(args.store), args.model)
+    manifest = ModelManifest.read(vdir)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.load` is deprecated", category=DeprecationWarning)
+        module = torch.jit.load(str(manifest.verify_file(vdir)), map_location="cpu").eval()
+    load0 = os.getloadavg()
+    result: dict[str, object] = {
+        "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": sys.version.split()[0]},
+        "torch": torch.__version__,
+        "threads": args.threads,
+        "model": {
+            "dir": str(vdir.resolve().relative_to(REPO)) if vdir.resolve().is_relative_to(REPO) else str(vdir),
+            "sha256": manifest.sha256,
+            "n_parameters": manifest.model_config.get("n_parameters"),
+            "n_points": manifest.n_points,
+            "n_predicted": manifest.n_predicted,
+            "description": manifest.description,
+        },
+    }
+    print(f"model {vdir} ({manifest.description[:60]})")
+    result["preprocess"] = bench_preprocess(manifest.preprocess, args.repeats)
+    pre = result["preprocess"]["total"]["median_ms"]  # type: ignore[index]
+    print(f"preprocess 124k-point scan: {pre:.1f} ms (median of {args.repeats})")
+    scans = real_scans(8)
+    inputs = np.stack([preprocess(s, manifest.preprocess).points_xyz for s in scans])  # (8, n_points, 3)
+    result["forward"] = fwd = bench_forward(module, inputs, (1, 4, 8), args.repeats)
+    for b, t in fwd.items():
+        print(f"TorchScript forward batch {b}: {t['median_ms']:.1f} ms/batch, {t['ms_per_scan']:.1f} ms/scan")
+    b1, b8 = fwd["1"]["ms_per_scan"], fwd["8"]["ms_per_scan"]  # type: ignore[index]
+    result["ratios"] = {"batch8_vs_batch1_per_scan_speedup": b1 / b8, "aim_30ms_batch1_met": bool(b1 <= 30.0)}
+    print(f"batch 8 vs 1 per-scan speedup: {b1 / b8:.2f}x; batch-1 aim <= 30 ms: {'met' if b1 <= 30 else 'missed'}")
+    if not args.skip_train:
+        result["train_step"] = ts = bench_train_step(manifest, inputs, scans, args.train_batch, args.train_repeats)
+        print(
+            f"training step, batch {args.train_batch}: {ts['median_ms'] / 1000:.2f} s (median of {args.train_repeats})"
+        )
+    result["loadavg"] = {"before": load0, "after": os.getloadavg()}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,83 @@
+"""What a load test sends to: one awaitable `send(call)` per transport, no retries.
+
+A retried request would hide overload from the measurement, so targets use `RetryPolicy.none()`.
+`send` returns (Prediction, done_s) with done_s = time.perf_counter() when the answer arrived: for
+Zenoh that is taken on the Zenoh thread, before the hop back onto the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Sequence
+from typing import Protocol
+
+from .._exceptions import TerrainError
+from .._http import AsyncHttpClient
+from .._models import Prediction
+from .._retry import RetryPolicy
+from .._wire import PredictCall
+
+
+class Target(Protocol):
+    name: str
+    description: str
+
+    async def send(self, call: PredictCall) -> tuple[Prediction, float]: ...
+
+    async def close(self) -> None: ...
+
+
+class HttpTarget:
+    """POSTs over one pooled httpx.AsyncClient (keep-alive, up to `max_connections` at once)."""
+
+    name = "http"
+
+    def __init__(self, url: str, *, timeout_s: float = 30.0, api_key: str | None = None,
+                 max_connections: int = 64) -> None:
+        self.description = url
+        self._client = AsyncHttpClient(url, timeout_s=timeout_s, retry=RetryPolicy.none(), api_key=api_key,
+                                       max_connections=max_connections)
+
+    async def send(self, call: PredictCall) -> tuple[Prediction, float]:
+        pred = await self._client.predict_call(call)
+        return pred, time.perf_counter()
+
+    async def close(self) -> None:
+        await self._client.aclose()
+
+
+class ZenohTarget:
+    """Zenoh queries through `ZenohClient.submit`, completed as asyncio futures."""
+
+    name = "zenoh"
+
+    def __init__(self, connect: Sequence[str], *, prefix: str = "terrain", timeout_s: float = 30.0,
+                 mode: str = "client") -> None:
+        from .._zenoh import ZenohClient
+
+        self.description = ",".join(connect)
+        self._client = ZenohClient(connect=connect, prefix=prefix, timeout_s=timeout_s,
+                                   retry=RetryPolicy.none(), mode=mode)
+
+    async def send(self, call: PredictCall) -> tuple[Prediction, float]:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[tuple[Prediction | TerrainError, float]] = loop.create_future()
+
+        def deliver(result: Prediction | TerrainError) -> None:
+            done_s = time.perf_counter()
+
+            def settle() -> None:
+                if not fut.done():
+                    fut.set_result((result, done_s))
+
+            loop.call_soon_threadsafe(settle)
+
+        self._client.submit(call, deliver)
+        result, done_s = await fut
+        if isinstance(result, TerrainError):
+            raise result
+        return result, done_s
+
+    async def close(self) -> None:
+        self._client.close()

@@ -1,0 +1,137 @@
+"""The service's one source of configuration: environment variables prefixed `TERRAIN_`.
+
+Every setting has a default that runs the service on a laptop with no configuration (HTTP on
+127.0.0.1:8000, Zenoh peer on tcp/127.0.0.1:7447, the repository's shipped `model_store/`). The
+validators refuse values that would make the service unsafe or unbounded (an unbounded queue,
+a body limit of gigabytes, wildcards in a Zenoh prefix), with a message naming the bad value.
+
+List settings (`TERRAIN_ZENOH_LISTEN`, ...) are JSON in the environment, e.g.
+`TERRAIN_ZENOH_LISTEN='["tcp/0.0.0.0:7447"]'`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+# The repository's shipped store: <repo>/model_store, next to the `service` package.
+DEFAULT_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
+DEFAULT_MODEL = "pointr-terrain"
+STREAM_OUTPUTS = ("predicted", "extended")
+_ZENOH_KEY_FORBIDDEN = set("*$?#")
+
+
+class Settings(BaseSettings):
+    """Service configuration; see docs/service.md for the table of environment variables."""
+
+    model_config = SettingsConfigDict(env_prefix="TERRAIN_", extra="ignore", validate_default=True)
+
+    # --- HTTP ---
+    http_host: str = "127.0.0.1"  # the Dockerfile sets 0.0.0.0
+    http_port: int = Field(default=8000, ge=0, le=65535)  # 0 = any free port (tests)
+    api_key: str | None = None  # set => required (X-API-Key or Authorization: Bearer) except health/metrics
+    graceful_timeout_s: float = Field(default=30.0, gt=0, le=600)  # SIGTERM: how long to finish accepted requests
+
+    # --- model store ---
+    model_store: Path = DEFAULT_MODEL_STORE
+    version_policy: Literal["latest", "all", "specific"] = "latest"
+    versions: list[int] = Field(default_factory=list)  # with version_policy=specific
+    poll_interval_s: float = Field(default=5.0, ge=0, le=3600)  # 0 = no polling (reload via POST /v1/admin/reload)
+    warmup: bool = True  # extra warm-up forwards at batch sizes 1 and max_batch_size before serving
+
+    # --- batching / inference ---
+    max_batch_size: int = Field(default=8, ge=1, le=256)
+    max_queue_delay_ms: float = Field(default=5.0, ge=0, le=10_000)
+    max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
+    torch_threads: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=256)
+    preprocess_workers: int = Field(default=2, ge=1, le=64)
+    default_deadline_ms: float | None = Field(default=None, gt=0, le=600_000)  # None = no deadline unless asked
+
+    # --- input limits ---
+    max_points: int = Field(default=400_000, ge=1, le=10_000_000)
+    max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=64, le=256 * 1024 * 1024)
+
+    # --- Zenoh (used by service/zenoh_transport.py) ---
+    zenoh_enabled: bool = True
+    zenoh_mode: Literal["peer", "client", "router"] = "peer"
+    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_multicast_scouting: bool = False
+    zenoh_prefix: str = "terrain"
+    zenoh_stream_key: str = "robot/*/lidar/points"
+    zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(STREAM_OUTPUTS))
+
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+    @field_validator("http_host")
+    @classmethod
+    def _host_not_empty(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("http_host must not be empty (use 127.0.0.1, or 0.0.0.0 in a container)")
+        return v.strip()
+
+    @field_validator("api_key")
+    @classmethod
+    def _api_key_strong(cls, v: str | None) -> str | None:
+        if v is None or v == "":
+            return None
+        if len(v) < 16:
+            raise ValueError(f"api_key must be at least 16 characters, got {len(v)}")
+        return v
+
+    @field_validator("versions")
+    @classmethod
+    def _versions_positive(cls, v: list[int]) -> list[int]:
+        bad = [x for x in v if x < 1]
+        if bad:
+            raise ValueError(f"versions must be positive integers, got {bad}")
+        return sorted(set(v))
+
+    @field_validator("zenoh_listen", "zenoh_connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for ep in v:
+            proto, sep, addr = ep.partition("/")
+            if not sep or not proto or not addr:
+                raise ValueError(f"Zenoh endpoints look like 'tcp/127.0.0.1:7447', got {ep!r}")
+        return v
+
+    @field_validator("zenoh_prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        if not v or v.startswith("/") or v.endswith("/") or "//" in v or _ZENOH_KEY_FORBIDDEN & set(v):
+            raise ValueError(f"zenoh_prefix must be a plain key like 'terrain' or 'site/a' (no wildcards), got {v!r}")
+        return v
+
+    @field_validator("zenoh_stream_key")
+    @classmethod
+    def _stream_key(cls, v: str) -> str:
+        if not v or v.startswith("/") or v.endswith("/"):
+            raise ValueError(f"zenoh_stream_key must be a key expression like 'robot/*/lidar/points', got {v!r}")
+        return v
+
+    @field_validator("zenoh_stream_outputs")
+    @classmethod
+    def _stream_outputs(cls, v: list[str]) -> list[str]:
+        bad = [x for x in v if x not in STREAM_OUTPUTS]
+        if bad or not v:
+            raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(STREAM_OUTPUTS)}, got {v}")
+        return list(dict.fromkeys(v))
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Settings:
+        if self.version_policy == "specific" and not self.versions:
+            raise ValueError("version_policy=specific needs TERRAIN_VERSIONS, a JSON list such as [1, 3]")
+        if self.max_queue < self.max_batch_size:
+            raise ValueError(
+                f"max_queue ({self.max_queue}) must be >= max_batch_size ({self.max_batch_size}) or no batch could fill"
+            )
+        return self
+
+    @property
+    def max_queue_delay_s(self) -> float:
+        return self.max_queue_delay_ms / 1000.0

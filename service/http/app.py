@@ -1,0 +1,105 @@
+"""Build the FastAPI app: routers, error translation, /metrics, and the runtime's lifespan."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from service.config import Settings
+from service.errors import ServiceError
+from service.http import routes_native, routes_v2
+from service.metrics import CONTENT_TYPE
+from service.runtime import ServiceRuntime
+
+log = logging.getLogger("service.http")
+DESCRIPTION = """Terrain extension as a service: POST a lidar scan, get the road it cannot see yet.
+
+Native binary API under `/v1` (float32 LE rows in and out), Open Inference Protocol v2 under `/v2`
+(works with `tritonclient.http`), Prometheus metrics at `/metrics`. Errors are JSON
+`{"code": ..., "detail": ...}` (v2 adds `error`). With `TERRAIN_API_KEY` set, every endpoint except
+`/v2/health/*`, `/metrics` and these docs needs `X-API-Key` or `Authorization: Bearer`.
+"""
+
+
+class StartTimeMiddleware:
+    """Stamps each HTTP request's arrival (monotonic seconds), for the latency of early errors."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            scope["terrain_t0"] = time.monotonic()
+        await self.app(scope, receive, send)
+
+
+def _transport(request: Request) -> str:
+    return "v2" if request.url.path.startswith("/v2") else "http"
+
+
+def error_response(request: Request, err: ServiceError) -> JSONResponse:
+    runtime: ServiceRuntime = request.app.state.runtime
+    t0 = request.scope.get("terrain_t0", time.monotonic())
+    runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0)
+    body: dict[str, object] = err.to_dict()
+    if _transport(request) == "v2":
+        body["error"] = err.detail  # the v2 protocol's error field (tritonclient reads it)
+    headers = {}
+    if err.retry_after_s is not None:
+        headers["Retry-After"] = str(max(1, math.ceil(err.retry_after_s)))
+    if err.status == 401:
+        headers["WWW-Authenticate"] = "Bearer"
+    return JSONResponse(body, status_code=err.status, headers=headers)
+
+
+def create_app(settings: Settings | None = None, runtime: ServiceRuntime | None = None) -> FastAPI:
+    """The app; its lifespan starts and stops `runtime` (built from `settings` when not given)."""
+    runtime = runtime or ServiceRuntime(settings or Settings())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await runtime.start()
+        try:
+            yield
+        finally:
+            await runtime.stop()
+
+    app = FastAPI(title="terrain-extension service", version=routes_v2._VERSION, description=DESCRIPTION,
+                  lifespan=lifespan)
+    app.state.runtime = runtime
+    app.add_middleware(StartTimeMiddleware)
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return error_response(request, exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        parts = []
+        for e in exc.errors():
+            loc = ".".join(str(x) for x in e.get("loc", ()) if x not in ("query", "path", "header", "body"))
+            parts.append(f"{loc or 'request'}: {e.get('msg')} (got {e.get('input')!r})")
+        return error_response(request, ServiceError(422, "bad_parameter", "; ".join(parts)))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return error_response(request, ServiceError(500, "internal_error", f"{type(exc).__name__}: {exc}"))
+
+    @app.get("/metrics", tags=["ops"], summary="Prometheus metrics", response_class=Response,
+             responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}})
+    async def metrics() -> Response:
+        return Response(runtime.metrics.render(), media_type=CONTENT_TYPE)
+
+    app.include_router(routes_native.router)
+    app.include_router(routes_v2.health)
+    app.include_router(routes_v2.guarded)
+    return app

@@ -1,0 +1,104 @@
+"""FastAPI dependencies: the runtime, the API key check, and the body reader with its limits."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, Request, Security
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+
+from service.config import Settings
+from service.errors import ServiceError
+from service.runtime import ServiceRuntime
+
+_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="the configured TERRAIN_API_KEY")
+_bearer = HTTPBearer(auto_error=False, description="the configured TERRAIN_API_KEY as a bearer token")
+
+
+def get_runtime(request: Request) -> ServiceRuntime:
+    runtime: ServiceRuntime = request.app.state.runtime
+    return runtime
+
+
+def get_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.runtime.settings
+    return settings
+
+
+async def require_api_key(
+    request: Request,
+    api_key: Annotated[str | None, Security(_api_key_header)] = None,
+    bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
+) -> None:
+    """401 unless the configured key comes as `X-API-Key` or `Authorization: Bearer` (no key configured: open)."""
+    expected = get_settings(request).api_key
+    if expected is None:
+        return
+    given = api_key if api_key is not None else (bearer.credentials if bearer is not None else None)
+    if given is None or not secrets.compare_digest(given.encode(), expected.encode()):
+        raise ServiceError(401, "unauthorized", "missing or wrong API key (send X-API-Key or Authorization: Bearer)")
+
+
+RuntimeDep = Annotated[ServiceRuntime, Depends(get_runtime)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+ApiKey = [Depends(require_api_key)]
+
+
+def check_octet_stream(request: Request) -> None:
+    """415 unless the body is `application/octet-stream` (parameters allowed)."""
+    ctype = request.headers.get("content-type", "")
+    if ctype.split(";")[0].strip().lower() != "application/octet-stream":
+        raise ServiceError(
+            415, "unsupported_media_type",
+            f"Content-Type must be application/octet-stream (float32 LE rows), got {ctype or 'none'!r}",
+        )
+    check_identity_encoding(request)
+
+
+def check_identity_encoding(request: Request) -> None:
+    enc = request.headers.get("content-encoding", "identity").strip().lower()
+    if enc not in ("", "identity"):
+        raise ServiceError(415, "unsupported_media_type", f"Content-Encoding {enc!r} is not supported; send identity")
+
+
+async def read_body(request: Request, max_bytes: int, limit_text: str) -> bytes:
+    """The request body, refusing with 413 before reading past `max_bytes`.
+
+    Content-Length is checked first (nothing is read); a chunked body is counted while it streams.
+    `limit_text` explains the limit in the error, e.g. "400000 points of 16 bytes".
+    """
+    declared = request.headers.get("content-length")
+    if declared is not None:
+        try:
+            n_declared = int(declared)
+        except ValueError:
+            raise ServiceError(400, "bad_request", f"Content-Length must be an integer, got {declared!r}") from None
+        if n_declared > max_bytes:
+            raise ServiceError(
+                413, "too_large", f"body is {n_declared} bytes; the maximum is {max_bytes} bytes ({limit_text})"
+            )
+    buf = bytearray()
+    async for chunk in request.stream():
+        buf += chunk
+        if len(buf) > max_bytes:
+            raise ServiceError(
+                413, "too_large", f"body exceeds the maximum of {max_bytes} bytes ({limit_text}); stopped reading"
+            )
+    return bytes(buf)
+
+
+def parse_deadline(deadline_ms: float | None, header_ms: str | None, now: float) -> float | None:
+    """Relative budget in ms (query or X-Deadline-Ms header) -> absolute time.monotonic() seconds."""
+    value = deadline_ms
+    if value is None and header_ms is not None:
+        try:
+            value = float(header_ms)
+        except ValueError:
+            detail = f"X-Deadline-Ms must be a number of ms, got {header_ms!r}"
+            raise ServiceError(422, "bad_parameter", detail) from None
+    if value is None:
+        return None
+    if not 0 < value <= 3_600_000:
+        raise ServiceError(422, "bad_parameter", f"deadline_ms must be in (0, 3600000] ms, got {value}")
+    return now + value / 1000.0

@@ -1,0 +1,136 @@
+"""Native binary API (contracts.md): POST a KITTI `.bin` scan, get float32 rows back.
+
+    curl --data-binary @000000.bin -H 'Content-Type: application/octet-stream' \
+         'http://127.0.0.1:8000/v1/models/pointr-terrain/predict?output=predicted' -o predicted.bin
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Header, Query, Request, Response
+
+from service.http.deps import ApiKey, RuntimeDep, check_octet_stream, parse_deadline, read_body
+from service.pipeline import SCAN_FIELDS, PredictRequest, PredictResult, decode_points
+
+router = APIRouter(prefix="/v1", tags=["native"], dependencies=ApiKey)
+
+ERROR_SCHEMA = {
+    "type": "object",
+    "properties": {"code": {"type": "string"}, "detail": {"type": "string"}},
+    "required": ["code", "detail"],
+}
+_ERRORS = {
+    400: "bad_length: the body is not a whole number of float32 rows (the detail names expected and actual sizes)",
+    401: "unauthorized: API key configured and missing or wrong",
+    404: "unknown_model / unknown_version",
+    413: "too_large: more than TERRAIN_MAX_POINTS points or TERRAIN_MAX_BODY_BYTES bytes (refused before reading)",
+    415: "unsupported_media_type: Content-Type is not application/octet-stream",
+    422: "too_few_points (fewer finite points in the region of interest than the model needs) / bad_parameter",
+    503: "queue_full (with Retry-After seconds) / shutting_down",
+    504: "deadline_exceeded: the deadline passed before the request ran",
+}
+PREDICT_OPENAPI: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": "float32 little-endian rows: x, y, z, remission (fields=xyzi, a KITTI .bin) "
+        "or x, y, z (fields=xyz)",
+        "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+    },
+    "responses": {
+        "200": {
+            "description": "float32 LE rows, 4 per point: x,y,z,confidence (output=predicted) or x,y,z,predicted "
+            "(output=extended: the finite input rows with predicted=0, then the predicted rows with predicted=1). "
+            "Headers X-Points, X-Fields, X-Model-Name, X-Model-Version, X-Dropped-Nonfinite, Server-Timing.",
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+        },
+        **{str(k): {"description": v, "content": {"application/json": {"schema": ERROR_SCHEMA}}}
+           for k, v in _ERRORS.items()},
+    },
+}
+
+
+def server_timing(timing_ms: dict[str, float]) -> str:
+    keys = ("queue", "preprocess", "inference", "total")
+    return ", ".join(f"{k};dur={timing_ms[k]:.2f}" for k in keys if k in timing_ms)
+
+
+def result_response(result: PredictResult, total_ms: float) -> Response:
+    timing = dict(result.timing_ms, total=total_ms)
+    rows = result.rows.astype("<f4", copy=False)
+    return Response(
+        content=rows.tobytes(),
+        media_type="application/octet-stream",
+        headers={
+            "X-Points": str(rows.shape[0]),
+            "X-Fields": ",".join(result.fields),
+            "X-Model-Name": result.model,
+            "X-Model-Version": str(result.version),
+            "X-Dropped-Nonfinite": str(result.dropped_nonfinite),
+            "Server-Timing": server_timing(timing),
+        },
+    )
+
+
+async def _predict(
+    request: Request, runtime: RuntimeDep, name: str, version: int | None, fields: str, output: str,
+    deadline_ms: float | None, x_deadline_ms: str | None,
+) -> Response:
+    t0 = time.monotonic()
+    s = runtime.settings
+    deadline = parse_deadline(deadline_ms, x_deadline_ms, t0)
+    check_octet_stream(request)
+    runtime.store.get(name, version)  # 404 before reading a body we could not use
+    row_bytes = 4 * SCAN_FIELDS[fields]
+    max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
+    body = await read_body(request, max_bytes, f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes")
+    points = decode_points(body, fields, max_points=s.max_points)
+    req = PredictRequest(points=points, model=name, version=version, output=output, deadline=deadline, transport="http")
+    result = await runtime.pipeline.predict(req)
+    return result_response(result, 1000 * (time.monotonic() - t0))
+
+
+FieldsQ = Annotated[Literal["xyzi", "xyz"], Query(description="row layout of the body: xyzi (KITTI .bin) or xyz")]
+OutputQ = Annotated[Literal["predicted", "extended"], Query(description="predicted road points, or the extended cloud")]
+DeadlineQ = Annotated[float | None, Query(gt=0, le=3_600_000, description="relative deadline in ms (else 504)")]
+DeadlineH = Annotated[str | None, Header(description="relative deadline in ms, if not given as deadline_ms")]
+
+
+@router.post("/models/{name}/predict", summary="Predict terrain (serving version)", openapi_extra=PREDICT_OPENAPI,
+             response_class=Response)
+async def predict(
+    request: Request, runtime: RuntimeDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
+    deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
+) -> Response:
+    return await _predict(request, runtime, name, None, fields, output, deadline_ms, x_deadline_ms)
+
+
+@router.post("/models/{name}/versions/{version}/predict", summary="Predict terrain (pinned version)",
+             openapi_extra=PREDICT_OPENAPI, response_class=Response)
+async def predict_version(
+    request: Request, runtime: RuntimeDep, name: str, version: int, fields: FieldsQ = "xyzi",
+    output: OutputQ = "predicted", deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
+) -> Response:
+    return await _predict(request, runtime, name, version, fields, output, deadline_ms, x_deadline_ms)
+
+
+@router.get("/models", summary="List loaded models and versions")
+async def list_models(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
+    return {"models": runtime.models()}
+
+
+@router.get("/models/{name}", summary="One model: versions, sizes, threshold, metrics and description",
+            responses={404: {"description": "unknown_model",
+                             "content": {"application/json": {"schema": ERROR_SCHEMA}}}})
+async def get_model(runtime: RuntimeDep, name: str) -> dict[str, object]:
+    entry = runtime.store.describe(name)
+    manifest = runtime.store.get(name).manifest
+    return {**entry, "metrics": manifest.metrics, "description": manifest.description}
+
+
+@router.post("/admin/reload", summary="Scan the model store now (load new versions, refuse broken ones)")
+async def reload_store(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
+    report = await asyncio.to_thread(runtime.store.scan)
+    return report.to_dict()

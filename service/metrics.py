@@ -1,0 +1,109 @@
+"""Prometheus metrics of one service runtime, in their own registry (tests run several runtimes).
+
+Names (all prefixed `terrain_`), for dashboards and for the transports:
+
+| attribute | metric | labels |
+|---|---|---|
+| request_duration | terrain_request_duration_seconds (histogram) | transport, model, version, outcome |
+| queue_wait | terrain_queue_wait_seconds (histogram) | model, version |
+| preprocess | terrain_preprocess_seconds (histogram) | model, version |
+| inference | terrain_inference_seconds (histogram, per batch) | model, version |
+| batch_size | terrain_batch_size (histogram) | model, version |
+| queue_depth | terrain_queue_depth (gauge) | |
+| rejections | terrain_rejections_total (counter) | transport, reason |
+| stream_frames_dropped | terrain_stream_frames_dropped_total (counter) | reason |
+| versions_refused | terrain_model_versions_refused_total (counter) | model, reason |
+| versions_loaded | terrain_model_versions_loaded_total (counter) | model |
+| model_serving_version | terrain_model_serving_version (gauge) | model |
+
+`outcome` is "ok" or the error code (e.g. "queue_full"); `reason` of a rejection is the error code.
+Transports record errors raised *before* `Pipeline.predict` (decode, 413, 415, 401) with
+`observe_error(...)`; `Pipeline.predict` records its own requests. The Zenoh stream transport counts
+dropped frames with `stream_frame_dropped(reason)` (e.g. "stale", "error").
+"""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+from service.errors import ServiceError
+
+# Latency buckets in seconds: 1 ms .. 10 s, dense around the 10-200 ms we aim for.
+_LATENCY_BUCKETS_S = (
+    0.001, 0.0025, 0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.5, 5.0, 10.0,
+)
+UNKNOWN_MODEL_LABEL = "_unknown"  # keeps label cardinality bounded when clients send junk model names
+CONTENT_TYPE = CONTENT_TYPE_LATEST
+
+
+class Metrics:
+    """All metrics of one runtime; `render()` is the `/metrics` body."""
+
+    def __init__(self, max_batch_size: int = 8) -> None:
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.request_duration = Histogram(
+            "terrain_request_duration_seconds", "Request latency, receipt to answer.",
+            ["transport", "model", "version", "outcome"], buckets=_LATENCY_BUCKETS_S, registry=r,
+        )
+        self.queue_wait = Histogram(
+            "terrain_queue_wait_seconds", "Time a preprocessed request waited in the batcher.",
+            ["model", "version"], buckets=_LATENCY_BUCKETS_S, registry=r,
+        )
+        self.preprocess = Histogram(
+            "terrain_preprocess_seconds", "Crop + farthest point sampling of one request.",
+            ["model", "version"], buckets=_LATENCY_BUCKETS_S, registry=r,
+        )
+        self.inference = Histogram(
+            "terrain_inference_seconds", "TorchScript forward of one batch.",
+            ["model", "version"], buckets=_LATENCY_BUCKETS_S, registry=r,
+        )
+        batch_buckets = sorted({1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64, 128, 256, max_batch_size})
+        self.batch_size = Histogram(
+            "terrain_batch_size", "Requests per TorchScript forward.",
+            ["model", "version"], buckets=[b for b in batch_buckets if b <= max(max_batch_size, 1)], registry=r,
+        )
+        self.queue_depth = Gauge("terrain_queue_depth", "Requests waiting in the batcher.", registry=r)
+        self.rejections = Counter(
+            "terrain_rejections", "Requests answered with an error, by reason (error code).",
+            ["transport", "reason"], registry=r,
+        )
+        self.stream_frames_dropped = Counter(
+            "terrain_stream_frames_dropped", "Stream scans not answered (stale: a newer scan arrived), by reason.",
+            ["reason"], registry=r,
+        )
+        self.versions_refused = Counter(
+            "terrain_model_versions_refused", "Model versions refused (bad hash, unloadable, wrong shapes).",
+            ["model", "reason"], registry=r,
+        )
+        self.versions_loaded = Counter(
+            "terrain_model_versions_loaded", "Model versions loaded and swapped in.", ["model"], registry=r,
+        )
+        self.model_serving_version = Gauge(
+            "terrain_model_serving_version", "Version answering requests that pin none.", ["model"], registry=r,
+        )
+
+    # --- helpers for transports and the pipeline ---
+    def observe_request(self, transport: str, model: str, version: int | str, outcome: str, seconds: float) -> None:
+        self.request_duration.labels(transport, model, str(version), outcome).observe(seconds)
+
+    def observe_error(
+        self, transport: str, err: ServiceError, seconds: float, model: str = UNKNOWN_MODEL_LABEL, version: str = ""
+    ) -> None:
+        """Record a request that failed with `err` (latency by outcome, and the rejection counter).
+
+        Idempotent per error object: `Pipeline.predict` records its own errors, so a transport may call
+        this on every ServiceError it catches without counting one twice.
+        """
+        if err.recorded:
+            return
+        err.recorded = True
+        self.rejections.labels(transport, err.code).inc()
+        self.observe_request(transport, model, version, err.code, seconds)
+
+    def stream_frame_dropped(self, reason: str, n: int = 1) -> None:
+        self.stream_frames_dropped.labels(reason).inc(n)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)

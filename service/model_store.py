@@ -1,0 +1,298 @@
+"""The versioned model store: `<root>/<name>/<version>/{model.pt, manifest.json}`, like Triton's.
+
+Loading a version = read the manifest, check the model file's sha256, `torch.jit.load`, and run a
+forward on a synthetic batch whose output shapes must match the manifest. Anything wrong refuses
+the version (log line + `terrain_model_versions_refused_total`) and whatever served before keeps
+serving. A refused version is not retried until its files change (size or mtime), so a folder that
+was still being copied is picked up once the copy is complete.
+
+Swaps are atomic: the table of loaded versions is a dict that is replaced, never mutated, so a
+request that already holds a `LoadedModel` finishes on it even if that version is unloaded meanwhile.
+A loaded version is never touched again (copy a new version folder instead of editing one).
+
+Version policy (Triton's): `latest` serves the highest version that loads; `all` every version that
+loads; `specific` the listed versions. Requests that pin no version get the highest loaded one.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from service.errors import ServiceError
+from service.metrics import Metrics
+from terrain_spec import ManifestError, ModelManifest
+
+log = logging.getLogger("service.model_store")
+MODEL_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+Fingerprint = tuple[tuple[str, int, int], ...]  # (file name, size, mtime_ns) of every file in a version folder
+
+
+class VersionRefused(Exception):
+    """A version folder cannot be served; `reason` is a metric label, the message says why."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedModel:
+    """One loaded, verified, warmed-up version. Immutable: it is shared by all requests using it."""
+
+    name: str
+    version: int
+    manifest: ModelManifest
+    module: torch.jit.ScriptModule
+    path: Path  # the version folder
+    fingerprint: Fingerprint
+    loaded_at: float = field(default_factory=time.time)
+
+    def forward(self, points_bn3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Run the TorchScript module on a (B, n_points, 3) float32 batch -> (B, M, 3) xyz, (B, M) confidence."""
+        with torch.inference_mode():
+            out = self.module(torch.from_numpy(np.ascontiguousarray(points_bn3, dtype=np.float32)))
+        pred, conf = out
+        return pred.detach().cpu().numpy(), conf.detach().cpu().numpy()
+
+
+@dataclass
+class ScanReport:
+    loaded: list[tuple[str, int]] = field(default_factory=list)
+    unloaded: list[tuple[str, int]] = field(default_factory=list)
+    refused: list[tuple[str, int, str]] = field(default_factory=list)  # name, version, message
+
+    def to_dict(self) -> dict[str, list[dict[str, object]]]:
+        return {
+            "loaded": [{"name": n, "version": v} for n, v in self.loaded],
+            "unloaded": [{"name": n, "version": v} for n, v in self.unloaded],
+            "refused": [{"name": n, "version": v, "detail": m} for n, v, m in self.refused],
+        }
+
+
+def fingerprint(version_dir: Path) -> Fingerprint:
+    items = []
+    for p in sorted(version_dir.iterdir()):
+        if p.is_file():
+            st = p.stat()
+            items.append((p.name, st.st_size, st.st_mtime_ns))
+    return tuple(items)
+
+
+def synthetic_batch(manifest: ModelManifest, batch: int, seed: int = 0) -> np.ndarray:
+    """(batch, n_points, 3) float32 points spread over the model's region of interest."""
+    spec = manifest.preprocess
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(spec.roi_min_m, np.float32), np.asarray(spec.roi_max_m, np.float32)
+    return (lo + rng.random((batch, spec.n_points, 3), dtype=np.float32) * (hi - lo)).astype(np.float32)
+
+
+def check_outputs(out: object, batch: int, manifest: ModelManifest) -> None:
+    """Raise VersionRefused unless `out` is (pred [batch, M, 3], confidence [batch, M]) float32, finite."""
+    m = manifest.n_predicted
+    if not isinstance(out, (tuple, list)) or len(out) != 2 or not all(isinstance(t, torch.Tensor) for t in out):
+        raise VersionRefused("wrong_outputs", f"forward must return (pred_xyz, confidence) tensors, got {type(out)}")
+    pred, conf = out
+    if tuple(pred.shape) != (batch, m, 3) or tuple(conf.shape) != (batch, m):
+        raise VersionRefused(
+            "wrong_shapes",
+            f"forward on a [{batch}, {manifest.n_points}, 3] batch returned pred {list(pred.shape)} and confidence "
+            f"{list(conf.shape)}; the manifest says [{batch}, {m}, 3] and [{batch}, {m}]",
+        )
+    if pred.dtype != torch.float32 or conf.dtype != torch.float32:
+        raise VersionRefused("wrong_dtype", f"outputs must be float32, got {pred.dtype} and {conf.dtype}")
+    if not (torch.isfinite(pred).all() and torch.isfinite(conf).all()):
+        raise VersionRefused("nonfinite_outputs", "forward returned NaN or inf on a synthetic batch")
+
+
+def load_version(name: str, version_dir: Path, warmup_batch_sizes: tuple[int, ...] = ()) -> LoadedModel:
+    """Verify and load one version folder; raises VersionRefused naming what is wrong."""
+    fp = fingerprint(version_dir)
+    version = int(version_dir.name)
+    try:
+        manifest = ModelManifest.read(version_dir)
+    except ManifestError as exc:
+        raise VersionRefused("bad_manifest", str(exc)) from exc
+    if manifest.name != name or manifest.version != version:
+        raise VersionRefused(
+            "bad_manifest",
+            f"{version_dir}: manifest says {manifest.name!r} version {manifest.version}, folder is {name!r}/{version}",
+        )
+    try:
+        model_path = manifest.verify_file(version_dir)
+    except ManifestError as exc:
+        reason = "bad_hash" if "sha256" in str(exc) else "missing_file"
+        raise VersionRefused(reason, str(exc)) from exc
+    try:
+        with warnings.catch_warnings():  # the store's contract is TorchScript, deprecated or not
+            warnings.filterwarnings("ignore", message=r".*torch\.jit\.load. is deprecated", category=DeprecationWarning)
+            module = torch.jit.load(str(model_path), map_location="cpu")
+        module.eval()
+    except Exception as exc:  # torch raises RuntimeError, ValueError, zipfile errors, ...
+        raise VersionRefused("unloadable", f"{model_path}: torch.jit.load failed: {type(exc).__name__}: {exc}") from exc
+    for batch in (2, *warmup_batch_sizes):
+        try:
+            with torch.inference_mode():
+                out = module(torch.from_numpy(synthetic_batch(manifest, batch)))
+        except Exception as exc:
+            raise VersionRefused(
+                "forward_failed", f"{model_path}: forward on a [{batch}, {manifest.n_points}, 3] batch failed: {exc}"
+            ) from exc
+        check_outputs(out, batch, manifest)
+    return LoadedModel(name=name, version=version, manifest=manifest, module=module, path=version_dir, fingerprint=fp)
+
+
+class ModelStore:
+    """Loaded versions of every model under `root`, kept in sync with the folder by `scan()`."""
+
+    def __init__(
+        self,
+        root: Path,
+        *,
+        policy: str = "latest",
+        versions: tuple[int, ...] | list[int] = (),
+        metrics: Metrics | None = None,
+        warmup_batch_sizes: tuple[int, ...] = (),
+    ) -> None:
+        if policy not in ("latest", "all", "specific"):
+            raise ValueError(f"version policy must be latest, all or specific, got {policy!r}")
+        self.root = Path(root)
+        self.policy = policy
+        self.specific_versions = frozenset(int(v) for v in versions)
+        self.metrics = metrics or Metrics()
+        self.warmup_batch_sizes = tuple(warmup_batch_sizes)
+        self._models: dict[str, dict[int, LoadedModel]] = {}  # replaced as a whole, never mutated
+        self._refused: dict[tuple[str, int], Fingerprint] = {}
+        self._scan_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._poller: threading.Thread | None = None
+
+    # --- reading (any thread, lock-free) ---
+    @property
+    def ready(self) -> bool:
+        return any(self._models.values())
+
+    def names(self) -> list[str]:
+        return sorted(n for n, vs in self._models.items() if vs)
+
+    def versions(self, name: str) -> list[int]:
+        return sorted(self._models.get(name, {}))
+
+    def get(self, name: str, version: int | None = None) -> LoadedModel:
+        """The loaded version (highest when `version` is None); ServiceError 404 when there is none."""
+        table = self._models.get(name)
+        if not table:
+            raise ServiceError(404, "unknown_model", f"unknown model {name!r}; loaded models: {self.names()}")
+        if version is None:
+            return table[max(table)]
+        lm = table.get(version)
+        if lm is None:
+            raise ServiceError(
+                404, "unknown_version", f"model {name!r} has no loaded version {version}; loaded: {sorted(table)}"
+            )
+        return lm
+
+    def describe(self, name: str) -> dict[str, object]:
+        """The `GET /v1/models` entry of a model (contracts.md)."""
+        lm = self.get(name)
+        m = lm.manifest
+        return {
+            "name": name,
+            "versions": self.versions(name),
+            "latest": lm.version,
+            "n_points": m.n_points,
+            "n_predicted": m.n_predicted,
+            "confidence_threshold": m.confidence_threshold,
+        }
+
+    # --- syncing with the folder ---
+    def _candidates(self, model_dir: Path) -> list[Path]:
+        dirs = [p for p in model_dir.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0]
+        dirs.sort(key=lambda p: int(p.name), reverse=True)
+        if self.policy == "specific":
+            dirs = [p for p in dirs if int(p.name) in self.specific_versions]
+        return dirs
+
+    def _try(self, name: str, vdir: Path, current: dict[int, LoadedModel], report: ScanReport) -> LoadedModel | None:
+        version = int(vdir.name)
+        if version in current:
+            return current[version]  # never touch a loaded version
+        try:
+            fp = fingerprint(vdir)
+        except OSError:
+            return None
+        if self._refused.get((name, version)) == fp:
+            return None  # refused before and unchanged since: stay quiet
+        try:
+            lm = load_version(name, vdir, self.warmup_batch_sizes)
+        except VersionRefused as exc:
+            self._refused[(name, version)] = fp
+            self.metrics.versions_refused.labels(name, exc.reason).inc()
+            report.refused.append((name, version, str(exc)))
+            log.error("refusing model %s version %d (%s): %s", name, version, exc.reason, exc)
+            return None
+        self._refused.pop((name, version), None)
+        report.loaded.append((name, version))
+        self.metrics.versions_loaded.labels(name).inc()
+        log.info("loaded model %s version %d from %s", name, version, vdir)
+        return lm
+
+    def scan(self) -> ScanReport:
+        """Load new versions, unload removed ones, per the policy; atomic swap at the end."""
+        with self._scan_lock:
+            report = ScanReport()
+            new: dict[str, dict[int, LoadedModel]] = {}
+            model_dirs = sorted(p for p in self.root.iterdir() if p.is_dir()) if self.root.is_dir() else []
+            if not self.root.is_dir():
+                log.error("model store %s does not exist or is not a folder", self.root)
+            for mdir in model_dirs:
+                name = mdir.name
+                if not MODEL_NAME_RE.match(name):
+                    continue
+                current = self._models.get(name, {})
+                table: dict[int, LoadedModel] = {}
+                for vdir in self._candidates(mdir):
+                    lm = self._try(name, vdir, current, report)
+                    if lm is not None:
+                        table[lm.version] = lm
+                        if self.policy == "latest":
+                            break
+                if table:
+                    new[name] = table
+            for name, table in self._models.items():
+                for v in table:
+                    if v not in new.get(name, {}):
+                        report.unloaded.append((name, v))
+                        log.info("unloaded model %s version %d", name, v)
+            self._models = new  # the atomic swap
+            for name, table in new.items():
+                self.metrics.model_serving_version.labels(name).set(max(table))
+            return report
+
+    def start_polling(self, interval_s: float) -> None:
+        if interval_s <= 0 or self._poller is not None:
+            return
+        self._stop.clear()
+        self._poller = threading.Thread(target=self._poll, args=(interval_s,), name="model-store-poll", daemon=True)
+        self._poller.start()
+
+    def _poll(self, interval_s: float) -> None:
+        while not self._stop.wait(interval_s):
+            try:
+                self.scan()
+            except Exception:  # a poll must never kill the thread; the next one retries
+                log.exception("model store scan failed")
+
+    def stop_polling(self) -> None:
+        self._stop.set()
+        if self._poller is not None:
+            self._poller.join(timeout=30)
+            self._poller = None

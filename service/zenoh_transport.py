@@ -1,0 +1,348 @@
+"""The Zenoh endpoint of the service: a predict queryable and robot scan streams.
+
+Zenoh calls our handlers on its own threads. They must return quickly (a blocked callback thread
+stalls every other query and sample of the session), so a handler only copies the payload out,
+validates the parameters, and hands the work to the service's asyncio loop with
+`run_coroutine_threadsafe`; the pipeline batches it with the HTTP requests. Replies and stream
+publications (MBs, `CongestionControl.BLOCK`, so they may wait for the network) go out from a
+small thread pool, never from Zenoh's threads nor the event loop.
+
+Every query is finalized (`with query:`) exactly once, whatever happens: a query that is never
+dropped leaves its caller waiting until its timeout.
+
+Runtime use (service/__main__.py): `t = ZenohTransport(settings, pipeline, loop, metrics); t.start()`
+... `t.stop()`. See docs/zenoh.md for the key expressions, parameters and attachments.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import threading
+import time
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from service.config import DEFAULT_MODEL, Settings
+from service.errors import ServiceError
+from service.pipeline import SCAN_FIELDS, PredictRequest, decode_points
+from service.zenoh_protocol import (
+    QueryParams,
+    error_payload,
+    is_own_output,
+    model_from_key,
+    parse_query_params,
+    queryable_key,
+    result_attachment,
+)
+from service.zenoh_streams import LatestOnlyScheduler, StreamFrame, StreamWorker
+
+log = logging.getLogger(__name__)
+
+_REPLY_THREADS = 2  # replies are memcpy + socket writes; two threads keep one slow caller from blocking others
+
+
+def zenoh_config(settings: Settings) -> zenoh.Config:
+    """Session configuration from the settings: mode, listen/connect endpoints, multicast scouting."""
+    conf: dict[str, Any] = {
+        "mode": settings.zenoh_mode,
+        "connect": {"endpoints": list(settings.zenoh_connect)},
+        "scouting": {"multicast": {"enabled": bool(settings.zenoh_multicast_scouting)}},
+    }
+    if settings.zenoh_mode != "client":  # a client does not listen
+        conf["listen"] = {"endpoints": list(settings.zenoh_listen)}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+class ZenohTransport:
+    """Serves `Pipeline.predict` over Zenoh: queryable `<prefix>/*/predict` and the scan streams."""
+
+    def __init__(self, settings: Settings, pipeline: Any, loop: asyncio.AbstractEventLoop, metrics: Any) -> None:
+        self._settings = settings
+        self._pipeline = pipeline
+        self._loop = loop
+        self._metrics = metrics
+        self._session: zenoh.Session | None = None
+        self._queryable: Any = None
+        self._subscriber: Any = None
+        self._io = concurrent.futures.ThreadPoolExecutor(_REPLY_THREADS, thread_name_prefix="zenoh-io")
+        self._inflight = 0  # queries accepted and not yet finalized
+        self._inflight_cv = threading.Condition()
+        self._accepting = False
+        self._streams: LatestOnlyScheduler | None = None
+        self._publishers: OrderedDict[str, Any] = OrderedDict()
+        self._publishers_lock = threading.Lock()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("ZenohTransport is not started")
+        return self._session
+
+    def start(self) -> None:
+        """Open the session and declare the queryable and the stream subscriber."""
+        if self._session is not None:
+            return
+        s = self._settings
+        self._session = zenoh.open(zenoh_config(s))
+        self._accepting = True
+        key = queryable_key(s.zenoh_prefix)
+        self._queryable = self._session.declare_queryable(key, self._on_query)
+        worker = StreamWorker(
+            pipeline=self._pipeline,
+            model=str(getattr(s, "zenoh_stream_model", DEFAULT_MODEL)),
+            outputs=tuple(s.zenoh_stream_outputs),
+            decode=self._decode,
+            publish=self._publish,
+            io=self._io,
+            on_drop=self._count_drop,
+            on_error=lambda exc, seconds: self._observe_error("zenoh_stream", exc, seconds),
+        )
+        self._streams = LatestOnlyScheduler(self._loop, worker.process, self._count_drop)
+        self._subscriber = self._session.declare_subscriber(s.zenoh_stream_key, self._on_sample)
+        log.info(
+            "zenoh %s listening on %s (connect %s): queryable %s, streams %s -> %s",
+            s.zenoh_mode,
+            s.zenoh_listen,
+            s.zenoh_connect,
+            key,
+            s.zenoh_stream_key,
+            s.zenoh_stream_outputs,
+        )
+
+    def stop(self, timeout_s: float | None = None) -> None:
+        """Stop accepting, finish the accepted queries and stream scans (up to `timeout_s`), close.
+
+        Safe to call from any thread. Called from the event loop's own thread it cannot wait for
+        work that needs that loop, so it then only waits for replies already being sent; use
+        `await aclose()` there instead.
+        """
+        if self._session is None:
+            return
+        timeout = self._settings.graceful_timeout_s if timeout_s is None else timeout_s
+        self._stop_accepting()
+        if _on_loop_thread(self._loop):
+            timeout = 0.0
+        self._wait_drained(timeout)
+        self._close()
+
+    async def aclose(self, timeout_s: float | None = None) -> None:
+        """`stop()` for coroutines running on the service loop: waits without blocking the loop."""
+        if self._session is None:
+            return
+        timeout = self._settings.graceful_timeout_s if timeout_s is None else timeout_s
+        self._stop_accepting()
+        await asyncio.to_thread(self._wait_drained, timeout)
+        self._close()
+
+    def _stop_accepting(self) -> None:
+        self._accepting = False
+        for entity in (self._subscriber, self._queryable):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except zenoh.ZError:  # already undeclared / session gone
+                    pass
+        self._subscriber = self._queryable = None
+        if self._streams is not None:
+            self._streams.close()
+
+    def _wait_drained(self, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        if self._streams is not None and not self._streams.wait_idle(timeout_s):
+            log.warning("zenoh stop: stream scans still in flight after %.1f s", timeout_s)
+        with self._inflight_cv:
+            while self._inflight and (remaining := end - time.monotonic()) > 0:
+                self._inflight_cv.wait(remaining)
+            if self._inflight:
+                log.warning("zenoh stop: %d queries still unanswered after %.1f s", self._inflight, timeout_s)
+
+    def _close(self) -> None:
+        self._io.shutdown(wait=True, cancel_futures=False)
+        with self._publishers_lock:
+            pubs = list(self._publishers.values())
+            self._publishers.clear()
+        for pub in pubs:
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+        log.info("zenoh transport closed")
+
+    # ------------------------------------------------------------------ queryable
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        """Zenoh thread: validate, schedule on the loop, return. Never raises, never blocks long."""
+        received_s = time.monotonic()
+        with self._inflight_cv:
+            self._inflight += 1
+        try:
+            key = str(query.key_expr)
+            if not self._accepting:
+                raise ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0)
+            model = model_from_key(key, self._settings.zenoh_prefix)
+            params = parse_query_params(query.parameters.get)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            coro = self._predict_query(model, params, payload, received_s)
+            try:
+                fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+            except RuntimeError:  # loop closed
+                coro.close()
+                raise ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0) from None
+        except ServiceError as exc:
+            self._observe_error("zenoh", exc, time.monotonic() - received_s)
+            self._submit_reply(query, None, exc)
+            return
+        except Exception as exc:  # noqa: BLE001 - a Zenoh callback must never raise
+            log.exception("zenoh query %s: unexpected error", query.key_expr)
+            self._submit_reply(query, None, _internal(exc))
+            return
+        fut.add_done_callback(lambda f: self._submit_reply(query, f, None))
+
+    async def _predict_query(
+        self, model: str, params: QueryParams, payload: bytes, received_s: float
+    ) -> tuple[bytes, bytes]:
+        """Loop thread: check, decode, predict, encode, in HTTP's order (404 before 413 before 400).
+        Returns (rows payload, attachment)."""
+        try:
+            self._pipeline.store.get(model, params.version)  # 404 unknown_model / unknown_version
+            self._check_size(len(payload), params.fields)
+            points = self._decode(payload, params.fields)
+        except ServiceError as exc:
+            self._observe_error("zenoh", exc, time.monotonic() - received_s)
+            raise
+        result = await self._pipeline.predict(
+            PredictRequest(
+                points=points,
+                model=model,
+                version=params.version,
+                output=params.output,
+                deadline=params.deadline(received_s),
+                transport="zenoh",
+            )
+        )
+        rows = np.ascontiguousarray(result.rows, dtype="<f4").tobytes()
+        return rows, json.dumps(result_attachment(result), separators=(",", ":")).encode()
+
+    def _check_size(self, n_bytes: int, fields: str) -> None:
+        """HTTP's 413 rule and message (service/http/routes_native.py): the tighter of the byte and point limits."""
+        s = self._settings
+        row_bytes = 4 * SCAN_FIELDS[fields]
+        max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
+        if n_bytes > max_bytes:
+            limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
+            raise ServiceError(413, "too_large", f"body is {n_bytes} bytes; the maximum is {max_bytes} bytes ({limit})")
+
+    def _submit_reply(
+        self, query: zenoh.Query, fut: concurrent.futures.Future[tuple[bytes, bytes]] | None, exc: ServiceError | None
+    ) -> None:
+        try:
+            self._io.submit(self._reply, query, fut, exc)
+        except RuntimeError:  # pool shut down (stop timed out): answer inline rather than leave it hanging
+            self._reply(query, fut, exc)
+
+    def _reply(
+        self, query: zenoh.Query, fut: concurrent.futures.Future[tuple[bytes, bytes]] | None, exc: ServiceError | None
+    ) -> None:
+        """IO thread: send the one reply and finalize the query."""
+        try:
+            with query:
+                if exc is None and fut is not None:
+                    try:
+                        rows, attachment = fut.result()
+                    except ServiceError as e:
+                        exc = e
+                    except concurrent.futures.CancelledError:
+                        exc = ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0)
+                    except Exception as e:  # noqa: BLE001
+                        log.exception("zenoh query %s: pipeline failed", query.key_expr)
+                        exc = _internal(e)
+                    else:
+                        query.reply(str(query.key_expr), rows, attachment=attachment)
+                        return
+                assert exc is not None
+                query.reply_err(error_payload(exc))
+        except zenoh.ZError as e:  # the caller went away or timed out: nothing left to tell it
+            log.info("zenoh reply to %s failed: %s", query, e)
+        except Exception:  # noqa: BLE001 - an IO thread must survive anything
+            log.exception("zenoh reply failed")
+        finally:
+            with self._inflight_cv:
+                self._inflight -= 1
+                self._inflight_cv.notify_all()
+
+    # ------------------------------------------------------------------ streams
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: copy the scan out and offer it to the latest-only scheduler."""
+        try:
+            key = str(sample.key_expr)
+            if is_own_output(key):
+                return
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+            frame = StreamFrame(key=key, payload=sample.payload.to_bytes(), attachment=attachment)
+            if len(frame.payload) > self._settings.max_body_bytes:
+                log.warning(
+                    "stream %s: %d-byte scan over the %d-byte limit dropped",
+                    key,
+                    len(frame.payload),
+                    self._settings.max_body_bytes,
+                )
+                self._count_drop("too_large")
+                return
+            if self._streams is not None:
+                self._streams.offer(frame)
+        except Exception:  # noqa: BLE001 - a Zenoh callback must never raise
+            log.exception("stream sample on %s: unexpected error", sample.key_expr)
+            self._count_drop("internal")
+
+    def _publish(self, key: str, payload: bytes, attachment: bytes) -> None:
+        """IO thread: put one prediction on `key` (declared once, congestion control BLOCK)."""
+        with self._publishers_lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                self._publishers[key] = pub
+                while len(self._publishers) > 1024:  # robots come and go: keep the declarations bounded
+                    _, old = self._publishers.popitem(last=False)
+                    old.undeclare()
+            else:
+                self._publishers.move_to_end(key)
+        pub.put(payload, attachment=attachment)
+
+    def _decode(self, payload: bytes, fields: str) -> np.ndarray:
+        return decode_points(payload, fields, max_points=self._settings.max_points)
+
+    def _count_drop(self, reason: str) -> None:
+        try:
+            self._metrics.stream_frame_dropped(reason)
+        except Exception:  # noqa: BLE001 - metrics must never break the transport
+            log.debug("could not count a dropped stream frame", exc_info=True)
+
+    def _observe_error(self, transport: str, exc: ServiceError, seconds: float) -> None:
+        """Record an error raised before `Pipeline.predict` (which records its own)."""
+        try:
+            self._metrics.observe_error(transport, exc, seconds)
+        except Exception:  # noqa: BLE001
+            log.debug("could not record a request error", exc_info=True)
+
+
+def _internal(exc: BaseException) -> ServiceError:
+    return ServiceError(500, "internal", f"internal error: {type(exc).__name__}")
+
+
+def _on_loop_thread(loop: asyncio.AbstractEventLoop) -> bool:
+    try:
+        return asyncio.get_running_loop() is loop
+    except RuntimeError:
+        return False

@@ -1,0 +1,211 @@
+"""The training sample cache: one compressed `.npz` per frame plus `manifest.json` (docs/contracts.md).
+
+`CACHE/manifest.json` holds the generation parameters and the list of entries; `CACHE/<seq>/<frame>.npz`
+holds the arrays of one `TargetSample`. Building is resumable: frames whose `.npz` exists are skipped
+(files are written to a temporary name and renamed, so a killed run leaves no half-written sample).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from terrain.data import ground_truth
+from terrain.data.kitti import SemanticKittiDataset
+from terrain.data.targets import TargetConfig, build_targets
+
+CACHE_FORMAT_VERSION = 1
+ARRAY_KEYS: tuple[str, ...] = ("scan_xyzi", "scan_label", "x_xyz", "g_xyz", "y_xyz", "mask_bev", "g_bev")
+_DTYPES = {
+    "scan_xyzi": np.float32,
+    "scan_label": np.uint16,
+    "x_xyz": np.float32,
+    "g_xyz": np.float32,
+    "y_xyz": np.float32,
+    "mask_bev": np.int32,
+    "g_bev": np.bool_,
+}
+
+
+class CacheFormatError(ValueError):
+    """A cache file lacks a key, has the wrong dtype/shape, or the manifest is not a target cache."""
+
+
+@dataclass
+class TargetSample:
+    """One frame's training sample. Shapes: scan (N, 4), scan_label (N,), x/g/y (n, 3), BEV (256, 256)."""
+
+    scan_xyzi: np.ndarray
+    scan_label: np.ndarray
+    x_xyz: np.ndarray
+    g_xyz: np.ndarray
+    y_xyz: np.ndarray
+    mask_bev: np.ndarray
+    g_bev: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def save_sample(path: str | Path, sample: TargetSample) -> None:
+    """Write `sample` as a compressed npz atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(getattr(sample, k), dtype=_DTYPES[k]) for k in ARRAY_KEYS}
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, meta_json=np.array(json.dumps(sample.meta)), **arrays)
+    os.replace(tmp, path)
+
+
+def load_sample(path: str | Path) -> TargetSample:
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in (*ARRAY_KEYS, "meta_json") if k not in z.files]
+        if missing:
+            raise CacheFormatError(f"{path} lacks keys {missing}; has {sorted(z.files)}")
+        arrays = {k: z[k] for k in ARRAY_KEYS}
+        meta = json.loads(str(z["meta_json"]))
+    for k, a in arrays.items():
+        if a.dtype != _DTYPES[k]:
+            raise CacheFormatError(f"{path}: {k} has dtype {a.dtype}, expected {np.dtype(_DTYPES[k])}")
+    return TargetSample(**arrays, meta=meta)
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """Only the meta of a sample (npz members load lazily, so this skips the arrays)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["meta_json"]))
+
+
+class TargetCache:
+    """Read side of the cache: `len(cache)`, `cache.entries` (list of dicts), `cache.load(i)`."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        path = self.root / "manifest.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist (build it with `terrain-data targets`)")
+        self.manifest: dict[str, Any] = json.loads(path.read_text())
+        if self.manifest.get("kind") != "terrain-target-cache":
+            raise CacheFormatError(f"{path} is not a target cache manifest (kind={self.manifest.get('kind')!r})")
+        self.entries: list[dict[str, Any]] = list(self.manifest["entries"])
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __iter__(self) -> Iterator[TargetSample]:
+        for i in range(len(self)):
+            yield self.load(i)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return dict(self.manifest.get("params", {}))
+
+    def path(self, i: int) -> Path:
+        return self.root / self.entries[i]["path"]
+
+    def load(self, i: int) -> TargetSample:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"cache index {i} out of range for {len(self)} entries")
+        return load_sample(self.path(i))
+
+
+def _entry(rel_path: str, meta: dict[str, Any]) -> dict[str, Any]:
+    keys = ("sequence", "frame", "source", "n_points", "n_x", "n_g", "n_y", "n_masks")
+    return {"path": rel_path, **{k: meta[k] for k in keys if k in meta}}
+
+
+def write_manifest(out: Path, dataset_root: Path, source: str, config: TargetConfig, entries: list, complete: bool):
+    manifest = {
+        "kind": "terrain-target-cache",
+        "format_version": CACHE_FORMAT_VERSION,
+        "complete": complete,
+        "source": source,
+        "dataset_root": str(dataset_root),
+        "params": config.to_dict(),
+        "grid": {"shape": [256, 256, 32], "voxel_m": 0.2, "min_m": [0.0, -25.6, -2.0], "max_m": [51.2, 25.6, 4.4]},
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "n_entries": len(entries),
+        "entries": entries,
+    }
+    tmp = out / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, out / "manifest.json")
+    return manifest
+
+
+def dataset_source(root: Path) -> str:
+    """'synthetic' when the generator's marker file `synth.json` is in the root, else 'real'."""
+    return "synthetic" if (Path(root) / "synth.json").is_file() else "real"
+
+
+def build_cache(
+    dataset_root: str | Path,
+    out: str | Path,
+    config: TargetConfig | None = None,
+    sequences: list[str] | None = None,
+    skip_existing: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Build (or resume) the cache of every frame under `dataset_root`; returns the manifest."""
+    from tqdm import tqdm
+
+    config = config or TargetConfig()
+    dataset_root, out = Path(dataset_root), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ds = SemanticKittiDataset(dataset_root, sequences)
+    source = dataset_source(dataset_root)
+    segmenter = config.make_segmenter()
+    entries: list[dict[str, Any]] = []
+    frames = ds.frames()
+    bar = tqdm(frames, desc=f"targets {dataset_root.name}", unit="frame", disable=not progress)
+    scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    current_seq = None
+    for n_done, (seq_name, frame) in enumerate(bar):
+        rel = f"{seq_name}/{frame:06d}.npz"
+        path = out / rel
+        if skip_existing and path.is_file():
+            entries.append(_entry(rel, read_meta(path)))
+            continue
+        if seq_name != current_seq:
+            seq, current_seq, scan_cache = ds.sequence(seq_name), seq_name, {}
+        if frame in scan_cache:
+            scan, labels = scan_cache[frame]
+        else:
+            scan = seq.scan(frame)
+            labels = seq.labels(frame, scan.shape[0])
+        voxel_labels = seq.voxel_labels(frame)
+        if voxel_labels is not None:
+            g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
+        else:
+            g_grid = ground_truth.aggregate_from_sequence(
+                seq, frame, config.traversable, config.max_later_frames, _scan_cache=scan_cache
+            )
+            g_from = "aggregated_points"
+        t = build_targets(scan, labels, g_grid, config, segmenter)
+        meta = {
+            "sequence": seq_name,
+            "frame": frame,
+            "source": source,
+            "g_from": g_from,
+            "d_y_m": config.d_y_m,
+            "traversable": list(config.traversable),
+            "segmenter": config.segmenter,
+            "n_points": int(scan.shape[0]),
+            "n_x": int(len(t.x_xyz)),
+            "n_g": int(len(t.g_xyz)),
+            "n_y": int(len(t.y_xyz)),
+            "n_masks": int(t.mask_bev.max()),
+        }
+        sample = TargetSample(scan, labels, t.x_xyz, t.g_xyz, t.y_xyz, t.mask_bev, t.g_bev, meta)
+        save_sample(path, sample)
+        entries.append(_entry(rel, meta))
+        if n_done % 25 == 0:
+            write_manifest(out, dataset_root, source, config, entries, complete=False)
+    return write_manifest(out, dataset_root, source, config, entries, complete=True)

@@ -1,0 +1,57 @@
+"""Figures like the seed paper's Fig. 2: (a) ground-truth road G over the scan coloured by label,
+(b) the target Y after removing what the scan covers (d_y buffer), with its masks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from terrain.data.cache import TargetSample
+from terrain.data.labels import label_colors
+from terrain.data.voxels import GRID_MAX_M, GRID_MIN_M
+
+
+def plot_sample(sample: TargetSample, path: str | Path, title: str | None = None, dpi: int = 110) -> Path:
+    """Write a two-panel PNG of one cached sample; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    xyz = sample.scan_xyzi[:, :3]
+    keep = (xyz[:, 0] >= GRID_MIN_M[0] - 10) & (xyz[:, 0] < GRID_MAX_M[0] + 10) & (np.abs(xyz[:, 1]) < 36)
+    extent = (GRID_MIN_M[1], GRID_MAX_M[1], GRID_MIN_M[0], GRID_MAX_M[0])  # plotted as (y -> left, x -> up)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.4), constrained_layout=True)
+    ax = axes[0]
+    ax.scatter(-sample.g_xyz[:, 1], sample.g_xyz[:, 0], s=1.0, c="k", marker="s", linewidths=0, label="G (road voxels)")
+    ax.scatter(-xyz[keep, 1], xyz[keep, 0], s=0.3, c=label_colors(sample.scan_label[keep]), linewidths=0)
+    ax.set_title("(a) ground-truth road G (black) over the scan (label colours)")
+    ax = axes[1]
+    masks = sample.mask_bev
+    n = int(masks.max())
+    if n:
+        rng = np.random.default_rng(0)
+        cmap = ListedColormap(np.vstack([[1, 1, 1, 0], np.c_[rng.uniform(0.3, 0.95, (n, 3)), np.full(n, 0.45)]]))
+        ax.imshow(np.flipud(masks)[:, ::-1], cmap=cmap, vmin=0, vmax=n,
+                  extent=(-extent[1], -extent[0], extent[2], extent[3]), interpolation="nearest")
+    ax.scatter(-sample.x_xyz[:, 1], sample.x_xyz[:, 0], s=0.3, c="0.7", linewidths=0, label="X (scan road)")
+    ax.scatter(-sample.y_xyz[:, 1], sample.y_xyz[:, 0], s=1.0, c="k", marker="s", linewidths=0, label="Y = G \\ X")
+    d_y = sample.meta.get("d_y_m", "?")
+    ax.set_title(f"(b) target Y (d_y = {d_y} m) and its {n} masks")
+    ax.legend(loc="lower left", markerscale=8, fontsize=8)
+    for ax in axes:
+        ax.set_xlim(-36, 36)
+        ax.set_ylim(-5, 56)
+        ax.set_aspect("equal")
+        ax.set_xlabel("-y (m, right)")
+        ax.set_ylabel("x (m, forward)")
+        ax.add_patch(plt.Rectangle((-25.6, 0), 51.2, 51.2, fill=False, ls="--", lw=0.8, color="0.4"))
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

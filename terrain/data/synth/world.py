@@ -1,0 +1,159 @@
+"""A synthetic world: ground heightfield, labelled ground surface map, and solid primitives.
+
+Everything is in a world frame (metres, z up). The ground is two planes meeting at a straight crease
+(a mild slope that may steepen or flatten ahead), so ray-ground intersection stays analytic. The
+ground's semantic label (road, sidewalk, parking, terrain, ...) comes from a raster. Occluders are
+yaw-rotated boxes (buildings, walls, fences, hedges, cars), vertical cylinders (poles, trunks) and
+axis-aligned ellipsoids (tree crowns, bushes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from terrain.data.labels import TERRAIN
+
+
+@dataclass(frozen=True)
+class Ground:
+    """z = base_z + grad . xy + crease_delta * max(0, crease_dir . xy - crease_u)."""
+
+    base_z: float = 0.0
+    grad: tuple[float, float] = (0.0, 0.0)
+    crease_dir: tuple[float, float] = (1.0, 0.0)
+    crease_u: float = 1e9
+    crease_delta: float = 0.0
+
+    def height(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64)
+        g, e = np.asarray(self.grad), np.asarray(self.crease_dir)
+        u = xy @ e
+        return self.base_z + xy @ g + self.crease_delta * np.maximum(0.0, u - self.crease_u)
+
+    def normal(self, xy: np.ndarray) -> np.ndarray:
+        """(3,) unit up-normal of the ground at one point."""
+        g = np.asarray(self.grad, dtype=np.float64)
+        if float(np.asarray(xy) @ np.asarray(self.crease_dir)) > self.crease_u:
+            g = g + self.crease_delta * np.asarray(self.crease_dir)
+        n = np.array([-g[0], -g[1], 1.0])
+        return n / np.linalg.norm(n)
+
+    def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Ray parameter t >= 0 of the first ground hit of each ray (inf where none). dirs (..., 3)."""
+        o = np.asarray(origin, dtype=np.float64)
+        g, e = np.asarray(self.grad), np.asarray(self.crease_dir)
+        best = np.full(dirs.shape[:-1], np.inf)
+        u_o = o[:2] @ e
+        u_d = dirs[..., :2] @ e
+        for plane_g, c, below in (
+            (g, self.base_z, True),
+            (g + self.crease_delta * e, self.base_z - self.crease_delta * self.crease_u, False),
+        ):
+            denom = dirs[..., 2] - dirs[..., :2] @ plane_g
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (c + o[:2] @ plane_g - o[2]) / denom
+            u = u_o + t * u_d
+            ok = (t > 0) & ((u <= self.crease_u) if below else (u > self.crease_u))
+            best = np.where(ok & (t < best), t, best)
+        return best
+
+
+@dataclass
+class SurfaceMap:
+    """Raster of ground labels; pixel (r, c) covers x0 + res r .. and y0 + res c ..; outside -> terrain."""
+
+    labels: np.ndarray  # (H, W) uint16
+    x0: float
+    y0: float
+    res_m: float
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64)
+        r = np.floor((xy[..., 0] - self.x0) / self.res_m).astype(np.int64)
+        c = np.floor((xy[..., 1] - self.y0) / self.res_m).astype(np.int64)
+        h, w = self.labels.shape
+        ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        out = np.full(r.shape, TERRAIN, dtype=np.uint16)
+        out[ok] = self.labels[r[ok], c[ok]]
+        return out
+
+
+@dataclass
+class Primitives:
+    """Solid occluders, as parallel arrays (one row per primitive)."""
+
+    # boxes: centre xy, yaw (rad), half extents along the box's own x/y, world z range, label
+    box_xy: list = field(default_factory=list)
+    box_yaw: list = field(default_factory=list)
+    box_half: list = field(default_factory=list)
+    box_z: list = field(default_factory=list)
+    box_label: list = field(default_factory=list)
+    cyl_xy: list = field(default_factory=list)
+    cyl_r: list = field(default_factory=list)
+    cyl_z: list = field(default_factory=list)
+    cyl_label: list = field(default_factory=list)
+    ell_c: list = field(default_factory=list)  # centre xyz
+    ell_r: list = field(default_factory=list)  # semi-axes xyz
+    ell_label: list = field(default_factory=list)
+
+    def add_box(self, xy, yaw, half_xy, z_range, label) -> None:
+        self.box_xy.append(tuple(xy))
+        self.box_yaw.append(float(yaw))
+        self.box_half.append(tuple(half_xy))
+        self.box_z.append(tuple(z_range))
+        self.box_label.append(int(label))
+
+    def add_cylinder(self, xy, r, z_range, label) -> None:
+        self.cyl_xy.append(tuple(xy))
+        self.cyl_r.append(float(r))
+        self.cyl_z.append(tuple(z_range))
+        self.cyl_label.append(int(label))
+
+    def add_ellipsoid(self, c, radii, label) -> None:
+        self.ell_c.append(tuple(c))
+        self.ell_r.append(tuple(radii))
+        self.ell_label.append(int(label))
+
+    def box_corners(self, i: int) -> np.ndarray:
+        """(4, 2) footprint corners of box i."""
+        (cx, cy), yaw, (hx, hy) = self.box_xy[i], self.box_yaw[i], self.box_half[i]
+        c, s = np.cos(yaw), np.sin(yaw)
+        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        return local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+
+    @property
+    def n_boxes(self) -> int:
+        return len(self.box_label)
+
+
+@dataclass
+class World:
+    ground: Ground
+    surface: SurfaceMap
+    prims: Primitives
+    ego_path_xy: np.ndarray  # (P, 2) the lane the car drives along, sampled densely
+    layout: str = "custom"
+    info: dict = field(default_factory=dict)
+
+    def ego_pose(self, s_m: float, mount_height_m: float) -> np.ndarray:
+        """(4, 4) world_from_sensor at arc length s along the ego path, tilted with the ground."""
+        p = self.ego_path_xy
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        if not 0 <= s_m <= arc[-1]:
+            raise ValueError(f"arc length {s_m} outside the ego path [0, {arc[-1]:.1f}] m")
+        xy = np.array([np.interp(s_m, arc, p[:, 0]), np.interp(s_m, arc, p[:, 1])])
+        k = int(np.clip(np.searchsorted(arc, s_m), 1, len(p) - 1))
+        tangent = p[k] - p[k - 1]
+        yaw = float(np.arctan2(tangent[1], tangent[0]))
+        n = self.ground.normal(xy)
+        fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        fwd = fwd - n * (fwd @ n)
+        fwd /= np.linalg.norm(fwd)
+        left = np.cross(n, fwd)
+        pose = np.eye(4)
+        pose[:3, 0], pose[:3, 1], pose[:3, 2] = fwd, left, n
+        pose[:3, 3] = [xy[0], xy[1], float(self.ground.height(xy)) ] + n * mount_height_m
+        return pose

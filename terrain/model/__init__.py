@@ -1,0 +1,1 @@
+"""Terrain extension network (`TerrainNet`), its loss, metrics and the non-learned baseline."""

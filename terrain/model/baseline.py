@@ -1,0 +1,306 @@
+"""A non-learned baseline: extend the visible road geometrically, the way a robotics engineer would.
+
+The network must beat this, or it earns nothing. Same call shape as the model: a raw scan
+(N, 4) -> predicted points (K, 3), K <= n_points, sensor frame, metres. It works on the 0.2 m
+bird's-eye-view grid of the scene-completion volume (docs/contracts.md):
+
+1. Visible road. Scan-only variant (what a deployed robot has, no labels): RANSAC ground plane,
+   ground points = within `ground_band_m` of it, a column is road-like when it holds ground points
+   and no obstacle point (`obstacle_min_m` .. `obstacle_max_m` above the plane); keep the connected
+   region the vehicle stands on. It cannot tell road from a sidewalk at curb height, so it is
+   over-inclusive. Privileged variant (`predict_from_road`): the labelled road points X of the scan
+   instead, an upper bound on what better segmentation could give.
+2. Close gaps (morphological closing): holes behind parked cars, between far lidar rings.
+3. Extrapolate: every road pixel on the frontier to unobserved space casts a ray along the local
+   dominant road direction (principal axis of the road pixels in a window around it, used only
+   where the road is elongated and the pixel sits at its end, not its side), until the ray leaves
+   the volume or meets an observed non-road column (a wall, a car, a verge). Rays from the whole
+   width of a road end form a strip of the observed width: straight roads continue beyond range,
+   the visible stubs of side roads continue into the occlusion.
+4. Output cells = (closed road | rays), minus the d_y buffer around the visible road points (the
+   same rule that made Y = G minus X), as pixel centres on the ground plane, farthest-point
+   subsampled to at most `n_points`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from terrain.model.metrics import BEV_ORIGIN_XY_M, BEV_PIXEL_M, BEV_SHAPE, bev_pixels
+
+VOLUME_Z_M = (-2.0, 4.4)
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    n_points: int = 2048  # M: at most this many predicted points (the model's M, for a fair comparison)
+    d_y_m: float = 1.0  # no prediction within this BEV distance of a visible road point (as Y)
+    ground_band_m: float = 0.15  # |height above the ground plane| of a ground point
+    obstacle_min_m: float = 0.3  # a column with a point this high above ground is not road
+    obstacle_max_m: float = 3.0  # ... unless the point is higher than this (tree canopy, overhangs)
+    closing_radius_px: int = 5  # 1 m: bridges gaps up to ~2 m between road pixels
+    window_px: int = 41  # box (8.2 m) of the local road centroid that tells a road's end from its side
+    end_cos: float = 0.5  # cos between a ray's direction and (pixel - local centroid): at an end, not a side
+    max_directions: int = 3  # dominant road directions (orientation histogram peaks)
+    direction_bin_deg: float = 5.0
+    min_direction_share: float = 0.35  # a peak needs this share of the strongest one
+    min_strip_radius_px: int = 2  # extensions narrower than ~2 r + 1 px are dropped (morphological opening)
+    ransac_iters: int = 60
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Ground plane z = a x + b y + c (metres)."""
+
+    a: float
+    b: float
+    c: float
+
+    def z(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.a * x + self.b * y + self.c
+
+
+def _disk(r: int) -> np.ndarray:
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx * xx + yy * yy) <= r * r
+
+
+def _closing(mask: np.ndarray, r: int) -> np.ndarray:
+    if r <= 0:
+        return mask.copy()
+    padded = np.pad(mask, r + 1)  # so the erosion does not eat regions touching the border
+    closed = ndimage.binary_closing(padded, structure=_disk(r))[r + 1 : -(r + 1), r + 1 : -(r + 1)]
+    return closed | mask
+
+
+def _rasterize(points_xyz: np.ndarray) -> np.ndarray:
+    img = np.zeros(BEV_SHAPE, dtype=bool)
+    if len(points_xyz):
+        i, j, inside = bev_pixels(points_xyz)
+        img[i[inside], j[inside]] = True
+    return img
+
+
+def _in_volume(points_xyz: np.ndarray) -> np.ndarray:
+    x, y, z = points_xyz[:, 0], points_xyz[:, 1], points_xyz[:, 2]
+    x_max = BEV_ORIGIN_XY_M[0] + BEV_PIXEL_M * BEV_SHAPE[0]
+    y_max = BEV_ORIGIN_XY_M[1] + BEV_PIXEL_M * BEV_SHAPE[1]
+    return (
+        (x >= BEV_ORIGIN_XY_M[0]) & (x < x_max) & (y >= BEV_ORIGIN_XY_M[1]) & (y < y_max)
+        & (z >= VOLUME_Z_M[0]) & (z < VOLUME_Z_M[1])
+    )  # fmt: skip
+
+
+def fit_plane_lstsq(points_xyz: np.ndarray) -> Plane:
+    """Least-squares plane z = a x + b y + c through (N >= 3, 3) points; flat z = median if degenerate."""
+    if len(points_xyz) < 3:
+        return Plane(0.0, 0.0, float(np.median(points_xyz[:, 2])) if len(points_xyz) else -1.73)
+    A = np.column_stack([points_xyz[:, 0], points_xyz[:, 1], np.ones(len(points_xyz))])
+    coef, *_ = np.linalg.lstsq(A, points_xyz[:, 2], rcond=None)
+    return Plane(float(coef[0]), float(coef[1]), float(coef[2]))
+
+
+def fit_ground_plane(points_xyz: np.ndarray, cfg: BaselineConfig) -> Plane:
+    """RANSAC ground plane from the lowest point of every 1 m column (ground dominates those)."""
+    if len(points_xyz) == 0:
+        return Plane(0.0, 0.0, -1.73)  # KITTI's sensor height above the road
+    cell = np.floor(points_xyz[:, :2]).astype(np.int64)
+    key = (cell[:, 0] << 20) + cell[:, 1]
+    order = np.lexsort((points_xyz[:, 2], key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    low = points_xyz[order[first]]  # (C, 3): lowest point per column
+    if len(low) < 3:
+        return fit_plane_lstsq(low)
+    rng = np.random.default_rng(cfg.seed)
+    best, best_inliers = None, -1
+    for _ in range(cfg.ransac_iters):
+        p = low[rng.choice(len(low), 3, replace=False)]
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        if abs(n[2]) < 0.9 * np.linalg.norm(n) or n[2] == 0:  # reject planes tilted > ~25 deg
+            continue
+        plane = Plane(-n[0] / n[2], -n[1] / n[2], float(p[0] @ n / n[2]))
+        inliers = int(np.sum(np.abs(low[:, 2] - plane.z(low[:, 0], low[:, 1])) < cfg.ground_band_m))
+        if inliers > best_inliers:
+            best, best_inliers = plane, inliers
+    if best is None:
+        return fit_plane_lstsq(low)
+    keep = np.abs(low[:, 2] - best.z(low[:, 0], low[:, 1])) < cfg.ground_band_m
+    return fit_plane_lstsq(low[keep])
+
+
+def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
+    """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
+    pts = scan_xyz[_in_volume(scan_xyz)]
+    plane = fit_ground_plane(pts, cfg)
+    h = pts[:, 2] - plane.z(pts[:, 0], pts[:, 1])
+    ground = np.abs(h) < cfg.ground_band_m
+    obstacle = _rasterize(pts[(h >= cfg.obstacle_min_m) & (h <= cfg.obstacle_max_m)])
+    road_px = _rasterize(pts[ground]) & ~obstacle
+    # The region the vehicle stands on: components of the closed road-like mask near the sensor.
+    labels, n = ndimage.label(_closing(road_px, cfg.closing_radius_px), structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return np.empty((0, 3)), obstacle, plane
+    near = labels[: int(8.0 / BEV_PIXEL_M), int(-3.0 / BEV_PIXEL_M) + 128 : int(3.0 / BEV_PIXEL_M) + 128]
+    ids = np.unique(near[near > 0])
+    if ids.size == 0:
+        ids = np.array([1 + int(np.argmax(np.bincount(labels.ravel())[1:]))])
+    region = np.isin(labels, ids)
+    i, j, inside = bev_pixels(pts)
+    keep = ground & inside
+    keep[keep] = region[i[keep], j[keep]] & ~obstacle[i[keep], j[keep]]
+    observed_nonroad = (_rasterize(pts) & ~region) | obstacle
+    return pts[keep], observed_nonroad, plane
+
+
+def _local_centroid(road: np.ndarray, window_px: int) -> np.ndarray:
+    """(H, W, 2) px: centroid of the road pixels in a `window_px` box around every pixel."""
+    f = road.astype(np.float64)
+    ii, jj = np.mgrid[0 : road.shape[0], 0 : road.shape[1]].astype(np.float64)
+    s0 = np.maximum(ndimage.uniform_filter(f, size=window_px, mode="constant"), 1e-12)
+    mi = ndimage.uniform_filter(f * ii, size=window_px, mode="constant") / s0
+    mj = ndimage.uniform_filter(f * jj, size=window_px, mode="constant") / s0
+    return np.stack([mi, mj], axis=-1)
+
+
+def dominant_directions(road: np.ndarray, observed_nonroad: np.ndarray, cfg: BaselineConfig) -> np.ndarray:
+    """(D, 2) unit vectors in (i, j) pixel axes: the road's dominant directions, D <= cfg.max_directions.
+
+    A Hough-style orientation histogram of the road's edges against observed non-road (curbs, walls,
+    parked cars: the edges that run along a road), weighted by gradient strength. The edges to
+    unobserved space are left out, since they are where the view ends, not where the road does. With
+    too few such edges, every boundary pixel of the road votes.
+    """
+    smooth = ndimage.gaussian_filter(road.astype(np.float64), 1.5)
+    gi, gj = ndimage.sobel(smooth, 0), ndimage.sobel(smooth, 1)
+    edge = road & ndimage.binary_dilation(observed_nonroad, iterations=2)
+    if edge.sum() < 20:
+        edge = road & ~ndimage.binary_erosion(road)
+    if not edge.any():
+        return np.empty((0, 2))
+    # road direction = perpendicular to the mask gradient, as an axis (mod 180 deg)
+    ang = np.mod(np.arctan2(gj[edge], gi[edge]) + np.pi / 2, np.pi)
+    n_bins = int(round(180 / cfg.direction_bin_deg))
+    bins = np.minimum((ang / np.pi * n_bins).astype(np.int64), n_bins - 1)
+    hist = np.bincount(bins, weights=np.hypot(gi[edge], gj[edge]), minlength=n_bins)
+    hist = 0.25 * np.roll(hist, 1) + 0.5 * hist + 0.25 * np.roll(hist, -1)  # circular smoothing
+    if hist.max() <= 0:
+        return np.empty((0, 2))
+    is_peak = (hist >= np.roll(hist, 1)) & (hist > np.roll(hist, -1)) & (hist >= cfg.min_direction_share * hist.max())
+    peaks = np.nonzero(is_peak)[0]
+    peaks = peaks[np.argsort(-hist[peaks])][: cfg.max_directions]
+    # refine each peak to the weighted axial mean of the edge angles within +-1.5 bins of it
+    w = np.hypot(gi[edge], gj[edge])
+    theta = []
+    for peak in peaks:
+        centre = (peak + 0.5) * np.pi / n_bins
+        delta = np.mod(ang - centre + np.pi / 2, np.pi) - np.pi / 2  # axial difference in [-90, 90) deg
+        near = np.abs(delta) <= 1.5 * np.pi / n_bins
+        theta.append(centre + float(np.average(delta[near], weights=w[near])) if w[near].sum() > 0 else centre)
+    return np.column_stack([np.cos(theta), np.sin(theta)])
+
+
+def extend_road(road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndarray, cfg: BaselineConfig) -> np.ndarray:
+    """(256, 256) bool: pixels reached by rays cast from the road's frontier along dominant directions.
+
+    A frontier pixel (road next to unobserved space) casts a ray along a dominant direction (either
+    sense) when the direction points away from the local road centroid (cos >= cfg.end_cos: the
+    pixel is at a road's end, not its side) and its first step leaves the road into unobserved space.
+    """
+    frontier = road & ndimage.binary_dilation(unknown & ~road)
+    fi, fj = np.nonzero(frontier)
+    out = np.zeros_like(road)
+    dirs = dominant_directions(road, observed_nonroad, cfg)
+    if fi.size == 0 or dirs.size == 0:
+        return out
+    off = np.column_stack([fi, fj]) - _local_centroid(road, cfg.window_px)[fi, fj]  # (K, 2) px, outward
+    off_n = np.maximum(np.linalg.norm(off, axis=1), 1e-9)
+    signed = np.concatenate([dirs, -dirs])  # (2D, 2): both senses of every direction
+    cos = (off @ signed.T) / off_n[:, None]  # (K, 2D)
+    # the first step along the direction must leave the road into unobserved space
+    nxt = np.floor(np.column_stack([fi, fj])[:, None, :] + 0.5 + 2.0 * signed[None, :, :]).astype(np.int64)
+    nxt_in = (nxt[..., 0] >= 0) & (nxt[..., 0] < road.shape[0]) & (nxt[..., 1] >= 0) & (nxt[..., 1] < road.shape[1])
+    ni, nj = np.clip(nxt[..., 0], 0, road.shape[0] - 1), np.clip(nxt[..., 1], 0, road.shape[1] - 1)
+    ok = (cos >= cfg.end_cos) & (off_n[:, None] > 1.0) & nxt_in & unknown[ni, nj] & ~road[ni, nj]  # (K, 2D)
+    k_idx, d_idx = np.nonzero(ok)
+    if k_idx.size == 0:
+        return out
+    d = signed[d_idx]  # (K', 2) unit, pointing outward
+    fi, fj = fi[k_idx], fj[k_idx]
+    start = np.column_stack([fi, fj]).astype(np.float64) + 0.5  # pixel centres, in px
+    steps = np.arange(1, int(np.hypot(*road.shape) / 0.7) + 2) * 0.7  # 0.7 px steps to beyond the grid
+    pos = start[:, None, :] + steps[None, :, None] * d[:, None, :]  # (K', S, 2)
+    pi, pj = np.floor(pos[..., 0]).astype(np.int64), np.floor(pos[..., 1]).astype(np.int64)
+    inside = (pi >= 0) & (pi < road.shape[0]) & (pj >= 0) & (pj < road.shape[1])
+    ci, cj = np.clip(pi, 0, road.shape[0] - 1), np.clip(pj, 0, road.shape[1] - 1)
+    alive = np.cumprod(inside & ~observed_nonroad[ci, cj], axis=1).astype(bool)  # stop at the first block
+    out[ci[alive], cj[alive]] = True
+    # Close the gaps between diverging rays, then open: a lone ray (a strip < ~1 m wide) is noise.
+    strips = ndimage.binary_opening(_closing(out, 2), structure=_disk(cfg.min_strip_radius_px))
+    return strips & ~observed_nonroad
+
+
+def _cells_to_points(cells: np.ndarray, plane: Plane, n_points: int) -> np.ndarray:
+    ci, cj = np.nonzero(cells)
+    x = BEV_ORIGIN_XY_M[0] + BEV_PIXEL_M * (ci + 0.5)
+    y = BEV_ORIGIN_XY_M[1] + BEV_PIXEL_M * (cj + 0.5)
+    pts = np.column_stack([x, y, plane.z(x, y)]).astype(np.float32)
+    if len(pts) > n_points:
+        import fpsample
+
+        flat = np.ascontiguousarray(np.column_stack([x, y, np.zeros_like(x)]), dtype=np.float32)
+        pts = pts[np.asarray(fpsample.bucket_fps_kdline_sampling(flat, n_points, 7, start_idx=0), dtype=np.int64)]
+    return pts
+
+
+class GeometricBaseline:
+    """Scan (N, 3+) -> predicted road points (K, 3) float32, K <= cfg.n_points; deterministic."""
+
+    name = "baseline-geometric"
+
+    def __init__(self, config: BaselineConfig | None = None) -> None:
+        self.config = config or BaselineConfig()
+
+    def __call__(self, scan: np.ndarray) -> np.ndarray:
+        return self.predict(scan)
+
+    def predict(self, scan: np.ndarray) -> np.ndarray:
+        """Label-free: the visible road comes from ground segmentation of the scan itself."""
+        xyz = self._check_scan(scan)
+        road_xyz, observed_nonroad, plane = segment_road(xyz, self.config)
+        return self._extend(xyz, road_xyz, observed_nonroad, plane)
+
+    def predict_from_road(self, scan: np.ndarray, road_xyz: np.ndarray) -> np.ndarray:
+        """Privileged: the visible road is given, e.g. the labelled road points X of a cache sample."""
+        xyz = self._check_scan(scan)
+        road = np.asarray(road_xyz, dtype=np.float64).reshape(-1, 3)
+        road_px = _rasterize(road)
+        observed_nonroad = _rasterize(xyz[_in_volume(xyz)]) & ~_closing(road_px, self.config.closing_radius_px)
+        return self._extend(xyz, road, observed_nonroad, fit_plane_lstsq(road))
+
+    def _extend(self, xyz: np.ndarray, road_xyz: np.ndarray, observed_nonroad: np.ndarray, plane: Plane) -> np.ndarray:
+        cfg = self.config
+        road_px = _rasterize(road_xyz)
+        if not road_px.any():
+            return np.empty((0, 3), dtype=np.float32)
+        road = _closing(road_px, cfg.closing_radius_px) & ~observed_nonroad
+        unknown = ~_closing(_rasterize(xyz[_in_volume(xyz)]), 2)
+        cells = road | extend_road(road, observed_nonroad, unknown, cfg)
+        dist_m = ndimage.distance_transform_edt(~road_px) * BEV_PIXEL_M
+        return _cells_to_points(cells & (dist_m >= cfg.d_y_m), plane, cfg.n_points)
+
+    @staticmethod
+    def _check_scan(scan: np.ndarray) -> np.ndarray:
+        arr = np.asarray(scan)
+        if arr.ndim != 2 or arr.shape[1] < 3:
+            raise ValueError(f"expected an (N, 3) or (N, 4) scan, got shape {arr.shape}")
+        xyz = np.asarray(arr[:, :3], dtype=np.float64)
+        return xyz[np.isfinite(xyz).all(axis=1)]

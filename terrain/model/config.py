@@ -1,0 +1,77 @@
+"""`ModelConfig`: the one source of truth for a TerrainNet's shape.
+
+Saved inside every checkpoint and every manifest, so a checkpoint rebuilds its own model
+(`TerrainNet(ModelConfig.from_dict(ckpt["model_config"]))`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass
+class ModelConfig:
+    # input: the preprocessed scan, (n_points, 3) in the sensor frame (metres)
+    n_points: int = 2048
+    # fixed normalisation inside the module: xyz_n = (xyz - norm_center_m) / norm_scale_m.
+    # The default centre/scale map the SemanticKITTI scene-completion ROI to about [-1, 1].
+    norm_center_m: tuple[float, float, float] = (25.6, 0.0, 0.0)
+    norm_scale_m: float = 25.6
+    # DGCNN grouper: n_points -> n_mid -> n_proxies, edge convolutions over k nearest neighbours.
+    # "prefix" takes the first n points of the input as the downsampled set: the preprocessing emits
+    # points in farthest-point order, so a prefix is itself a farthest-point sample (and costs
+    # nothing); "fps" runs the torch farthest point sampler inside the network.
+    downsample: str = "prefix"
+    n_mid: int = 512
+    n_proxies: int = 128
+    k_group: int = 16
+    group_dims: tuple[int, int, int, int] = (32, 64, 64, 128)
+    # geometry-aware transformer encoder over the proxies
+    dim: int = 128
+    heads: int = 4
+    enc_depth: int = 2
+    k_geo: int = 8  # neighbours of the kNN geometric branch
+    mlp_ratio: float = 2.0
+    # query generator + transformer decoder + folding head
+    n_queries: int = 128
+    dec_depth: int = 1
+    patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
+    patch_scale_m: float = 2.0  # bound on a patch point's offset from its query centre (tanh-scaled)
+    global_dim: int = 256
+
+    def __post_init__(self) -> None:
+        self.norm_center_m = tuple(float(v) for v in self.norm_center_m)  # type: ignore[assignment]
+        self.group_dims = tuple(int(v) for v in self.group_dims)  # type: ignore[assignment]
+        if self.downsample not in ("prefix", "fps"):
+            raise ValueError(f"downsample must be 'prefix' or 'fps', got {self.downsample!r}")
+        if not self.n_points >= self.n_mid >= self.n_proxies >= self.k_group:
+            raise ValueError(
+                f"need n_points >= n_mid >= n_proxies >= k_group, got "
+                f"{self.n_points}, {self.n_mid}, {self.n_proxies}, {self.k_group}"
+            )
+        if self.dim % self.heads:
+            raise ValueError(f"dim ({self.dim}) must be divisible by heads ({self.heads})")
+        if len(self.group_dims) != 4 or self.group_dims[-1] != self.dim:
+            raise ValueError(f"group_dims must be 4 widths ending in dim={self.dim}, got {self.group_dims}")
+        if self.k_geo > self.n_proxies:
+            raise ValueError(f"k_geo ({self.k_geo}) must be <= n_proxies ({self.n_proxies})")
+
+    @property
+    def n_predicted(self) -> int:
+        """M, the number of points predicted per scan."""
+        return self.n_queries * self.patch_size
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["norm_center_m"] = list(self.norm_center_m)
+        d["group_dims"] = list(self.group_dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown ModelConfig keys {sorted(unknown)}; expected a subset of {sorted(known)}")
+        return cls(**d)

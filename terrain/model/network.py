@@ -1,0 +1,110 @@
+"""TerrainNet: a PoinTr-style terrain extension network sized for a 2-core CPU and TorchScript.
+
+points_xyz (B, N, 3), sensor frame, metres
+  -> fixed normalisation (inside the module, so the store's TorchScript file takes raw metres)
+  -> DGCNN grouper: N -> n_mid -> n_proxies point proxies (centres + features)
+  -> geometry-aware transformer encoder (self-attention + kNN geometric branch, positional embedding)
+  -> query generator: global feature -> n_queries coarse centres + query features
+  -> transformer decoder (queries attend to the proxies)
+  -> folding head: every query folds a 2-D seed patch into patch_size points + a confidence logit
+-> pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1], M = n_queries * patch_size
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from terrain.model.config import ModelConfig
+from terrain.model.dgcnn import DGCNNGrouper
+from terrain.model.transformer import DecoderBlock, EncoderBlock
+
+
+def _seed_grid(n: int) -> Tensor:
+    """(n, 2) folding seeds: a square grid in [-1, 1]^2 when n is a square, else a sunflower spiral."""
+    side = int(round(math.sqrt(n)))
+    if side * side == n:
+        lin = torch.linspace(-1.0, 1.0, side)
+        gx, gy = torch.meshgrid(lin, lin, indexing="ij")
+        return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+    i = torch.arange(n, dtype=torch.float32) + 0.5
+    r = torch.sqrt(i / n)
+    theta = i * math.pi * (3.0 - math.sqrt(5.0))
+    return torch.stack([r * torch.cos(theta), r * torch.sin(theta)], dim=-1)
+
+
+class TerrainNet(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.n_points = cfg.n_points
+        self.n_queries = cfg.n_queries
+        self.patch_size = cfg.patch_size
+        self.patch_scale = cfg.patch_scale_m / cfg.norm_scale_m  # in normalised units
+        self.norm_scale = cfg.norm_scale_m
+        self.register_buffer("norm_center", torch.tensor(cfg.norm_center_m, dtype=torch.float32), persistent=False)
+        self.register_buffer("seeds", _seed_grid(cfg.patch_size), persistent=False)
+        d = cfg.dim
+
+        self.grouper = DGCNNGrouper(cfg.n_mid, cfg.n_proxies, cfg.k_group, cfg.group_dims, cfg.downsample == "fps")
+        self.pos_embed = nn.Sequential(nn.Linear(3, d), nn.GELU(), nn.Linear(d, d))
+        self.input_proj = nn.Linear(cfg.group_dims[-1], d)
+        self.encoder = nn.ModuleList(
+            [EncoderBlock(d, cfg.heads, cfg.k_geo, cfg.mlp_ratio) for _ in range(cfg.enc_depth)]
+        )
+        self.enc_norm = nn.LayerNorm(d)
+
+        # query generator (PoinTr): global feature -> coarse centres -> query features
+        self.global_proj = nn.Sequential(
+            nn.Linear(d, cfg.global_dim), nn.GELU(), nn.Linear(cfg.global_dim, cfg.global_dim)
+        )
+        self.coarse = nn.Sequential(
+            nn.Linear(cfg.global_dim, cfg.global_dim), nn.GELU(), nn.Linear(cfg.global_dim, 3 * cfg.n_queries)
+        )
+        self.query_feat = nn.Sequential(nn.Linear(cfg.global_dim + 3, d), nn.GELU(), nn.Linear(d, d))
+        self.decoder = nn.ModuleList([DecoderBlock(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)])
+        self.dec_norm = nn.LayerNorm(d)
+
+        # folding head: (query feature, 2-D seed) -> 3-D offset + confidence logit
+        hidden = d // 2
+        self.fold_q = nn.Linear(d, hidden)
+        self.fold_s = nn.Linear(2, hidden, bias=False)
+        self.fold_1 = nn.Linear(hidden, hidden)
+        self.fold_out = nn.Linear(hidden, 4)
+
+    def forward(self, points_xyz: Tensor) -> tuple[Tensor, Tensor]:
+        """points_xyz (B, n_points, 3) metres -> (pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1])."""
+        if points_xyz.dim() != 3 or points_xyz.shape[1] != self.n_points or points_xyz.shape[2] != 3:
+            raise ValueError(f"expected points_xyz of shape (B, {self.n_points}, 3), got {list(points_xyz.shape)}")
+        b = points_xyz.shape[0]
+        xyz = (points_xyz - self.norm_center) / self.norm_scale  # (B, N, 3), about [-1, 1]
+
+        p_xyz, p_feat = self.grouper(xyz)  # (B, P, 3), (B, P, C)
+        p_pos = self.pos_embed(p_xyz)
+        x = self.input_proj(p_feat)
+        for blk in self.encoder:
+            x = blk(x, p_pos, p_xyz)
+        x = self.enc_norm(x)  # (B, P, d)
+
+        g = self.global_proj(x).max(dim=1)[0]  # (B, G)
+        coarse = self.coarse(g).reshape(b, self.n_queries, 3)  # (B, Q, 3) normalised
+        q = self.query_feat(torch.cat([g.unsqueeze(1).expand(-1, self.n_queries, -1), coarse], dim=-1))
+        q_pos = self.pos_embed(coarse)
+        for blk in self.decoder:
+            q = blk(q, q_pos, x, p_pos)
+        q = self.dec_norm(q)  # (B, Q, d)
+
+        h = self.fold_q(q).unsqueeze(2) + self.fold_s(self.seeds).unsqueeze(0).unsqueeze(0)  # (B, Q, S, H)
+        h = F.gelu(self.fold_1(F.gelu(h)))
+        out = self.fold_out(h)  # (B, Q, S, 4)
+        offset = torch.tanh(out[..., :3]) * self.patch_scale
+        pred = (coarse.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
+        confidence = torch.sigmoid(out[..., 3]).reshape(b, -1)  # (B, M)
+        return pred * self.norm_scale + self.norm_center, confidence
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,1 @@
+"""Training loop, evaluation, export to the model store and the `terrain-model` CLI."""

@@ -1,0 +1,185 @@
+"""`terrain-model`: train | export | eval.
+
+    terrain-model train --train-cache cache/synth-train --val-cache cache/synth-val --out runs/pointr-terrain \
+        --steps 3000 --batch-size 16 [--model dim=96 --loss w_rep=0.5 ...] [--max-minutes 80]
+    terrain-model export --checkpoint runs/pointr-terrain/ckpt_best.pt --store model_store [--version 1 --overwrite]
+    terrain-model eval ...   (see terrain.train.evaluate)
+
+Rerunning `train` with the same --out resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+from terrain.model.config import ModelConfig
+from terrain.model.loss import LossConfig
+
+
+def _parse_overrides(pairs: list[str], cls: type) -> dict[str, Any]:
+    """['dim=96', 'group_dims=[16,32,32,96]'] -> {'dim': 96, ...}; values parse as JSON, else as strings."""
+    known = {f.name for f in fields(cls)}
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(
+                f"bad override {pair!r} for {cls.__name__}: expected KEY=VALUE with KEY in {sorted(known)}"
+            )
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train (or resume) a TerrainNet run")
+    p.add_argument("--train-cache", required=True, help="target cache of the training frames")
+    p.add_argument("--val-cache", default=None, help="target cache of held-out frames for periodic validation")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, logs, loss curve); rerun to resume")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--warmup-steps", type=int, default=100)
+    p.add_argument("--n-targets", type=int, default=2048, help="targets Y resampled per item and step")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads per process")
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--val-frames", type=int, default=64)
+    p.add_argument("--ckpt-every", type=int, default=50)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this wall time")
+    p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--preprocessed-dir", default=None, help="where the preprocessed inputs are cached")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--model", action="append", default=[], metavar="KEY=VALUE", help="ModelConfig override")
+    p.add_argument("--loss", action="append", default=[], metavar="KEY=VALUE", help="LossConfig override")
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from terrain.train.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        train_cache=args.train_cache,
+        val_cache=args.val_cache,
+        out_dir=args.out,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_steps=args.warmup_steps,
+        n_targets=args.n_targets,
+        seed=args.seed,
+        threads=args.threads,
+        val_every=args.val_every,
+        val_frames=args.val_frames,
+        ckpt_every=args.ckpt_every,
+        log_every=args.log_every,
+        max_minutes=args.max_minutes,
+        augment=not args.no_augment,
+        preprocessed_dir=args.preprocessed_dir,
+        device=args.device,
+        progress=not args.no_progress,
+    )
+    model_cfg = ModelConfig(**_parse_overrides(args.model, ModelConfig))
+    loss_cfg = LossConfig(**_parse_overrides(args.loss, LossConfig))
+    state = train(cfg, model_cfg, loss_cfg)
+    print(f"stopped at step {state.step}/{cfg.steps}; best step {state.best_step} score {state.best_score:.4g}")
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export a checkpoint as TorchScript + manifest into the model store")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--store", default="model_store")
+    p.add_argument("--name", default="pointr-terrain")
+    p.add_argument("--version", type=int, default=None, help="default: the next free version number")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --version")
+    p.add_argument(
+        "--confidence-threshold",
+        type=float,
+        default=None,
+        help="default: the threshold the best validation chose (0.5 without one)",
+    )
+    p.add_argument("--metrics", default=None, help="JSON file of validation metrics to put in the manifest")
+    p.add_argument("--description", default="")
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from terrain.train.export import export_model
+    from terrain.train.train import load_model
+
+    model, ckpt = load_model(args.checkpoint)
+    history = ckpt["state"].get("history", [])
+    vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
+    thr = args.confidence_threshold
+    if thr is None:
+        thr = float(vals[-1].get("best_threshold", 0.5)) if vals else 0.5
+    metrics: dict[str, Any] = json.loads(Path(args.metrics).read_text()) if args.metrics else {}
+    if not metrics and vals:
+        metrics = {"periodic_validation": vals[-1]}
+    tc = ckpt["train_config"]
+    training = {
+        "train_cache": tc["train_cache"],
+        "val_cache": tc["val_cache"],
+        "steps": ckpt["state"]["step"],
+        "batch_size": tc["batch_size"],
+        "seed": tc["seed"],
+        "elapsed_s": ckpt["state"]["elapsed_s"],
+        "train_config": tc,
+        "loss_config": ckpt["loss_config"],
+        "checkpoint": str(args.checkpoint),
+    }
+    path = export_model(
+        model,
+        Path(args.store),
+        args.name,
+        confidence_threshold=thr,
+        training=training,
+        metrics=metrics,
+        description=args.description,
+        version=args.version,
+        overwrite=args.overwrite,
+    )
+    print(path)
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a model (and the baseline) on target caches")
+    from terrain.train import evaluate
+
+    evaluate.add_arguments(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="terrain-model", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train(sub)
+    _add_export(sub)
+    try:
+        _add_eval(sub)
+    except ImportError:  # evaluate not written yet / optional deps missing: train and export still work
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "train":
+        return _run_train(args)
+    if args.command == "export":
+        return _run_export(args)
+    from terrain.train import evaluate
+
+    return int(evaluate.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""Training samples: the target cache, preprocessed once per frame, as fixed-size tensors.
+
+`terrain.data.cache.TargetCache` holds raw scans and targets. Running `terrain_spec.preprocess`
+(ROI crop + FPS, ~20-35 ms per 124k-point scan) on every step would dominate training, so the
+network inputs of all frames are computed once and stored in a file keyed by the PreprocessSpec
+(and the cache's identity): change the spec and a new file is built, never a stale one reused.
+
+Every item has a fixed shape, so the default collate works:
+    points   (n_points, 3) float32  network input (sensor frame, metres)
+    y_xyz    (n_targets, 3) float32 targets Y resampled to n_targets (random per item)
+    y_valid  () bool                False when the frame has no hidden road (Y empty)
+    mask_bev (256, 256) bool        pixels inside any target mask (Eq. 2)
+    index    () int64               frame index in the cache
+
+Augmentation (training only): the mirror y -> -y with probability 1/2. The ROI and the BEV grid are
+symmetric in y, so the mirrored frame is another valid frame (BEV column j -> 255 - j).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from terrain.data.cache import TargetCache
+from terrain_spec.preprocess import PreprocessError, PreprocessSpec, preprocess
+
+BEV = 256
+PREPROCESSED_FORMAT = 1
+
+
+def preprocessed_key(cache: TargetCache, spec: PreprocessSpec) -> str:
+    """Hash of the PreprocessSpec and the cache's entries: the name of the preprocessed file."""
+    ident = {
+        "format": PREPROCESSED_FORMAT,
+        "spec": spec.to_dict(),
+        "cache": str(cache.root.resolve()),
+        "created": cache.manifest.get("created_utc"),
+        "entries": [e["path"] for e in cache.entries],
+    }
+    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def build_preprocessed(cache: TargetCache, spec: PreprocessSpec, out_path: Path, progress: bool = True) -> None:
+    """Preprocess every frame of `cache` once and save inputs, targets and masks to `out_path` (.npz)."""
+    from tqdm import tqdm
+
+    points, y_list, g_list, masks, g_bevs, keep = [], [], [], [], [], []
+    for i in tqdm(range(len(cache)), desc=f"preprocess {cache.root.name}", unit="frame", disable=not progress):
+        s = cache.load(i)
+        try:
+            pts = preprocess(s.scan_xyzi, spec).points_xyz
+        except PreprocessError:
+            continue  # too few points in the ROI: the service would refuse this scan too
+        points.append(pts)
+        y_list.append(np.asarray(s.y_xyz, dtype=np.float32).reshape(-1, 3))
+        g_list.append(np.asarray(s.g_xyz, dtype=np.float32).reshape(-1, 3))
+        masks.append(np.packbits(np.asarray(s.mask_bev) != 0))
+        g_bevs.append(np.packbits(np.asarray(s.g_bev, dtype=bool)))
+        keep.append(i)
+    if not keep:
+        raise ValueError(f"{cache.root}: no frame has >= {spec.min_points} points in the ROI")
+    y_len = np.array([len(y) for y in y_list], dtype=np.int64)
+    g_len = np.array([len(g) for g in g_list], dtype=np.int64)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(out_path.name + ".tmp.npz")
+    np.savez(
+        tmp,
+        points=np.stack(points).astype(np.float32),
+        y_flat=np.concatenate(y_list).astype(np.float32).reshape(-1, 3),
+        y_offsets=np.concatenate([[0], np.cumsum(y_len)]),
+        g_flat=np.concatenate(g_list).astype(np.float32).reshape(-1, 3),
+        g_offsets=np.concatenate([[0], np.cumsum(g_len)]),
+        mask_bits=np.stack(masks),
+        g_bev_bits=np.stack(g_bevs),
+        cache_index=np.asarray(keep, dtype=np.int64),
+        spec_json=np.array(json.dumps(spec.to_dict())),
+    )
+    tmp.replace(out_path)
+
+
+class TerrainDataset(Dataset):
+    """Fixed-size training items from a target cache (see the module docstring for the fields)."""
+
+    def __init__(
+        self,
+        cache_root: str | Path,
+        spec: PreprocessSpec,
+        n_targets: int = 2048,
+        augment: bool = False,
+        preprocessed_dir: str | Path | None = None,
+        seed: int = 0,
+        progress: bool = True,
+    ) -> None:
+        self.cache = TargetCache(cache_root)
+        self.spec = spec
+        self.n_targets = n_targets
+        self.augment = augment
+        self.seed = seed
+        self.epoch = 0
+        pre_dir = Path(preprocessed_dir) if preprocessed_dir else self.cache.root.parent / "preprocessed"
+        self.preprocessed_path = pre_dir / f"{self.cache.root.name}-{preprocessed_key(self.cache, spec)}.npz"
+        if not self.preprocessed_path.is_file():
+            build_preprocessed(self.cache, spec, self.preprocessed_path, progress)
+        with np.load(self.preprocessed_path, allow_pickle=False) as z:
+            self.points = z["points"]  # (F, n_points, 3)
+            self.y_flat = z["y_flat"]
+            self.y_offsets = z["y_offsets"]
+            self.g_flat = z["g_flat"]
+            self.g_offsets = z["g_offsets"]
+            self.mask_bits = z["mask_bits"]
+            self.g_bev_bits = z["g_bev_bits"]
+            self.cache_index = z["cache_index"]
+        if self.points.shape[1:] != (spec.n_points, 3):
+            raise ValueError(f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, 3)")
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def set_epoch(self, epoch: int) -> None:
+        """Reseed the per-item randomness (target subsample, mirror) for a new epoch, reproducibly."""
+        self.epoch = epoch
+
+    def targets(self, i: int) -> np.ndarray:
+        """All targets Y of item i, (Ny, 3) float32 (no augmentation)."""
+        return self.y_flat[self.y_offsets[i] : self.y_offsets[i + 1]]
+
+    def ground_truth(self, i: int) -> np.ndarray:
+        """All traversable voxel centroids G of item i, (Ng, 3) float32 (no augmentation)."""
+        return self.g_flat[self.g_offsets[i] : self.g_offsets[i + 1]]
+
+    def mask(self, i: int) -> np.ndarray:
+        return np.unpackbits(self.mask_bits[i])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
+
+    def g_bev(self, i: int) -> np.ndarray:
+        return np.unpackbits(self.g_bev_bits[i])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
+
+    def meta(self, i: int) -> dict[str, Any]:
+        return dict(self.cache.entries[int(self.cache_index[i])])
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng((self.seed, self.epoch, int(i)))
+        points = self.points[i].copy()
+        y = self.targets(i)
+        y_valid = len(y) > 0
+        if y_valid:
+            pick = rng.choice(len(y), self.n_targets, replace=len(y) < self.n_targets)
+            y = y[pick].copy()
+        else:
+            y = np.zeros((self.n_targets, 3), dtype=np.float32)
+        mask = self.mask(i)
+        if self.augment and rng.random() < 0.5:
+            points[:, 1] *= -1.0
+            y[:, 1] *= -1.0
+            mask = mask[:, ::-1].copy()
+        return {
+            "points": torch.from_numpy(points),
+            "y_xyz": torch.from_numpy(y),
+            "y_valid": torch.tensor(y_valid),
+            "mask_bev": torch.from_numpy(mask),
+            "index": torch.tensor(int(i)),
+        }

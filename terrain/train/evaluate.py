@@ -1,0 +1,398 @@
+"""`terrain-model eval`: the seed's metrics on held-out target caches, the model beside the baseline.
+
+    terrain-model eval --cache cache/synth-val --cache cache/real --out docs/results \
+        [--store model_store --model pointr-terrain --version 1] [--checkpoint runs/x/ckpt_best.pt] \
+        [--baseline both|scan|privileged|none] [--limit 200] [--figures 4 | --figure-scenes 00/000000]
+
+Predictors, all with one call shape (a cache sample -> (K, 3) predicted points):
+- a model version of the model store, run exactly as the service runs it: manifest read and sha256
+  checked, `torch.jit.load`, `terrain_spec.preprocess` with the manifest's spec, forward at batch 1,
+  points kept where confidence >= the manifest's threshold (a scan the service would refuse with
+  422 counts as an empty prediction);
+- optionally a training checkpoint (eager TerrainNet, default preprocessing, same threshold rule);
+- the non-learned geometric baseline (`terrain.model.baseline`), label-free ("baseline-scan") and
+  with the labelled visible road X ("baseline-privileged"), d_y taken from the cache.
+Writes `metrics.json` (everything, per scene), `metrics.md` (means, histogram, model-vs-baseline),
+`per_scene.md` and BEV figures under `figures/`. Metric definitions: `terrain.model.metrics`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from terrain.model.baseline import BaselineConfig, GeometricBaseline
+from terrain.model.metrics import HIGHER_IS_BETTER, HIST_KEYS, aggregate, scene_metrics
+from terrain_spec import ModelManifest, PreprocessError, PreprocessSpec, preprocess
+
+DEFAULT_STORE = "model_store"
+DEFAULT_MODEL = "pointr-terrain"
+
+
+class Predictor(Protocol):
+    name: str
+    kind: str  # "model" or "baseline": the tables compare every model with every baseline
+    description: str
+
+    def predict(self, sample: Any) -> np.ndarray:
+        """A `TargetSample` -> (K, 3) float predicted points, sensor frame, metres."""
+        ...
+
+
+class _TorchPredictor:
+    """Preprocess -> forward (batch 1) -> confidence filter, as `service/pipeline.py` does."""
+
+    kind = "model"
+
+    def __init__(self, name: str, module: Any, spec: PreprocessSpec, threshold: float, description: str) -> None:
+        self.name, self.module, self.spec, self.threshold, self.description = name, module, spec, threshold, description
+
+    def predict_scan(self, scan: np.ndarray) -> np.ndarray:
+        import torch
+
+        try:
+            points = preprocess(scan, self.spec).points_xyz  # (n_points, 3)
+        except PreprocessError:
+            return np.empty((0, 3), dtype=np.float32)  # the service answers 422: nothing predicted
+        with torch.inference_mode():
+            pred, conf = self.module(torch.from_numpy(points).unsqueeze(0))  # (1, M, 3), (1, M)
+        keep = conf[0] >= self.threshold
+        return pred[0][keep].numpy().astype(np.float32)
+
+    def predict(self, sample: Any) -> np.ndarray:
+        return self.predict_scan(sample.scan_xyzi)
+
+
+def latest_version(store: Path, model: str) -> int:
+    versions = [int(p.name) for p in (Path(store) / model).glob("*") if p.is_dir() and p.name.isdigit()]
+    if not versions:
+        raise FileNotFoundError(f"{Path(store) / model}: no numeric version folder (expected e.g. {model}/1/)")
+    return max(versions)
+
+
+def store_predictor(store: Path, model: str, version: int | None = None, threshold: float | None = None):
+    """The model store version (latest when `version` is None) as the service would load it."""
+    import torch
+
+    ver = latest_version(store, model) if version is None else int(version)
+    vdir = Path(store) / model / str(ver)
+    manifest = ModelManifest.read(vdir)
+    with warnings.catch_warnings():  # torch 2.13 deprecates TorchScript, which the store's contract is
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.load` is deprecated", category=DeprecationWarning)
+        module = torch.jit.load(str(manifest.verify_file(vdir)), map_location="cpu").eval()
+    thr = manifest.confidence_threshold if threshold is None else float(threshold)
+    desc = f"TorchScript {vdir}, confidence >= {thr:g}. {manifest.description}".strip()
+    pred = _TorchPredictor(f"{model}/{ver}", module, manifest.preprocess, thr, desc)
+    pred.n_predicted = manifest.n_predicted  # type: ignore[attr-defined]
+    return pred
+
+
+def checkpoint_predictor(path: Path, threshold: float = 0.5):
+    """A training checkpoint (eager TerrainNet), with the export's default preprocessing."""
+    from terrain.train.train import load_model
+
+    model, _ = load_model(path)
+    spec = PreprocessSpec(n_points=model.cfg.n_points)
+    pred = _TorchPredictor(f"ckpt:{Path(path).name}", model, spec, threshold, f"checkpoint {path}, eager")
+    pred.n_predicted = model.cfg.n_predicted  # type: ignore[attr-defined]
+    return pred
+
+
+class BaselinePredictor:
+    """`GeometricBaseline` with d_y from each sample's meta (the buffer its targets were built with)."""
+
+    kind = "baseline"
+
+    def __init__(self, privileged: bool, n_points: int = 2048) -> None:
+        self.privileged = privileged
+        self.name = "baseline-privileged" if privileged else "baseline-scan"
+        self.description = (
+            "geometric extension of the labelled visible road X (privileged: uses labels)"
+            if privileged
+            else "geometric extension of the ground-segmented scan (label-free, like the model)"
+        )
+        self.config = BaselineConfig(n_points=n_points)
+        self._by_dy: dict[float, GeometricBaseline] = {}
+
+    def predict(self, sample: Any) -> np.ndarray:
+        d_y = float(sample.meta.get("d_y_m", self.config.d_y_m))
+        bl = self._by_dy.setdefault(d_y, GeometricBaseline(replace(self.config, d_y_m=d_y)))
+        if self.privileged:
+            return bl.predict_from_road(sample.scan_xyzi, sample.x_xyz)
+        return bl.predict(sample.scan_xyzi)
+
+
+@dataclass
+class CacheResult:
+    label: str
+    path: str
+    source: str
+    scenes: list[str]
+    per_scene: dict[str, list[dict[str, float]]]  # predictor name -> one metrics dict per scene
+
+    def means(self) -> dict[str, dict[str, float]]:
+        return {name: aggregate(rows) for name, rows in self.per_scene.items()}
+
+
+def scene_id(entry: dict[str, Any]) -> str:
+    return str(entry["path"]).removesuffix(".npz")
+
+
+def select_indices(n: int, limit: int | None) -> list[int]:
+    """All indices, or `limit` evenly spread ones (deterministic), so a short run still spans the cache."""
+    if limit is None or limit >= n:
+        return list(range(n))
+    return sorted(set(np.linspace(0, n - 1, max(1, limit)).round().astype(int).tolist()))
+
+
+def evaluate_cache(
+    cache: Any,
+    predictors: list[Predictor],
+    label: str,
+    limit: int | None = None,
+    figure_scenes: set[str] | None = None,
+    n_figures: int = 0,
+    fig_dir: Path | None = None,
+    progress: bool = False,
+) -> CacheResult:
+    """Run every predictor on the chosen frames of a `TargetCache`; figures for the chosen scenes."""
+    from tqdm import tqdm
+
+    from terrain.train.figures import bev_figure
+
+    idx = select_indices(len(cache), limit)
+    fig_idx = {idx[k] for k in select_indices(len(idx), n_figures)} if n_figures > 0 else set()
+    per_scene: dict[str, list[dict[str, float]]] = {p.name: [] for p in predictors}
+    scenes = []
+    for i in tqdm(idx, desc=f"eval {label}", unit="frame", disable=not progress):
+        sample = cache.load(i)
+        sid = scene_id(cache.entries[i])
+        scenes.append(sid)
+        preds = {}
+        for p in predictors:
+            t0 = time.perf_counter()
+            pred = np.asarray(p.predict(sample), dtype=np.float64).reshape(-1, 3)
+            dt_ms = 1000.0 * (time.perf_counter() - t0)
+            preds[p.name] = pred
+            per_scene[p.name].append({"scene": sid, **scene_metrics(pred, sample), "time_ms": dt_ms})  # type: ignore[dict-item]
+        if fig_dir is not None and (i in fig_idx or sid in (figure_scenes or set())):
+            subs = {n: _fig_subtitle(per_scene[n][-1]) for n in preds}
+            bev_figure(
+                fig_dir / f"{label}_{sid.replace('/', '_')}.png",
+                sample.scan_xyzi,
+                sample.y_xyz,
+                preds,
+                title=f"{label} {sid}: input blue, prediction green, ground truth Y teal",
+                subtitles=subs,
+            )
+    source = str(cache.manifest.get("source", "")) if hasattr(cache, "manifest") else ""
+    return CacheResult(label, str(getattr(cache, "root", "")), source, scenes, per_scene)
+
+
+def _fig_subtitle(m: dict[str, float]) -> str:
+    return (
+        f"acc {_fmt(m['acc'], 3)}  cd_pt {_fmt(m['cd_pt_m'], 3)} m  "
+        f"<0.4 m {_fmt(m['within_0.4_pct'], 1)}%  <1.2 m {_fmt(m['within_1.2_pct'], 1)}%"
+    )
+
+
+# ------------------------------------------------------------------------------------------- output
+
+
+def _fmt(v: Any, digits: int) -> str:
+    if v is None:
+        return "–"
+    v = float(v)
+    if math.isnan(v):
+        return "n/a"
+    if math.isinf(v):
+        return "inf"
+    return f"{v:.{digits}f}"
+
+
+def _json_safe(v: Any) -> Any:
+    """NaN -> null (undefined), +-inf -> "inf"/"-inf" (strict JSON has neither)."""
+    if isinstance(v, float):
+        if math.isnan(v):
+            return None
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return v
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_safe(x) for x in v]
+    return v
+
+
+def _better(key: str, model: float, base: float) -> bool | None:
+    if math.isnan(model) or math.isnan(base):
+        return None
+    return model > base if HIGHER_IS_BETTER[key] else model < base
+
+
+MEAN_COLUMNS = (
+    ("acc", "acc", 3),
+    ("cd_pt_m", "cd_pt (m)", 3),
+    ("within_0.4_pct", "Y < 0.4 m (%)", 1),
+    ("within_1.2_pct", "Y < 1.2 m (%)", 1),
+    ("cd_m", "CD P-Y (m)", 3),
+)
+
+
+def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> str:
+    lines = ["# Evaluation: the seed's metrics, model beside the non-learned baseline", ""]
+    lines.append(f"Written {_dt.datetime.now(_dt.UTC).strftime('%Y-%m-%d %H:%M UTC')} by `terrain-model eval`.")
+    lines.append("Definitions: `docs/evaluation.md` / `terrain/model/metrics.py`. Means over scenes; n/a = undefined.")
+    lines.append("")
+    for p in predictors:
+        lines.append(f"- **{p.name}** ({p.kind}): {p.description}")
+    for r in results:
+        means = r.means()
+        lines += ["", f"## {r.label} ({r.source or 'unknown source'}, {len(r.scenes)} scenes, `{r.path}`)", ""]
+        head = ["predictor", *[h for _, h, _ in MEAN_COLUMNS], "points/scene", "empty scenes", "ms/scene"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for name, m in means.items():
+            t_ms = np.mean([row["time_ms"] for row in r.per_scene[name]]) if r.per_scene[name] else math.nan
+            cells = [_fmt(m[k], d) for k, _, d in MEAN_COLUMNS]
+            extra = [_fmt(m["n_pred"], 0), _fmt(m["n_scenes_empty_pred"], 0), _fmt(t_ms, 0)]
+            lines.append("| " + " | ".join([name, *cells, *extra]) + " |")
+        lines += ["", "Histogram of target Y -> nearest prediction distance (% of Y, bins [lo, hi) m):", ""]
+        hist_head = ["predictor", "0-0.4", "0.4-0.8", "0.8-1.2", "1.2-1.6", "1.6-2.0", ">=2.0"]
+        lines += ["| " + " | ".join(hist_head) + " |", "|" + "---|" * len(hist_head)]
+        for name, m in means.items():
+            lines.append("| " + " | ".join([name, *[_fmt(m[k], 2) for k in HIST_KEYS]]) + " |")
+        models = [p.name for p in predictors if p.kind == "model"]
+        bases = [p.name for p in predictors if p.kind == "baseline"]
+        for mname in models:
+            for bname in bases:
+                verdicts = []
+                for k, h, _ in MEAN_COLUMNS:
+                    b = _better(k, means[mname][k], means[bname][k])
+                    verdicts.append(f"{h}: {'yes' if b else 'no' if b is False else 'n/a'}")
+                n_yes = sum(v.endswith("yes") for v in verdicts)
+                lines += ["", f"{mname} beats {bname} on {n_yes}/{len(MEAN_COLUMNS)} metrics — " + "; ".join(verdicts)]
+    return "\n".join(lines) + "\n"
+
+
+def markdown_per_scene(results: list[CacheResult]) -> str:
+    lines = ["# Per-scene metrics", ""]
+    cols = (("n_pred", 0), ("n_target", 0), ("acc", 3), ("cd_pt_m", 3), ("within_0.4_pct", 1))
+    cols += (("within_1.2_pct", 1), ("cd_m", 3))
+    for r in results:
+        for name, rows in r.per_scene.items():
+            lines += [f"## {r.label} — {name}", ""]
+            lines += ["| scene | " + " | ".join(k for k, _ in cols) + " |", "|---|" + "---|" * len(cols)]
+            for row in rows:
+                lines.append(f"| {row['scene']} | " + " | ".join(_fmt(row[k], d) for k, d in cols) + " |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, results: list[CacheResult], predictors: list[Predictor]) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "definitions": "terrain/model/metrics.py (docs/evaluation.md); NaN -> null = undefined, inf -> 'inf'",
+        "predictors": {p.name: {"kind": p.kind, "description": p.description} for p in predictors},
+        "caches": {
+            r.label: {
+                "path": r.path,
+                "source": r.source,
+                "n_scenes": len(r.scenes),
+                "mean": r.means(),
+                "per_scene": r.per_scene,
+            }
+            for r in results
+        },
+    }
+    paths = {"json": out / "metrics.json", "md": out / "metrics.md", "per_scene_md": out / "per_scene.md"}
+    paths["json"].write_text(json.dumps(_json_safe(doc), indent=1, allow_nan=False) + "\n")
+    paths["md"].write_text(markdown_means(results, predictors))
+    paths["per_scene_md"].write_text(markdown_per_scene(results))
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `terrain-model eval` options (the CLI of terrain.train.cli calls this)."""
+    parser.add_argument("--cache", action="append", required=True, help="target cache folder (repeatable)")
+    parser.add_argument("--out", default="eval", help="output folder for metrics.json/.md and figures/")
+    parser.add_argument("--store", default=DEFAULT_STORE, help="model store root")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="model name in the store")
+    parser.add_argument("--version", type=int, default=None, help="model version (default: the latest)")
+    parser.add_argument("--no-model", action="store_true", help="skip the model store (e.g. baseline only)")
+    parser.add_argument("--checkpoint", default=None, help="also evaluate this training checkpoint (eager)")
+    parser.add_argument("--threshold", type=float, default=None, help="override the confidence threshold")
+    parser.add_argument("--baseline", choices=("both", "scan", "privileged", "none"), default="both")
+    parser.add_argument("--limit", type=int, default=None, help="at most this many scenes per cache (evenly spread)")
+    parser.add_argument("--figures", type=int, default=3, help="BEV figures per cache (evenly spread scenes)")
+    parser.add_argument("--figure-scenes", default="", help="comma-separated scene ids (e.g. 00/000000) to draw")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def build_predictors(args: argparse.Namespace) -> list[Predictor]:
+    preds: list[Any] = []
+    if not args.no_model:
+        preds.append(store_predictor(Path(args.store), args.model, args.version, args.threshold))
+    if args.checkpoint:
+        preds.append(checkpoint_predictor(Path(args.checkpoint), 0.5 if args.threshold is None else args.threshold))
+    n_points = int(getattr(preds[0], "n_predicted", 2048)) if preds else 2048  # the baseline gets the model's M
+    if args.baseline in ("both", "scan"):
+        preds.append(BaselinePredictor(privileged=False, n_points=n_points))
+    if args.baseline in ("both", "privileged"):
+        preds.append(BaselinePredictor(privileged=True, n_points=n_points))
+    return preds
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate every predictor on every cache and write the tables and figures; 0 on success."""
+    import torch
+
+    from terrain.data.cache import TargetCache
+
+    torch.set_num_threads(max(1, int(args.threads)))
+    predictors = build_predictors(args)
+    if not predictors:
+        print("nothing to evaluate: --no-model and --baseline none, and no --checkpoint")
+        return 2
+    out = Path(args.out)
+    wanted = {s.strip() for s in str(args.figure_scenes).split(",") if s.strip()}
+    results, labels = [], set()
+    for root in args.cache:
+        cache = TargetCache(root)
+        label = Path(root).resolve().name
+        while label in labels:
+            label += "_"
+        labels.add(label)
+        results.append(
+            evaluate_cache(
+                cache, predictors, label, args.limit, wanted, args.figures, out / "figures", not args.no_progress
+            )
+        )
+    paths = write_outputs(out, results, predictors)
+    print(paths["md"].read_text())
+    print(f"wrote {', '.join(str(p) for p in paths.values())} and {out / 'figures'}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="terrain-model eval", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,145 @@
+"""Export a TerrainNet to the model store: `<store>/<name>/<version>/{model.pt, manifest.json}`.
+
+The model is compiled with `torch.jit.script` (not traced: scripting keeps the shape checks and
+works for every batch size), checked against the eager model on a probe input, and described by a
+`terrain_spec.ModelManifest` that the service reads. Versions are numeric folders; a new export gets
+the next number, and a loaded version is never modified unless `version=` and `overwrite=True` ask
+for it explicitly (how the shipped default replaces its untrained placeholder).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import shutil
+import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from terrain.model.config import ModelConfig
+from terrain.model.network import TerrainNet, count_parameters
+from terrain_spec.manifest import ModelManifest, TensorSpec, sha256_file
+from terrain_spec.preprocess import PreprocessSpec
+
+MODEL_FILENAME = "model.pt"
+
+
+class ExportError(RuntimeError):
+    """The model could not be exported (scripting failed, or TorchScript and eager outputs differ)."""
+
+
+@contextmanager
+def torchscript_warnings_silenced() -> Iterator[None]:
+    """torch >= 2.10 marks `torch.jit.script/load/save` deprecated (DeprecationWarning). The model store's
+    contract is TorchScript (the service loads it without Python model code), so we silence exactly
+    that notice here and nothing else."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+        yield
+
+
+def load_torchscript(path: str | Path) -> torch.jit.ScriptModule:
+    """`torch.jit.load` on CPU without the deprecation notice (see `torchscript_warnings_silenced`)."""
+    with torchscript_warnings_silenced():
+        return torch.jit.load(str(path), map_location="cpu")
+
+
+def next_version(model_dir: Path) -> int:
+    """1 + the largest numeric version folder under `model_dir` (1 when there is none)."""
+    versions = [int(p.name) for p in Path(model_dir).glob("*") if p.is_dir() and p.name.isdigit()]
+    return max(versions, default=0) + 1
+
+
+def probe_input(n_points: int, batch: int = 2, seed: int = 0) -> torch.Tensor:
+    """A deterministic (batch, n_points, 3) input spread over the default ROI, for equality checks."""
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.tensor([0.0, -25.6, -2.0])
+    hi = torch.tensor([51.2, 25.6, 2.0])
+    return lo + (hi - lo) * torch.rand(batch, n_points, 3, generator=g)
+
+
+def script_model(model: TerrainNet, atol: float = 1e-4) -> torch.jit.ScriptModule:
+    """TorchScript-compile `model` (eval mode) and check its outputs equal the eager model's."""
+    model = model.eval()
+    try:
+        with torchscript_warnings_silenced():
+            scripted = torch.jit.script(model)
+    except Exception as exc:  # torch raises several unrelated types from the compiler
+        raise ExportError(f"torch.jit.script failed on TerrainNet: {exc}") from exc
+    x = probe_input(model.n_points)
+    with torch.no_grad():
+        eager = model(x)
+        ts = scripted(x)
+    for name, a, b in zip(("pred_xyz", "confidence"), eager, ts, strict=True):
+        diff = float((a - b).abs().max())
+        if diff > atol:
+            raise ExportError(f"TorchScript {name} differs from eager by {diff:.3g} (> {atol})")
+    return scripted
+
+
+def export_model(
+    model: TerrainNet,
+    store_root: Path,
+    name: str = "pointr-terrain",
+    preprocess: PreprocessSpec | None = None,
+    confidence_threshold: float = 0.5,
+    training: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
+    description: str = "",
+    version: int | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write `store_root/name/<version>/` and return that folder.
+
+    `version=None` takes the next free number. An existing version is replaced only with
+    `overwrite=True`; the new files are written to a temporary folder first and moved into place,
+    so a reader never sees a half-written version.
+    """
+    cfg: ModelConfig = model.cfg
+    spec = preprocess or PreprocessSpec(n_points=cfg.n_points)
+    if spec.n_points != cfg.n_points:
+        raise ExportError(f"preprocess n_points={spec.n_points} but the model expects n_points={cfg.n_points}")
+    model_dir = Path(store_root) / name
+    model_dir.mkdir(parents=True, exist_ok=True)
+    ver = next_version(model_dir) if version is None else int(version)
+    final = model_dir / str(ver)
+    if final.exists() and not overwrite:
+        raise ExportError(f"{final} already exists; pass overwrite=True (or no version) to write it")
+
+    scripted = script_model(model)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{ver}-", dir=model_dir))
+    try:
+        model_path = tmp / MODEL_FILENAME
+        with torchscript_warnings_silenced():
+            scripted.save(str(model_path))
+        m = cfg.n_predicted
+        manifest = ModelManifest(
+            name=name,
+            version=ver,
+            model_file=MODEL_FILENAME,
+            sha256=sha256_file(model_path),
+            inputs=[TensorSpec("points_xyz", "float32", (-1, cfg.n_points, 3))],
+            outputs=[TensorSpec("pred_xyz", "float32", (-1, m, 3)), TensorSpec("confidence", "float32", (-1, m))],
+            preprocess=spec,
+            confidence_threshold=float(confidence_threshold),
+            torch_version=torch.__version__,
+            created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            description=description,
+            model_config={**cfg.to_dict(), "n_parameters": count_parameters(model)},
+            training=dict(training or {}),
+            metrics=dict(metrics or {}),
+        )
+        manifest.validate()
+        manifest.write(tmp)
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.chmod(0o755)  # mkdtemp makes it 0700; the service may run as another user
+        tmp.rename(final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final

@@ -1,0 +1,398 @@
+"""Training loop for TerrainNet: reads top to bottom, resumable, reproducible.
+
+One run = one folder `out_dir/` holding
+    ckpt_last.pt  (model, optimiser, step, RNG state, and the model/loss/train configs: a checkpoint
+                   rebuilds its own model), ckpt_best.pt (best validation score so far),
+    log.csv, log.json (train rows every `log_every` steps, validation rows every `val_every`),
+    loss_curve.png, config.json.
+Running the same command again resumes from ckpt_last.pt. Steps are the unit of the schedule; the
+batch order of step s is a pure function of (seed, s), so a resumed run sees the batches the
+uninterrupted run would have seen. `max_minutes` stops early (with a checkpoint) when the wall-clock
+budget is spent, so a run fits a session; rerun it to continue.
+
+Data parallel: started with `torchrun --nproc_per_node=K -m terrain.train.cli train ...`, every
+rank trains on its share of each global batch (DistributedDataParallel; gloo on CPU, nccl on GPU),
+rank 0 logs, validates and saves.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from terrain.model.config import ModelConfig
+from terrain.model.loss import LossConfig, terrain_loss
+from terrain.model.network import TerrainNet, count_parameters
+from terrain.train.dataset import TerrainDataset
+from terrain_spec.preprocess import PreprocessSpec
+
+TRAIN_KEYS = ("total", "cd_pt", "cd_tp", "dcd", "rep", "conf", "in_mask_frac")
+
+
+@dataclass
+class TrainConfig:
+    train_cache: str = "cache/synth-train"
+    val_cache: str | None = "cache/synth-val"
+    out_dir: str = "runs/pointr-terrain"
+    steps: int = 3000
+    batch_size: int = 16
+    lr: float = 1e-3
+    min_lr: float = 5e-5
+    warmup_steps: int = 100
+    weight_decay: float = 0.05
+    grad_clip: float = 1.0
+    n_targets: int = 2048  # Y resampled to this many points per item and step
+    augment: bool = True
+    seed: int = 0
+    threads: int = 2
+    log_every: int = 10
+    val_every: int = 250
+    val_frames: int = 64  # validation frames used by the periodic validation (first N)
+    ckpt_every: int = 50
+    max_minutes: float | None = None  # wall-clock budget of this invocation
+    stop_at_step: int | None = None  # end this invocation at that step (as if killed), schedule unchanged
+    preprocessed_dir: str | None = None
+    device: str = "cpu"
+    conf_thresholds: tuple[float, ...] = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7)
+    progress: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = set(cls.__dataclass_fields__)
+        out = cls(**{k: v for k, v in d.items() if k in known})
+        out.conf_thresholds = tuple(out.conf_thresholds)
+        return out
+
+
+@dataclass
+class RunState:
+    step: int = 0
+    best_score: float = -math.inf
+    best_step: int = -1
+    elapsed_s: float = 0.0
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warmup, then cosine decay from lr to min_lr at cfg.steps."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1.0 + math.cos(math.pi * t))
+
+
+def batch_indices(n_items: int, batch: int, step: int, seed: int, rank: int = 0, world: int = 1) -> list[int]:
+    """Items of global batch `step` for `rank`: epoch-wise shuffles, a pure function of its arguments."""
+    per_epoch = max(1, n_items // batch)
+    epoch, pos = divmod(step, per_epoch)
+    perm = torch.randperm(n_items, generator=torch.Generator().manual_seed(seed * 100_003 + epoch)).tolist()
+    if n_items < batch:  # tiny data sets (tests): repeat
+        perm = (perm * (batch // n_items + 1))[: batch * per_epoch]
+    items = perm[pos * batch : (pos + 1) * batch]
+    return items[rank::world]
+
+
+def collate(ds: TerrainDataset, items: list[int], device: torch.device) -> dict[str, torch.Tensor]:
+    rows = [ds[i] for i in items]
+    return {k: torch.stack([r[k] for r in rows]).to(device) for k in rows[0]}
+
+
+def save_checkpoint(
+    path: Path,
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    state: RunState,
+    model_cfg: ModelConfig,
+    loss_cfg: LossConfig,
+    train_cfg: TrainConfig,
+) -> None:
+    """Atomic write (temp + rename): a run killed mid-save keeps its previous checkpoint."""
+    ckpt = {
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "state": asdict(state),
+        "model_config": model_cfg.to_dict(),
+        "loss_config": loss_cfg.to_dict(),
+        "train_config": asdict(train_cfg),
+        "torch_rng": torch.get_rng_state(),
+        "torch_version": torch.__version__,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: str | Path) -> tuple[TerrainNet, dict[str, Any]]:
+    """Rebuild the model stored in a checkpoint (eval mode) -> (model, checkpoint dict)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    model = TerrainNet(ModelConfig.from_dict(ckpt["model_config"]))
+    model.load_state_dict(ckpt["model"])
+    return model.eval(), ckpt
+
+
+def _metrics_module():
+    """`terrain.model.metrics` if it is importable (written by the evaluation side), else None."""
+    try:
+        from terrain.model import metrics
+    except ImportError:
+        return None
+    return metrics if hasattr(metrics, "compute_metrics") else None
+
+
+@torch.no_grad()
+def validate(
+    model: TerrainNet, ds: TerrainDataset, loss_cfg: LossConfig, cfg: TrainConfig, device: torch.device
+) -> dict[str, float]:
+    """Mean loss terms and (when metrics exist) the seed's metrics per confidence threshold.
+
+    Targets are subsampled with a fixed seed, no augmentation, so numbers are comparable across
+    validations. `score` (higher is better) picks the best checkpoint: within_0.4 + within_1.2 + 100 acc
+    - 100 cd_pt at the best threshold, or -loss without metrics.
+    """
+    model.eval()
+    n = min(len(ds), cfg.val_frames)
+    sums: dict[str, float] = {}
+    preds, confs = [], []
+    for start in range(0, n, cfg.batch_size):
+        items = list(range(start, min(n, start + cfg.batch_size)))
+        b = collate(ds, items, device)
+        pred, conf = model(b["points"])
+        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg)
+        for k in TRAIN_KEYS:
+            sums[k] = sums.get(k, 0.0) + float(terms[k]) * len(items)
+        preds.append(pred.cpu().numpy())
+        confs.append(conf.cpu().numpy())
+    out = {f"val_{k}": v / n for k, v in sums.items()}
+    out["score"] = -out["val_total"]
+    metrics = _metrics_module()
+    if metrics is not None:
+        pred_all, conf_all = np.concatenate(preds), np.concatenate(confs)
+        best = -math.inf
+        for thr in cfg.conf_thresholds:
+            per_scene = []
+            for i in range(n):
+                keep = conf_all[i] >= thr
+                per_scene.append(
+                    metrics.compute_metrics(pred_all[i][keep], ds.ground_truth(i), ds.targets(i), ds.g_bev(i))
+                )
+            agg = metrics.aggregate(per_scene)
+            for k in ("acc", "cd_pt_m", "within_0.4_pct", "within_1.2_pct", "cd_m", "n_pred"):
+                out[f"t{thr:.1f}_{k}"] = float(agg[k])
+            s = _score(agg)
+            if s > best:
+                best = s
+                out["best_threshold"] = float(thr)
+        out["score"] = best
+    model.train()
+    return out
+
+
+def _score(agg: dict[str, float]) -> float:
+    vals = [agg.get(k, math.nan) for k in ("acc", "cd_pt_m", "within_0.4_pct", "within_1.2_pct")]
+    if any(not math.isfinite(v) for v in vals):
+        return -math.inf
+    acc, cd_pt, w04, w12 = vals
+    return w04 + w12 + 100.0 * acc - 100.0 * cd_pt
+
+
+def plot_curves(history: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = [h for h in history if h["kind"] == "train"]
+    va = [h for h in history if h["kind"] == "val"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for key in ("total", "cd_pt", "cd_tp", "rep"):
+        axes[0].plot([h["step"] for h in tr], [h[key] for h in tr], label=f"train {key}")
+    if va:
+        axes[0].plot([h["step"] for h in va], [h["val_total"] for h in va], "k--o", label="val total")
+        for key in ("within_0.4_pct", "within_1.2_pct"):
+            thr = va[-1].get("best_threshold", 0.0)
+            col = f"t{thr:.1f}_{key}"
+            if col in va[-1]:
+                axes[1].plot([h["step"] for h in va], [h.get(col, math.nan) for h in va], "-o", label=f"val {key}")
+        if "t0.0_acc" in va[-1]:
+            axes[1].plot(
+                [h["step"] for h in va], [100 * h.get("t0.0_acc", math.nan) for h in va], "-o", label="val acc x100"
+            )
+    axes[0].set_xlabel("step")
+    axes[0].set_ylabel("loss (m)")
+    axes[0].set_yscale("log")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7)
+    axes[1].set_xlabel("step")
+    axes[1].set_ylabel("%")
+    if axes[1].get_legend_handles_labels()[0]:
+        axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _write_logs(out: Path, history: list[dict[str, Any]]) -> None:
+    (out / "log.json").write_text(json.dumps(history, indent=1))
+    keys: list[str] = []
+    for h in history:
+        keys += [k for k in h if k not in keys]
+    with open(out / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(history)
+
+
+def _dist_info() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank() if world > 1 else 0), world
+
+
+def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: LossConfig | None = None) -> RunState:
+    """Train (or resume) the run in cfg.out_dir; returns the final RunState."""
+    rank, world = _dist_info()
+    torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "ckpt_last.pt"
+    resumed = None
+    if ckpt_path.is_file():
+        resumed = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model_cfg = ModelConfig.from_dict(resumed["model_config"])  # the checkpoint's config wins
+        loss_cfg = LossConfig.from_dict(resumed["loss_config"])
+    model_cfg = model_cfg or ModelConfig()
+    loss_cfg = loss_cfg or LossConfig()
+    set_seed(cfg.seed + rank)
+    device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{rank % max(1, torch.cuda.device_count())}")
+
+    spec = PreprocessSpec(n_points=model_cfg.n_points)
+    train_ds = TerrainDataset(
+        cfg.train_cache,
+        spec,
+        cfg.n_targets,
+        cfg.augment,
+        cfg.preprocessed_dir,
+        cfg.seed,
+        progress=cfg.progress and rank == 0,
+    )
+    val_ds = None
+    if cfg.val_cache and rank == 0:
+        val_ds = TerrainDataset(
+            cfg.val_cache, spec, cfg.n_targets, False, cfg.preprocessed_dir, cfg.seed + 1, progress=cfg.progress
+        )
+
+    model = TerrainNet(model_cfg).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    state = RunState()
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        opt.load_state_dict(resumed["optimizer"])
+        state = RunState(**resumed["state"])
+        torch.set_rng_state(resumed["torch_rng"])
+    ddp_model: torch.nn.Module = model
+    if world > 1:
+        ddp_model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    if rank == 0:
+        (out / "config.json").write_text(
+            json.dumps(
+                {
+                    "train": asdict(cfg),
+                    "model": model_cfg.to_dict(),
+                    "loss": loss_cfg.to_dict(),
+                    "n_parameters": count_parameters(model),
+                    "n_train": len(train_ds),
+                    "n_val": len(val_ds) if val_ds else 0,
+                    "world_size": world,
+                },
+                indent=1,
+            )
+        )
+
+    def checkpoint() -> None:
+        if rank == 0:
+            save_checkpoint(ckpt_path, model, opt, state, model_cfg, loss_cfg, cfg)
+            _write_logs(out, state.history)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.steps, initial=state.step, desc="train", unit="step", disable=not (cfg.progress and rank == 0))
+    t_start = time.time()
+    elapsed0 = state.elapsed_s
+    model.train()
+    while state.step < cfg.steps:
+        if cfg.max_minutes is not None and time.time() - t_start > 60.0 * cfg.max_minutes:
+            break
+        if cfg.stop_at_step is not None and state.step >= cfg.stop_at_step:
+            break
+        t0 = time.perf_counter()
+        lr = lr_at(state.step, cfg)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        train_ds.set_epoch(state.step)  # per-step target subsample / mirror draws
+        b = collate(train_ds, batch_indices(len(train_ds), cfg.batch_size, state.step, cfg.seed, rank, world), device)
+        pred, conf = ddp_model(b["points"])
+        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg)
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        logged = {k: float(v.detach()) for k, v in terms.items()}
+        state.step += 1
+        state.elapsed_s = elapsed0 + time.time() - t_start
+        step_s = time.perf_counter() - t0
+        if rank == 0:
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{logged['total']:.3f}",
+                cd_pt=f"{logged['cd_pt']:.2f}",
+                cd_tp=f"{logged['cd_tp']:.2f}",
+                s_step=f"{step_s:.2f}",
+            )
+            if state.step % cfg.log_every == 0 or state.step == 1:
+                row = {
+                    "kind": "train",
+                    "step": state.step,
+                    "time_s": round(state.elapsed_s, 1),
+                    "lr": lr,
+                    "step_s": round(step_s, 3),
+                    "grad_norm": float(gnorm),
+                }
+                row.update({k: round(logged[k], 5) for k in TRAIN_KEYS})
+                state.history.append(row)
+            if val_ds is not None and (state.step % cfg.val_every == 0 or state.step == cfg.steps):
+                v = validate(model, val_ds, loss_cfg, cfg, device)
+                state.history.append({"kind": "val", "step": state.step, "time_s": round(state.elapsed_s, 1), **v})
+                bar.write(f"step {state.step}: " + ", ".join(f"{k}={v[k]:.4g}" for k in sorted(v)))
+                if v["score"] > state.best_score:
+                    state.best_score, state.best_step = float(v["score"]), state.step
+                    save_checkpoint(out / "ckpt_best.pt", model, opt, state, model_cfg, loss_cfg, cfg)
+                plot_curves(state.history, out / "loss_curve.png")
+            if state.step % cfg.ckpt_every == 0:
+                checkpoint()
+    bar.close()
+    checkpoint()
+    if rank == 0 and state.history:
+        plot_curves(state.history, out / "loss_curve.png")
+    if world > 1:
+        dist.barrier()
+    return state

@@ -1,0 +1,114 @@
+"""The geometric baseline continues visible roads and stays out of what it can see is not road."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from terrain.model import baseline as B
+from terrain.model.metrics import compute_metrics
+
+GROUND_Z_M = -1.73
+
+
+def road_scan(length_m: float = 20.0, half_width_m: float = 3.5, wall_across_x_m: float | None = None) -> np.ndarray:
+    """A straight road along +x seen to `length_m`, bounded by 1 m high kerb walls, as an (N, 4) scan."""
+    xs, ys = np.meshgrid(
+        np.arange(0.05, length_m, 0.1), np.arange(-half_width_m + 0.05, half_width_m, 0.1), indexing="ij"
+    )
+    road = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, GROUND_Z_M)])
+    wx, wz = np.meshgrid(np.arange(0.0, length_m, 0.1), np.arange(-1.7, -0.7, 0.1), indexing="ij")
+    parts = [road] + [
+        np.column_stack([wx.ravel(), np.full(wx.size, s * (half_width_m + 0.2)), wz.ravel()]) for s in (-1, 1)
+    ]
+    if wall_across_x_m is not None:  # a building straight ahead, seen over the road's end
+        wy, wz2 = np.meshgrid(np.arange(-6.0, 6.0, 0.1), np.arange(-1.0, 3.0, 0.2), indexing="ij")
+        parts.append(np.column_stack([np.full(wy.size, wall_across_x_m), wy.ravel(), wz2.ravel()]))
+    pts = np.vstack(parts)
+    return np.column_stack([pts, np.full(len(pts), 0.3)]).astype(np.float32)
+
+
+def visible_road(scan: np.ndarray) -> np.ndarray:
+    return scan[np.abs(scan[:, 2] - GROUND_Z_M) < 1e-3, :3]
+
+
+@pytest.mark.parametrize("variant", ["scan_only", "privileged"])
+def test_straight_road_is_continued_ahead_at_its_width(variant: str) -> None:
+    scan = road_scan()
+    bl = B.GeometricBaseline()
+    pred = bl.predict(scan) if variant == "scan_only" else bl.predict_from_road(scan, visible_road(scan))
+    assert pred.dtype == np.float32 and pred.shape == (bl.config.n_points, 3)
+    assert pred[:, 0].min() >= 20.0 + bl.config.d_y_m - 0.15  # nothing inside the d_y buffer of the visible road
+    assert pred[:, 0].max() > 50.0  # continued to the volume's far edge
+    assert np.abs(pred[:, 1]).max() < 3.5 + 0.2  # at the observed width
+    assert np.abs(pred[:, 1]).max() > 3.0
+    np.testing.assert_allclose(pred[:, 2], GROUND_Z_M, atol=0.02)  # on the ground plane
+
+
+def test_straight_road_continuation_scores_well_on_the_paper_metrics() -> None:
+    # Ground truth: the same road continuing to 51.2 m; Y = G beyond the 1 m buffer of the visible part.
+    ii, jj = np.mgrid[0:256, 0:256]
+    x, y = 0.2 * ii + 0.1, -25.6 + 0.2 * jj + 0.1
+    g_bev = np.abs(y) < 3.6  # the pixels the visible road points fall in, continued
+    g = np.column_stack([x[g_bev], y[g_bev], np.full(g_bev.sum(), GROUND_Z_M)])
+    target = g[g[:, 0] > 21.0]
+    m = compute_metrics(B.GeometricBaseline().predict(road_scan()), g, target, g_bev)
+    assert m["acc"] == 1.0 and m["cd_pt_m"] < 0.05
+    assert m["within_0.4_pct"] > 95.0 and m["within_1.2_pct"] == 100.0
+
+
+def test_rays_stop_at_an_observed_wall_across_the_road() -> None:
+    pred = B.GeometricBaseline().predict(road_scan(length_m=20.0, wall_across_x_m=35.0))
+    assert len(pred) > 100
+    assert pred[:, 0].max() < 35.0
+    assert pred[:, 0].min() > 20.0
+
+
+def test_scan_without_ground_predicts_nothing() -> None:
+    rng = np.random.default_rng(0)
+    sky = np.column_stack([rng.uniform(0, 50, (500, 2)) - [0, 25], rng.uniform(2.0, 4.0, 500), np.zeros(500)])
+    pred = B.GeometricBaseline().predict(sky.astype(np.float32))
+    assert pred.shape == (0, 3) or len(pred) < 50  # a plane fit on sky points finds no road region of note
+    assert B.GeometricBaseline().predict(np.empty((0, 4), dtype=np.float32)).shape == (0, 3)
+
+
+def test_prediction_is_deterministic_and_respects_n_points() -> None:
+    scan = road_scan()
+    bl = B.GeometricBaseline(B.BaselineConfig(n_points=300))
+    a, b = bl.predict(scan), bl.predict(scan)
+    assert a.shape == (300, 3)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_nonfinite_rows_are_ignored() -> None:
+    scan = road_scan()
+    dirty = np.vstack([scan, np.full((10, 4), np.nan, dtype=np.float32)])
+    np.testing.assert_array_equal(B.GeometricBaseline().predict(dirty), B.GeometricBaseline().predict(scan))
+
+
+def test_bad_scan_shape_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"expected an \(N, 3\) or \(N, 4\) scan, got shape \(5, 2\)"):
+        B.GeometricBaseline().predict(np.zeros((5, 2)))
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 17.0, 45.0, 90.0, 133.0])
+def test_dominant_direction_of_a_rotated_strip(angle_deg: float) -> None:
+    ii, jj = np.mgrid[0:256, 0:256].astype(np.float64)
+    t = np.deg2rad(angle_deg)
+    u = np.array([np.cos(t), np.sin(t)])
+    rel_i, rel_j = ii - 128, jj - 128
+    along, across = rel_i * u[0] + rel_j * u[1], -rel_i * u[1] + rel_j * u[0]
+    road = (np.abs(across) < 15) & (np.abs(along) < 90)
+    walls = (np.abs(across) >= 15) & (np.abs(across) < 18) & (np.abs(along) < 90)
+    dirs = B.dominant_directions(road, walls, B.BaselineConfig())
+    cos = np.abs(dirs[0] @ u)
+    assert cos > np.cos(np.deg2rad(1.0)), f"dominant direction {dirs[0]} vs strip axis {u}"
+
+
+def test_ground_plane_is_recovered_among_obstacles() -> None:
+    rng = np.random.default_rng(1)
+    xy = np.column_stack([rng.uniform(0, 50, 4000), rng.uniform(-25, 25, 4000)])
+    ground = np.column_stack([xy, 0.02 * xy[:, 0] - 0.01 * xy[:, 1] - 1.7 + rng.normal(0, 0.02, len(xy))])
+    boxes = np.column_stack([rng.uniform(0, 50, (3000, 2)) - [0, 25], rng.uniform(-1.0, 2.0, 3000)])
+    plane = B.fit_ground_plane(np.vstack([ground, boxes]), B.BaselineConfig())
+    assert (plane.a, plane.b, plane.c) == pytest.approx((0.02, -0.01, -1.7), abs=0.01)

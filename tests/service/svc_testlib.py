@@ -1,0 +1,189 @@
+"""Test helpers for the service tests (importable as `svc_testlib` from tests/service/, e.g. by the Zenoh tests).
+
+- `write_version(store, version, ...)` / `copy_version(...)`: a tiny TorchScript model with the store's
+  interface (forward(points_xyz [B, N, 3]) -> (pred_xyz [B, M, 3], confidence [B, M])); its output depends on
+  the input (a PointNet-like max pool), so batched and single calls can be compared meaningfully.
+- `make_settings(store, **overrides)`: Settings for tests (Zenoh off, no polling, no warm-up, small delays)
+- `serve(settings)`: context manager running the real app under uvicorn on 127.0.0.1:<free port> in a thread
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import socket
+import threading
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import uvicorn
+
+from service.config import Settings
+from service.http.app import create_app
+from service.runtime import ServiceRuntime
+from terrain_spec import ModelManifest, PreprocessSpec, TensorSpec, sha256_file
+
+FIXTURE_MODEL = "pointr-terrain"
+N_POINTS = 256
+N_PREDICTED = 64
+
+
+class TinyTerrainNet(torch.nn.Module):
+    def __init__(self, n_predicted: int, hidden: int = 32, emit: int | None = None) -> None:
+        super().__init__()
+        self.m = n_predicted
+        self.emit = emit if emit is not None else n_predicted  # != m: a model with the wrong output shape
+        self.point = torch.nn.Linear(3, hidden)
+        self.head = torch.nn.Linear(hidden, self.emit * 4)
+
+    def forward(self, points_xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f = torch.relu(self.point(points_xyz))  # (B, N, H)
+        g = f.max(dim=1).values  # (B, H)
+        out = self.head(g).view(-1, self.emit, 4)  # (B, M, 4)
+        center = points_xyz.mean(dim=1, keepdim=True)  # (B, 1, 3)
+        pred = center + 5.0 * out[:, :, :3]
+        conf = torch.sigmoid(4.0 * out[:, :, 3])
+        return pred, conf
+
+
+def write_version(
+    store: Path,
+    version: int,
+    *,
+    name: str = FIXTURE_MODEL,
+    seed: int = 0,
+    emit: int | None = None,
+    threshold: float = 0.5,
+    n_points: int = N_POINTS,
+    min_points: int = 32,
+) -> Path:
+    """Write `store/name/version/{model.pt, manifest.json}` and return the version folder."""
+    torch.manual_seed(seed)
+    net = TinyTerrainNet(N_PREDICTED, emit=emit).eval()
+    vdir = Path(store) / name / str(version)
+    vdir.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings():  # TorchScript is the store's contract, deprecated or not
+        warnings.filterwarnings("ignore", message=r".*torch\.jit\..* is deprecated", category=DeprecationWarning)
+        scripted = torch.jit.script(net)
+        scripted.save(str(vdir / "model.pt"))
+    spec = PreprocessSpec(n_points=n_points, min_points=min_points)
+    ModelManifest(
+        name=name,
+        version=version,
+        model_file="model.pt",
+        sha256=sha256_file(vdir / "model.pt"),
+        inputs=[TensorSpec("points_xyz", "float32", (-1, n_points, 3))],
+        outputs=[
+            TensorSpec("pred_xyz", "float32", (-1, N_PREDICTED, 3)),
+            TensorSpec("confidence", "float32", (-1, N_PREDICTED)),
+        ],
+        preprocess=spec,
+        confidence_threshold=threshold,
+        torch_version=torch.__version__,
+        description=f"test fixture seed {seed}",
+        metrics={"fixture": True},
+    ).write(vdir)
+    return vdir
+
+
+def copy_version(store: Path, src_version: int, dst_version: int, name: str = FIXTURE_MODEL) -> Path:
+    """Copy a version folder to a new number (rewriting the manifest's version), like a deploy would."""
+    src = Path(store) / name / str(src_version)
+    tmp = Path(store) / name / f".tmp-{dst_version}"
+    shutil.copytree(src, tmp)
+    m = ModelManifest.read(tmp)
+    m.version = dst_version
+    m.write(tmp)
+    dst = Path(store) / name / str(dst_version)
+    tmp.rename(dst)  # atomic appearance: the poller never sees half a folder
+    return dst
+
+
+def make_settings(store: Path, **overrides: Any) -> Settings:
+    base: dict[str, Any] = dict(
+        model_store=store,
+        zenoh_enabled=False,
+        poll_interval_s=0,
+        warmup=False,
+        http_port=0,
+        torch_threads=1,
+        preprocess_workers=2,
+        max_queue_delay_ms=2,
+    )
+    base.update(overrides)
+    return Settings(**base)
+
+
+@dataclass
+class Server:
+    url: str
+    runtime: ServiceRuntime
+    server: uvicorn.Server
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def serve(settings: Settings) -> Iterator[Server]:
+    """Run the app under a real uvicorn on a free loopback port, in a thread; stop it on exit."""
+    runtime = ServiceRuntime(settings)
+    app = create_app(runtime=runtime)
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    config = uvicorn.Config(app, log_level="warning", lifespan="on", timeout_graceful_shutdown=10)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    while not server.started:
+        if not thread.is_alive():
+            raise RuntimeError("the test server failed to start")
+        time.sleep(0.01)
+    try:
+        yield Server(f"http://127.0.0.1:{port}", runtime, server)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        sock.close()
+
+
+@dataclass
+class Gate:
+    """Holds the inference thread inside its next batch until `release` is set (no timing in tests)."""
+
+    entered: threading.Event
+    release: threading.Event
+    batch_sizes: list[int]
+
+
+def gate_inference(runtime: ServiceRuntime) -> Gate:
+    gate = Gate(threading.Event(), threading.Event(), [])
+    batcher = runtime.pipeline.batcher
+    inner = batcher.run_batch
+
+    def gated(batch: list[Any]) -> Any:
+        gate.batch_sizes.append(len(batch))
+        gate.entered.set()
+        gate.release.wait(60)
+        return inner(batch)
+
+    batcher.run_batch = gated
+    return gate
+
+
+def wait_for(predicate: Any, what: str, timeout_s: float = 60.0) -> None:
+    """Poll until `predicate()` holds (a generous timeout only guards against hanging forever)."""
+    t_end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > t_end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.005)

@@ -1,0 +1,156 @@
+"""The batch collector's rule (pure) and the Batcher around it (thread, bounded queue, deadlines)."""
+
+import threading
+import time
+
+import pytest
+
+from service.batcher import Batcher, Pending, collect_batch
+from service.errors import ServiceError
+
+
+def p(key: str, t: float, deadline: float | None = None) -> Pending:
+    return Pending(key=key, payload=None, enqueued_at=t, deadline=deadline)
+
+
+def test_full_batch_runs_at_once() -> None:
+    pending = [p("a", 10.0 + i * 0.001) for i in range(5)]
+    col = collect_batch(pending, now=10.004, max_batch_size=4, max_delay_s=1.0)
+    assert col.batch == pending[:4] and col.remaining == pending[4:] and col.expired == []
+
+
+def test_partial_batch_waits_until_the_oldest_is_due() -> None:
+    pending = [p("a", 10.0), p("a", 10.002)]
+    col = collect_batch(pending, now=10.003, max_batch_size=8, max_delay_s=0.005)
+    assert col.batch == [] and col.remaining == pending
+    assert col.wait_s == pytest.approx(0.002)
+    col = collect_batch(pending, now=10.005, max_batch_size=8, max_delay_s=0.005)
+    assert col.batch == pending and col.remaining == []
+
+
+def test_batches_never_mix_model_versions() -> None:
+    a1, b1, a2 = p(("m", 1), 1.0), p(("m", 2), 1.001), p(("m", 1), 1.002)
+    col = collect_batch([a1, b1, a2], now=2.0, max_batch_size=8, max_delay_s=0.005)
+    assert col.batch == [a1, a2] and col.remaining == [b1]
+
+
+def test_a_full_group_runs_before_an_older_partial_one() -> None:
+    old = p("b", 1.0)
+    full = [p("a", 1.001 + i * 0.001) for i in range(3)]
+    col = collect_batch([old, *full], now=1.004, max_batch_size=3, max_delay_s=1.0)
+    assert col.batch == full and col.remaining == [old]
+
+
+def test_expired_requests_are_returned_separately_and_not_run() -> None:
+    late, ok = p("a", 1.0, deadline=1.5), p("a", 1.1, deadline=9.0)
+    col = collect_batch([late, ok], now=2.0, max_batch_size=8, max_delay_s=0.005)
+    assert col.expired == [late] and col.batch == [ok]
+
+
+def test_wait_is_cut_short_by_the_next_deadline() -> None:
+    col = collect_batch([p("a", 1.0, deadline=1.001)], now=1.0, max_batch_size=8, max_delay_s=0.5)
+    assert col.batch == [] and col.wait_s == pytest.approx(0.001)
+
+
+def test_nothing_pending_waits_for_an_arrival() -> None:
+    col = collect_batch([], now=1.0, max_batch_size=8, max_delay_s=0.5)
+    assert col.batch == [] and col.wait_s is None
+
+
+def _blocking_batcher(
+    max_queue: int, max_batch_size: int = 1
+) -> tuple[Batcher, threading.Event, threading.Event, list]:
+    entered, release = threading.Event(), threading.Event()
+    batches: list[list[int]] = []
+
+    def run(batch: list[Pending]) -> list[int]:
+        entered.set()
+        release.wait(30)
+        batches.append([x.payload for x in batch])
+        return [x.payload * 10 for x in batch]
+
+    b = Batcher(run, max_batch_size=max_batch_size, max_delay_s=0.0, max_queue=max_queue)
+    b.start()
+    return b, entered, release, batches
+
+
+def test_bounded_queue_refuses_with_503_and_retry_after() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=2)
+    try:
+        first = b.submit("k", 1)
+        assert entered.wait(10)  # the inference thread is busy with `first`
+        queued = [b.submit("k", 2), b.submit("k", 3)]
+        with pytest.raises(ServiceError) as exc:
+            b.submit("k", 4)
+        assert exc.value.status == 503 and exc.value.code == "queue_full"
+        assert exc.value.retry_after_s is not None and exc.value.retry_after_s >= 1
+        assert "maximum of 2" in exc.value.detail
+    finally:
+        release.set()
+    assert first.result(10) == 10 and [f.result(10) for f in queued] == [20, 30]
+    b.stop()
+
+
+def test_request_whose_deadline_passes_in_the_queue_gets_504_and_never_runs() -> None:
+    b, entered, release, batches = _blocking_batcher(max_queue=4, max_batch_size=4)
+    try:
+        first = b.submit("k", 1)
+        assert entered.wait(10)
+        deadline = time.monotonic() + 0.01
+        doomed = b.submit("k", 2, deadline=deadline)
+        kept = b.submit("k", 3)
+        while time.monotonic() <= deadline:  # let it expire while the thread is busy
+            time.sleep(0.005)
+    finally:
+        release.set()
+    assert first.result(10) == 10 and kept.result(10) == 30
+    with pytest.raises(ServiceError) as exc:
+        doomed.result(10)
+    assert exc.value.status == 504 and exc.value.code == "deadline_exceeded"
+    assert all(2 not in batch for batch in batches)
+    b.stop()
+
+
+def test_batches_form_under_load_and_results_map_back_in_order() -> None:
+    b, entered, release, batches = _blocking_batcher(max_queue=16, max_batch_size=4)
+    first = b.submit("k", 0)
+    assert entered.wait(10)
+    futs = [b.submit("k", i) for i in range(1, 9)]
+    release.set()
+    assert [f.result(10) for f in futs] == [10 * i for i in range(1, 9)]
+    assert first.result(10) == 0
+    assert batches[1:] == [[1, 2, 3, 4], [5, 6, 7, 8]]
+    b.stop()
+
+
+def test_failing_batch_fails_its_requests_not_the_thread() -> None:
+    calls = []
+
+    def run(batch: list[Pending]) -> list[int]:
+        calls.append(len(batch))
+        if len(calls) == 1:
+            raise RuntimeError("boom")
+        return [1 for _ in batch]
+
+    b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=4)
+    b.start()
+    with pytest.raises(ServiceError, match="boom"):
+        b.submit("k", None).result(10)
+    assert b.submit("k", None).result(10) == 1
+    b.stop()
+
+
+def test_stop_runs_what_was_queued_then_refuses() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=8, max_batch_size=8)
+    first = b.submit("k", 1)
+    assert entered.wait(10)
+    b.max_delay_s = 60.0  # a partial batch would now wait a minute; stop() must not
+    second = b.submit("k", 2)
+    stopper = threading.Thread(target=b.stop)
+    stopper.start()
+    release.set()
+    stopper.join(30)
+    assert first.result(0) == 10 and second.result(0) == 20
+    with pytest.raises(ServiceError) as exc:
+        b.submit("k", 3)
+    assert exc.value.code == "shutting_down"

@@ -1,0 +1,123 @@
+"""The shared core, in process: decode, validate, preprocess, batch, filter, format."""
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+import pytest
+from svc_testlib import FIXTURE_MODEL, make_settings
+
+from service.errors import ServiceError
+from service.pipeline import PredictRequest, decode_points
+from service.runtime import ServiceRuntime
+from terrain_spec import encode_scan
+
+
+def test_decode_points_errors_name_expected_and_actual() -> None:
+    with pytest.raises(ServiceError) as exc:
+        decode_points(b"\0" * 17, "xyzi")
+    assert (exc.value.status, exc.value.code) == (400, "bad_length")
+    assert "17 bytes" in exc.value.detail and "16 bytes" in exc.value.detail
+    with pytest.raises(ServiceError) as exc:
+        decode_points(b"\0" * 16, "xyz")
+    assert exc.value.code == "bad_length" and "point size 12" in exc.value.detail
+    with pytest.raises(ServiceError) as exc:
+        decode_points(b"\0" * 160, "xyzi", max_points=5)
+    assert (exc.value.status, exc.value.code) == (413, "too_large") and "maximum of 5 points" in exc.value.detail
+    with pytest.raises(ServiceError) as exc:
+        decode_points(b"", "xyzi")
+    assert (exc.value.status, exc.value.code) == (422, "too_few_points")
+    with pytest.raises(ServiceError) as exc:
+        decode_points(b"\0" * 16, "xyzrgb")
+    assert (exc.value.status, exc.value.code) == (422, "bad_parameter")
+    pts = np.arange(12, dtype=np.float32).reshape(3, 4)
+    assert np.array_equal(decode_points(encode_scan(pts), "xyzi"), pts)
+
+
+def run(store: Path, coro_fn, **overrides):
+    async def main():
+        rt = ServiceRuntime(make_settings(store, **overrides))
+        await rt.start()
+        try:
+            return await coro_fn(rt)
+        finally:
+            await rt.stop()
+
+    return asyncio.run(main())
+
+
+def test_predicted_and_extended_outputs(store: Path, real_scan: np.ndarray) -> None:
+    async def go(rt: ServiceRuntime):
+        req = PredictRequest(real_scan, FIXTURE_MODEL)
+        pred = await rt.pipeline.predict(req)
+        ext = await rt.pipeline.predict(PredictRequest(real_scan, FIXTURE_MODEL, output="extended"))
+        return pred, ext, rt.store.get(FIXTURE_MODEL).manifest.confidence_threshold
+
+    pred, ext, thr = run(store, go)
+    assert pred.fields == ("x", "y", "z", "confidence") and pred.model == FIXTURE_MODEL and pred.version == 1
+    assert pred.rows.dtype == np.float32 and pred.rows.shape[1] == 4 and 0 < pred.rows.shape[0] <= 64
+    assert (pred.rows[:, 3] >= thr).all()
+    assert set(pred.timing_ms) == {"queue", "preprocess", "inference", "total"}
+    assert ext.fields == ("x", "y", "z", "predicted")
+    n = real_scan.shape[0]
+    assert ext.rows.shape == (n + pred.rows.shape[0], 4)
+    assert np.array_equal(ext.rows[:n, :3], real_scan[:, :3]) and (ext.rows[:n, 3] == 0).all()
+    assert np.allclose(ext.rows[n:, :3], pred.rows[:, :3]) and (ext.rows[n:, 3] == 1).all()
+
+
+def test_nonfinite_rows_are_dropped_and_counted(store: Path, real_scan: np.ndarray) -> None:
+    bad = real_scan[:2000].copy()
+    bad[[3, 10, 50], 0] = np.nan
+    bad[7, 2] = np.inf
+
+    async def go(rt: ServiceRuntime):
+        return await rt.pipeline.predict(PredictRequest(bad, FIXTURE_MODEL, output="extended"))
+
+    res = run(store, go)
+    assert res.dropped_nonfinite == 4
+    assert np.isfinite(res.rows).all() and (res.rows[:, 3] == 0).sum() == 2000 - 4
+
+
+@pytest.mark.parametrize(
+    ("points", "kwargs", "status", "code"),
+    [
+        (np.zeros((0, 4), np.float32), {}, 422, "too_few_points"),
+        (np.full((500, 4), -100, np.float32), {}, 422, "too_few_points"),  # none inside the region of interest
+        (np.zeros((10, 5), np.float32), {}, 400, "bad_shape"),
+        (np.zeros((10, 4), np.float64), {}, 400, "bad_dtype"),
+        (np.zeros((10, 4), np.float32), {"model": "nope"}, 404, "unknown_model"),
+        (np.zeros((10, 4), np.float32), {"version": 9}, 404, "unknown_version"),
+        (np.zeros((10, 4), np.float32), {"output": "both"}, 422, "bad_parameter"),
+        (np.zeros((10, 4), np.float32), {"deadline": 0.0}, 504, "deadline_exceeded"),
+    ],
+)
+def test_bad_requests_raise_service_errors(store: Path, points, kwargs, status: int, code: str) -> None:
+    async def go(rt: ServiceRuntime):
+        with pytest.raises(ServiceError) as exc:
+            await rt.pipeline.predict(PredictRequest(points, **{"model": FIXTURE_MODEL, **kwargs}))
+        rejected = rt.metrics.registry.get_sample_value("terrain_rejections_total", {"transport": "http", "reason": code})
+        return exc.value, rejected
+
+    err, rejected = run(store, go)
+    assert (err.status, err.code) == (status, code) and err.detail
+    assert rejected == 1
+
+
+def test_concurrent_requests_are_batched_and_equal_single_calls(store: Path, real_scan: np.ndarray) -> None:
+    scans = [real_scan[i::8].copy() for i in range(8)]  # 8 different ~15k-point scans
+
+    async def go(rt: ServiceRuntime):
+        singles = [await rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL)) for s in scans]
+        batched = await asyncio.gather(*(rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL)) for s in scans))
+        sizes = rt.metrics.registry.get_sample_value(
+            "terrain_batch_size_sum", {"model": FIXTURE_MODEL, "version": "1"})
+        count = rt.metrics.registry.get_sample_value(
+            "terrain_batch_size_count", {"model": FIXTURE_MODEL, "version": "1"})
+        return singles, batched, sizes, count
+
+    # a long queue delay: the gathered requests meet in the batcher (a full batch of 8 runs at once)
+    singles, batched, sizes, count = run(store, go, max_queue_delay_ms=5000, max_batch_size=8)
+    assert count < 16 and sizes == 16  # 8 single forwards + fewer forwards for the 8 gathered ones
+    for s, b in zip(singles, batched, strict=True):
+        assert s.rows.shape == b.rows.shape
+        np.testing.assert_allclose(b.rows, s.rows, rtol=1e-5, atol=1e-5)

@@ -1,0 +1,125 @@
+"""Training: a few steps on a tiny hand-made cache lower the loss, resuming equals not stopping."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fake_cache import write_fake_cache  # noqa: E402
+
+from terrain.model.config import ModelConfig  # noqa: E402
+from terrain.train.dataset import TerrainDataset  # noqa: E402
+from terrain.train.train import TrainConfig, batch_indices, load_model, lr_at, train  # noqa: E402
+from terrain_spec.preprocess import PreprocessSpec, preprocess  # noqa: E402
+
+TINY = ModelConfig(
+    n_points=256,
+    n_mid=64,
+    n_proxies=16,
+    k_group=8,
+    group_dims=(16, 16, 32, 32),
+    dim=32,
+    heads=2,
+    k_geo=4,
+    n_queries=8,
+    patch_size=16,
+    global_dim=32,
+)
+
+
+@pytest.fixture(scope="module")
+def caches(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("caches")
+    return write_fake_cache(root / "train", 6, seed=0, empty_every=3), write_fake_cache(root / "val", 2, seed=1)
+
+
+def _cfg(caches: tuple[Path, Path], out: Path, steps: int, **kw) -> TrainConfig:
+    return TrainConfig(
+        train_cache=str(caches[0]),
+        val_cache=str(caches[1]),
+        out_dir=str(out),
+        steps=steps,
+        batch_size=4,
+        lr=2e-3,
+        warmup_steps=2,
+        n_targets=256,
+        val_every=10,
+        val_frames=2,
+        ckpt_every=5,
+        log_every=1,
+        progress=False,
+        preprocessed_dir=str(out.parent / "pre"),
+        **kw,
+    )
+
+
+def test_dataset_items_match_preprocess_and_mirror(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    spec = PreprocessSpec(n_points=256)
+    plain = TerrainDataset(caches[0], spec, n_targets=64, preprocessed_dir=tmp_path)
+    from terrain.data.cache import TargetCache
+
+    raw = TargetCache(caches[0]).load(0)
+    item = plain[0]
+    assert np.array_equal(item["points"].numpy(), preprocess(raw.scan_xyzi, spec).points_xyz)
+    assert item["y_xyz"].shape == (64, 3) and bool(item["y_valid"])
+    assert not bool(plain[2]["y_valid"])  # every third fake frame has no hidden road
+    assert plain.preprocessed_path.is_file()
+    # a different spec gets its own preprocessed file, never a stale one
+    other = TerrainDataset(caches[0], PreprocessSpec(n_points=300), n_targets=64, preprocessed_dir=tmp_path)
+    assert other.preprocessed_path != plain.preprocessed_path
+    aug = TerrainDataset(caches[0], spec, n_targets=64, augment=True, preprocessed_dir=tmp_path)
+    mirrored = [e for e in range(8) if (aug.set_epoch(e) or True) and not torch.equal(aug[0]["points"], item["points"])]
+    assert mirrored, "the y -> -y mirror never fired in 8 epochs"
+    aug.set_epoch(mirrored[0])
+    m = aug[0]
+    assert torch.allclose(m["points"][:, 1], -item["points"][:, 1]) and torch.equal(
+        m["points"][:, 0], item["points"][:, 0]
+    )
+    assert torch.equal(m["mask_bev"], torch.flip(item["mask_bev"], dims=[1]))
+
+
+def test_batch_order_is_a_pure_function_of_the_step() -> None:
+    assert batch_indices(10, 4, 7, seed=3) == batch_indices(10, 4, 7, seed=3)
+    epoch0 = sum((batch_indices(12, 4, s, seed=0) for s in range(3)), [])
+    assert sorted(epoch0) == list(range(12))
+    r0, r1 = batch_indices(12, 4, 1, 0, rank=0, world=2), batch_indices(12, 4, 1, 0, rank=1, world=2)
+    assert sorted(r0 + r1) == sorted(batch_indices(12, 4, 1, 0)) and not set(r0) & set(r1)
+    cfg = TrainConfig(steps=100, warmup_steps=10, lr=1.0, min_lr=0.0)
+    assert lr_at(0, cfg) == pytest.approx(0.1) and lr_at(10, cfg) == pytest.approx(1.0) and lr_at(100, cfg) < 1e-9
+
+
+def test_few_steps_lower_the_loss_and_write_the_run_folder(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    state = train(_cfg(caches, out, steps=20), TINY)
+    rows = [h for h in state.history if h["kind"] == "train"]
+    first, last = np.mean([r["total"] for r in rows[:3]]), np.mean([r["total"] for r in rows[-3:]])
+    assert last < 0.8 * first, f"loss did not drop: {first:.3f} -> {last:.3f}"
+    for name in ("ckpt_last.pt", "ckpt_best.pt", "log.csv", "log.json", "loss_curve.png", "config.json"):
+        assert (out / name).is_file(), name
+    with open(out / "log.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(state.history)
+    vals = [h for h in json.loads((out / "log.json").read_text()) if h["kind"] == "val"]
+    assert [v["step"] for v in vals] == [10, 20] and "t0.0_acc" in vals[-1]
+    model, ckpt = load_model(out / "ckpt_last.pt")  # the checkpoint rebuilds its own model
+    assert ModelConfig.from_dict(ckpt["model_config"]) == TINY and model.n_points == 256
+
+
+def test_resume_continues_exactly_where_it_stopped(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    full = train(_cfg(caches, tmp_path / "full", steps=8), TINY)
+    train(_cfg(caches, tmp_path / "split", steps=8, stop_at_step=5), TINY)  # "killed" after step 5
+    resumed = train(_cfg(caches, tmp_path / "split", steps=8), TINY)  # same folder: resumes at step 5
+    assert resumed.step == full.step == 8
+    loss = {h["step"]: h["total"] for h in full.history if h["kind"] == "train"}
+    loss_r = {h["step"]: h["total"] for h in resumed.history if h["kind"] == "train"}
+    assert loss_r == pytest.approx(loss, rel=1e-4)
+    a, _ = load_model(tmp_path / "full" / "ckpt_last.pt")
+    b, _ = load_model(tmp_path / "split" / "ckpt_last.pt")
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.allclose(pa, pb, atol=1e-5), name
