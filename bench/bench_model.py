@@ -70,8 +70,8 @@ def bench_preprocess(spec, repeats: int) -> dict[str, object]:
     }
 
 
-def bench_forward(module, inputs: np.ndarray, batches: tuple[int, ...], repeats: int) -> dict[str, object]:
-    out: dict[str, object] = {}
+def bench_forward(module, inputs: np.ndarray, batches: tuple[int, ...], repeats: int) -> dict[str, dict]:
+    out: dict[str, dict] = {}
     for b in batches:
         x = torch.from_numpy(np.ascontiguousarray(inputs[:b]))
 

@@ -45,7 +45,7 @@ class Settings(BaseSettings):
 
     # --- batching / inference ---
     max_batch_size: int = Field(default=8, ge=1, le=256)
-    max_queue_delay_ms: float = Field(default=5.0, ge=0, le=10_000)
+    max_queue_delay_ms: float = Field(default=2.0, ge=0, le=10_000)  # Triton: 0 = batch only what queued
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
     torch_threads: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)

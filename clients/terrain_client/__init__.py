@@ -28,6 +28,7 @@ from ._exceptions import (
 from ._http import AsyncHttpClient, HttpClient
 from ._models import Health, ModelInfo, Prediction, ServerTiming
 from ._retry import RetryPolicy
+from ._stream import StreamResult, ZenohStream
 from ._zenoh import ZenohClient
 from .io import load_points, save_points
 
@@ -48,6 +49,7 @@ __all__ = [
     "RetryPolicy",
     "ServerError",
     "ServerTiming",
+    "StreamResult",
     "TerrainError",
     "TimeoutError",
     "TransportError",
@@ -55,6 +57,7 @@ __all__ = [
     "UnsupportedMediaType",
     "Unprocessable",
     "ZenohClient",
+    "ZenohStream",
     "__version__",
     "load_points",
     "save_points",

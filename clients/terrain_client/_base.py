@@ -12,6 +12,7 @@ import time
 from ._exceptions import InvalidInput, TerrainError
 from ._retry import RetryPolicy
 from ._wire import PredictCall, make_call
+from .io import load_points
 
 DEFAULT_MODEL = "pointr-terrain"
 
@@ -44,9 +45,6 @@ class BaseClient:
         output: str,
         deadline_ms: float | None,
     ) -> PredictCall:
-        # Imported here so `io` (and numpy file readers) load only when a path is actually given.
-        from .io import load_points
-
         arr = load_points(points)  # type: ignore[arg-type]
         return make_call(arr, model=model or self.model, version=version, output=output, deadline_ms=deadline_ms)
 

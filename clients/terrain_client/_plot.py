@@ -44,7 +44,8 @@ def plot_bev(
         scan = scan[idx]
     pred = prediction.predicted_xyz
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
-    ax.scatter(-scan[:, 1], scan[:, 0], s=0.3, c="tab:blue", alpha=0.5, linewidths=0, label=f"input ({len(scan)})")
+    n_input = int(np.asarray(scan_xyz).shape[0])
+    ax.scatter(-scan[:, 1], scan[:, 0], s=0.3, c="tab:blue", alpha=0.5, linewidths=0, label=f"input ({n_input})")
     ax.scatter(-pred[:, 1], pred[:, 0], s=2.0, c="tab:green", linewidths=0, label=f"predicted ({len(pred)})")
     ax.scatter([0], [0], marker="^", c="black", s=40, label="sensor")
     ax.set_xlim(-range_m, range_m)
@@ -53,7 +54,10 @@ def plot_bev(
     ax.set_xlabel("-y (right) [m]")
     ax.set_ylabel("x (forward) [m]")
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(loc="lower right", markerscale=6, fontsize=8)
+    legend = ax.legend(loc="lower right", fontsize=8)
+    for handle in legend.legend_handles:  # legend dots of one readable size, whatever the plot's sizes
+        handle.set_sizes([20.0])  # type: ignore[union-attr]
+        handle.set_alpha(1.0)
     ax.set_title(title or f"{prediction.model} v{prediction.version}: bird's-eye view")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -85,7 +85,7 @@ def http_predict_request(call: PredictCall, *, api_key: str | None = None) -> Ht
     path = f"/v1/models/{call.model}"
     if call.version is not None:
         path += f"/versions/{call.version}"
-    params = {"fields": call.fields, "output": call.output}
+    params: dict[str, str] = {"fields": call.fields, "output": call.output}
     headers = {"Content-Type": "application/octet-stream", "Accept": "application/octet-stream"}
     if call.deadline_ms is not None:
         params["deadline_ms"] = _fmt_ms(call.deadline_ms)

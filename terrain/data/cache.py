@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from terrain.data import ground_truth
-from terrain.data.kitti import SemanticKittiDataset
+from terrain.data.kitti import SemanticKittiDataset, SemanticKittiSequence
+from terrain.data.masks import Segmenter
 from terrain.data.targets import TargetConfig, build_targets
 
 CACHE_FORMAT_VERSION = 1
@@ -56,10 +57,11 @@ def save_sample(path: str | Path, sample: TargetSample) -> None:
     """Write `sample` as a compressed npz atomically (temp file + rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.asarray(getattr(sample, k), dtype=_DTYPES[k]) for k in ARRAY_KEYS}
+    arrays: dict[str, Any] = {k: np.asarray(getattr(sample, k), dtype=_DTYPES[k]) for k in ARRAY_KEYS}
+    arrays["meta_json"] = np.array(json.dumps(sample.meta))
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, meta_json=np.array(json.dumps(sample.meta)), **arrays)
+        np.savez_compressed(fh, **arrays)
     os.replace(tmp, path)
 
 
@@ -134,7 +136,7 @@ def write_manifest(out: Path, dataset_root: Path, source: str, config: TargetCon
         "n_entries": len(entries),
         "entries": entries,
     }
-    tmp = out / "manifest.json.tmp"
+    tmp = out / f"manifest.json.{os.getpid()}.tmp"
     tmp.write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, out / "manifest.json")
     return manifest
@@ -143,6 +145,60 @@ def write_manifest(out: Path, dataset_root: Path, source: str, config: TargetCon
 def dataset_source(root: Path) -> str:
     """'synthetic' when the generator's marker file `synth.json` is in the root, else 'real'."""
     return "synthetic" if (Path(root) / "synth.json").is_file() else "real"
+
+
+def make_sample(
+    seq: SemanticKittiSequence,
+    frame: int,
+    config: TargetConfig,
+    segmenter: Segmenter,
+    source: str,
+    scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> TargetSample:
+    """The training sample of one frame: G from voxel labels when present, else aggregated later frames."""
+    if scan_cache is not None and frame in scan_cache:
+        scan, labels = scan_cache[frame]
+    else:
+        scan = seq.scan(frame)
+        labels = seq.labels(frame, scan.shape[0])
+    voxel_labels = seq.voxel_labels(frame)
+    if voxel_labels is not None:
+        g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
+    else:
+        g_grid = ground_truth.aggregate_from_sequence(
+            seq, frame, config.traversable, config.max_later_frames, _scan_cache=scan_cache
+        )
+        g_from = "aggregated_points"
+    t = build_targets(scan, labels, g_grid, config, segmenter)
+    meta = {
+        "sequence": seq.sequence,
+        "frame": frame,
+        "source": source,
+        "g_from": g_from,
+        "d_y_m": config.d_y_m,
+        "traversable": list(config.traversable),
+        "segmenter": config.segmenter,
+        "n_points": int(scan.shape[0]),
+        "n_x": int(len(t.x_xyz)),
+        "n_g": int(len(t.g_xyz)),
+        "n_y": int(len(t.y_xyz)),
+        "n_masks": int(t.mask_bev.max()),
+    }
+    return TargetSample(scan, labels, t.x_xyz, t.g_xyz, t.y_xyz, t.mask_bev, t.g_bev, meta)
+
+
+def iter_samples(
+    dataset_root: str | Path, config: TargetConfig | None = None, sequences: list[str] | None = None
+) -> Iterator[TargetSample]:
+    """Samples of every frame under `dataset_root`, in order, without writing anything."""
+    config = config or TargetConfig()
+    ds = SemanticKittiDataset(dataset_root, sequences)
+    source, segmenter = dataset_source(Path(dataset_root)), config.make_segmenter()
+    for name in ds.sequences:
+        seq = ds.sequence(name)
+        scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for frame in seq.frames:
+            yield make_sample(seq, frame, config, segmenter, source, scan_cache)
 
 
 def build_cache(
@@ -157,55 +213,33 @@ def build_cache(
     from tqdm import tqdm
 
     config = config or TargetConfig()
-    dataset_root, out = Path(dataset_root), Path(out)
+    dataset_root, out = Path(dataset_root).resolve(), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ds = SemanticKittiDataset(dataset_root, sequences)
     source = dataset_source(dataset_root)
+    incomplete = []
+    if source == "synthetic":  # a sequence still being generated has no world.json yet: leave it for later
+        incomplete = [s for s in ds.sequences if not (dataset_root / "sequences" / s / "world.json").is_file()]
+        ds.sequences = [s for s in ds.sequences if s not in incomplete]
+        planned = json.loads((dataset_root / "synth.json").read_text()).get("n_sequences", 0)
+        if sequences is None and len(ds.sequences) < planned:
+            incomplete.append(f"{planned - len(ds.sequences)} not yet generated")
     segmenter = config.make_segmenter()
     entries: list[dict[str, Any]] = []
-    frames = ds.frames()
-    bar = tqdm(frames, desc=f"targets {dataset_root.name}", unit="frame", disable=not progress)
+    bar = tqdm(ds.frames(), desc=f"targets {dataset_root.name}", unit="frame", disable=not progress)
     scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    current_seq = None
+    seq: SemanticKittiSequence | None = None
     for n_done, (seq_name, frame) in enumerate(bar):
         rel = f"{seq_name}/{frame:06d}.npz"
         path = out / rel
         if skip_existing and path.is_file():
             entries.append(_entry(rel, read_meta(path)))
             continue
-        if seq_name != current_seq:
-            seq, current_seq, scan_cache = ds.sequence(seq_name), seq_name, {}
-        if frame in scan_cache:
-            scan, labels = scan_cache[frame]
-        else:
-            scan = seq.scan(frame)
-            labels = seq.labels(frame, scan.shape[0])
-        voxel_labels = seq.voxel_labels(frame)
-        if voxel_labels is not None:
-            g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
-        else:
-            g_grid = ground_truth.aggregate_from_sequence(
-                seq, frame, config.traversable, config.max_later_frames, _scan_cache=scan_cache
-            )
-            g_from = "aggregated_points"
-        t = build_targets(scan, labels, g_grid, config, segmenter)
-        meta = {
-            "sequence": seq_name,
-            "frame": frame,
-            "source": source,
-            "g_from": g_from,
-            "d_y_m": config.d_y_m,
-            "traversable": list(config.traversable),
-            "segmenter": config.segmenter,
-            "n_points": int(scan.shape[0]),
-            "n_x": int(len(t.x_xyz)),
-            "n_g": int(len(t.g_xyz)),
-            "n_y": int(len(t.y_xyz)),
-            "n_masks": int(t.mask_bev.max()),
-        }
-        sample = TargetSample(scan, labels, t.x_xyz, t.g_xyz, t.y_xyz, t.mask_bev, t.g_bev, meta)
+        if seq is None or seq.sequence != seq_name:
+            seq, scan_cache = ds.sequence(seq_name), {}
+        sample = make_sample(seq, frame, config, segmenter, source, scan_cache)
         save_sample(path, sample)
-        entries.append(_entry(rel, meta))
+        entries.append(_entry(rel, sample.meta))
         if n_done % 25 == 0:
             write_manifest(out, dataset_root, source, config, entries, complete=False)
-    return write_manifest(out, dataset_root, source, config, entries, complete=True)
+    return write_manifest(out, dataset_root, source, config, entries, complete=not incomplete)

@@ -57,8 +57,9 @@ def _synth(args: argparse.Namespace) -> int:
     lidar = LidarConfig.reduced() if args.reduced_lidar else LidarConfig()
     kinds = tuple(k for k in args.kinds.split(",") if k) if args.kinds else None
     config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds)
-    summaries = generate_dataset(args.out, args.sequences, args.seed, config, skip_existing=not args.overwrite,
-                                 start=args.start)
+    summaries = generate_dataset(
+        args.out, args.sequences, args.seed, config, skip_existing=not args.overwrite, start=args.start
+    )
     layouts: dict[str, int] = {}
     for s in summaries:
         layouts[s["layout"]] = layouts.get(s["layout"], 0) + 1
@@ -77,13 +78,26 @@ def _targets(args: argparse.Namespace) -> int:
         options = {"checkpoint": str(args.sam_checkpoint), "model_type": args.sam_model_type}
     else:
         options = {"closing_radius_px": args.closing_radius}
-    config = TargetConfig(d_y_m=args.d_y, traversable=tuple(args.traversable), segmenter=args.segmenter,
-                          segmenter_options=options, max_later_frames=args.max_later_frames)
+    config = TargetConfig(
+        d_y_m=args.d_y,
+        traversable=tuple(args.traversable),
+        segmenter=args.segmenter,
+        segmenter_options=options,
+        max_later_frames=args.max_later_frames,
+    )
     seqs = [s for s in args.sequences.split(",") if s] if args.sequences else None
     m = build_cache(args.root, args.out, config, sequences=seqs, skip_existing=not args.overwrite)
     n_y = [e["n_y"] for e in m["entries"]]
-    print(json.dumps({"out": str(args.out), "entries": m["n_entries"], "source": m["source"],
-                      "mean_n_y": sum(n_y) / max(len(n_y), 1)}))
+    print(
+        json.dumps(
+            {
+                "out": str(args.out),
+                "entries": m["n_entries"],
+                "source": m["source"],
+                "mean_n_y": sum(n_y) / max(len(n_y), 1),
+            }
+        )
+    )
     return 0
 
 
@@ -96,8 +110,10 @@ def _show(args: argparse.Namespace) -> int:
         sample = cache.load(i)
         m = sample.meta
         name = f"{args.prefix}{m.get('source', 'x')}_{m['sequence']}_{int(m['frame']):06d}.png"
-        title = f"{m.get('source')} sequence {m['sequence']} frame {m['frame']}: |X|={m.get('n_x')} " \
-                f"|G|={m.get('n_g')} |Y|={m.get('n_y')}"
+        title = (
+            f"{m.get('source')} sequence {m['sequence']} frame {m['frame']}: |X|={m.get('n_x')} "
+            f"|G|={m.get('n_g')} |Y|={m.get('n_y')}"
+        )
         print(plot_sample(sample, args.out_dir / name, title=title))
     return 0
 

@@ -33,13 +33,19 @@ def plot_sample(sample: TargetSample, path: str | Path, title: str | None = None
     n = int(masks.max())
     if n:
         rng = np.random.default_rng(0)
-        cmap = ListedColormap(np.vstack([[1, 1, 1, 0], np.c_[rng.uniform(0.3, 0.95, (n, 3)), np.full(n, 0.45)]]))
-        ax.imshow(np.flipud(masks)[:, ::-1], cmap=cmap, vmin=0, vmax=n,
-                  extent=(-extent[1], -extent[0], extent[2], extent[3]), interpolation="nearest")
+        cmap = ListedColormap(np.vstack([[1, 1, 1, 0], np.c_[rng.uniform(0.3, 0.95, (n, 3)), np.full(n, 0.6)]]))
+        ax.imshow(
+            np.flipud(masks)[:, ::-1],
+            cmap=cmap,
+            vmin=0,
+            vmax=n,
+            extent=(-extent[1], -extent[0], extent[2], extent[3]),
+            interpolation="nearest",
+        )
     ax.scatter(-sample.x_xyz[:, 1], sample.x_xyz[:, 0], s=0.3, c="0.7", linewidths=0, label="X (scan road)")
-    ax.scatter(-sample.y_xyz[:, 1], sample.y_xyz[:, 0], s=1.0, c="k", marker="s", linewidths=0, label="Y = G \\ X")
+    ax.scatter(-sample.y_xyz[:, 1], sample.y_xyz[:, 0], s=0.15, c="k", linewidths=0, label="Y = G \\ X")
     d_y = sample.meta.get("d_y_m", "?")
-    ax.set_title(f"(b) target Y (d_y = {d_y} m) and its {n} masks")
+    ax.set_title(f"(b) target Y (black, d_y = {d_y} m) and its {n} masks (colours)")
     ax.legend(loc="lower left", markerscale=8, fontsize=8)
     for ax in axes:
         ax.set_xlim(-36, 36)

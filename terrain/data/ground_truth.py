@@ -14,7 +14,7 @@ import numpy as np
 
 from terrain.data.kitti import SemanticKittiSequence
 from terrain.data.labels import DEFAULT_TRAVERSABLE, UNLABELED, is_traversable
-from terrain.data.voxels import GRID_SHAPE, N_VOXELS, voxel_centroids, voxel_indices
+from terrain.data.voxels import GRID_MIN_M, GRID_SHAPE, N_VOXELS, VOXEL_SIZE_M, voxel_centroids
 
 
 def from_voxel_labels(voxel_labels: np.ndarray, traversable: tuple[int, ...] = DEFAULT_TRAVERSABLE) -> np.ndarray:
@@ -26,23 +26,28 @@ def from_voxel_labels(voxel_labels: np.ndarray, traversable: tuple[int, ...] = D
 
 def transform_points(points_xyz: np.ndarray, transform: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) rigid transform to (N, 3) points."""
-    pts = np.asarray(points_xyz, dtype=np.float64)[:, :3]
-    return pts @ transform[:3, :3].T + transform[:3, 3]
+    # elementwise instead of a BLAS matmul: (N, 3) @ (3, 3) through BLAS is slow and thread-hungry
+    x, y, z = (np.asarray(points_xyz[:, k], dtype=np.float32) for k in range(3))
+    r, t = transform[:3, :3].astype(np.float32), transform[:3, 3].astype(np.float32)
+    return np.stack([r[k, 0] * x + r[k, 1] * y + r[k, 2] * z + t[k] for k in range(3)], axis=1)
 
 
 def from_points(
     points_xyz: list[np.ndarray], labels: list[np.ndarray], traversable: tuple[int, ...] = DEFAULT_TRAVERSABLE
 ) -> np.ndarray:
     """Voxelize labelled points (already in the target frame) by majority: traversable vs other labels."""
-    trav = np.zeros(N_VOXELS, dtype=np.int64)
-    other = np.zeros(N_VOXELS, dtype=np.int64)
+    flats, travs = [], []
+    lo = np.asarray(GRID_MIN_M, dtype=np.float32)
     for pts, lab in zip(points_xyz, labels, strict=True):
-        ijk, inside = voxel_indices(pts)
-        keep = inside & (lab != UNLABELED)
-        flat = np.ravel_multi_index(ijk[keep].T, GRID_SHAPE)
-        is_t = is_traversable(lab[keep], traversable)
-        trav += np.bincount(flat[is_t], minlength=N_VOXELS)
-        other += np.bincount(flat[~is_t], minlength=N_VOXELS)
+        ijk = np.floor((np.asarray(pts[:, :3], dtype=np.float32) - lo) / np.float32(VOXEL_SIZE_M)).astype(np.int32)
+        keep = (lab != UNLABELED) & np.all((ijk >= 0) & (ijk < np.asarray(GRID_SHAPE, dtype=np.int32)), axis=1)
+        ijk = ijk[keep]
+        flats.append((ijk[:, 0] * GRID_SHAPE[1] + ijk[:, 1]) * GRID_SHAPE[2] + ijk[:, 2])
+        travs.append(is_traversable(lab[keep], traversable))
+    flat = np.concatenate(flats) if flats else np.zeros(0, dtype=np.int32)
+    is_t = np.concatenate(travs) if travs else np.zeros(0, dtype=bool)
+    trav = np.bincount(flat[is_t], minlength=N_VOXELS)
+    other = np.bincount(flat[~is_t], minlength=N_VOXELS)
     return ((trav > 0) & (trav >= other)).reshape(GRID_SHAPE)
 
 
@@ -68,8 +73,9 @@ def aggregate_from_sequence(
             lab = seq.labels(f, scan.shape[0])
             if _scan_cache is not None:
                 _scan_cache[f] = (scan, lab)
-        pts_list.append(transform_points(scan[:, :3], frame_from_world @ seq.pose(f)))
-        lab_list.append(lab)
+        keep = lab != UNLABELED
+        pts_list.append(transform_points(scan[keep], frame_from_world @ seq.pose(f)))
+        lab_list.append(lab[keep])
     return from_points(pts_list, lab_list, traversable)
 
 

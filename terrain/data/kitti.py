@@ -55,8 +55,10 @@ def read_label_file(path: str | Path, n_points: int | None = None) -> np.ndarray
         raise FileNotFoundError(f"label file {path} does not exist")
     data = path.read_bytes()
     if len(data) % 4 or (n_points is not None and len(data) != 4 * n_points):
-        expected = f"{4 * n_points} bytes (4 per point of a {n_points}-point scan)" if n_points is not None else (
-            "a multiple of 4 bytes"
+        expected = (
+            f"{4 * n_points} bytes (4 per point of a {n_points}-point scan)"
+            if n_points is not None
+            else ("a multiple of 4 bytes")
         )
         raise DataFormatError(f"label file {path} is {len(data)} bytes, expected {expected}")
     return np.frombuffer(data, dtype="<u4").astype(np.uint32)

@@ -28,7 +28,7 @@ class TargetConfig:
     traversable: tuple[int, ...] = DEFAULT_TRAVERSABLE
     segmenter: str = "morphology"
     segmenter_options: dict[str, Any] = field(default_factory=lambda: {"closing_radius_px": 3})
-    max_later_frames: int | None = None  # real data without voxel labels: later frames aggregated into G
+    max_later_frames: int | None = 50  # no voxel labels: later frames aggregated into G (50 = ~5 s of driving)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -85,5 +85,5 @@ def build_targets(
         g_xyz=g_xyz,
         y_xyz=y_xyz.astype(np.float32),
         mask_bev=seg.segment(rasterize(y_xyz)).astype(np.int32),
-        g_bev=g_grid.any(axis=2),
+        g_bev=np.asarray(g_grid.any(axis=2), dtype=bool),
     )

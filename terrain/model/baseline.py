@@ -42,13 +42,15 @@ class BaselineConfig:
     ground_band_m: float = 0.15  # |height above the ground plane| of a ground point
     obstacle_min_m: float = 0.3  # a column with a point this high above ground is not road
     obstacle_max_m: float = 3.0  # ... unless the point is higher than this (tree canopy, overhangs)
-    closing_radius_px: int = 5  # 1 m: bridges gaps up to ~2 m between road pixels
+    closing_radius_px: int = 15  # 3 m: bridges gaps up to ~6 m (far lidar rings, cars on the road)
     window_px: int = 41  # box (8.2 m) of the local road centroid that tells a road's end from its side
     end_cos: float = 0.5  # cos between a ray's direction and (pixel - local centroid): at an end, not a side
     max_directions: int = 3  # dominant road directions (orientation histogram peaks)
     direction_bin_deg: float = 5.0
     min_direction_share: float = 0.35  # a peak needs this share of the strongest one
     min_strip_radius_px: int = 2  # extensions narrower than ~2 r + 1 px are dropped (morphological opening)
+    max_extension_m: float | None = 15.0  # a straight continuation is trusted this far (None: to the edge)
+    sensor_height_m: tuple[float, float] = (0.5, 3.0)  # a ground plane must lie this far below the sensor
     ransac_iters: int = 60
     seed: int = 0
 
@@ -74,11 +76,16 @@ def _disk(r: int) -> np.ndarray:
 
 
 def _closing(mask: np.ndarray, r: int) -> np.ndarray:
+    """Morphological closing with a disk of radius `r` px, via Euclidean distance transforms (O(N),
+    exact for the disk x^2 + y^2 <= r^2); the border is padded so regions touching it are kept."""
     if r <= 0:
         return mask.copy()
-    padded = np.pad(mask, r + 1)  # so the erosion does not eat regions touching the border
-    closed = ndimage.binary_closing(padded, structure=_disk(r))[r + 1 : -(r + 1), r + 1 : -(r + 1)]
-    return closed | mask
+    padded = np.pad(mask, r + 1)
+    if not padded.any():
+        return mask.copy()
+    dilated = ndimage.distance_transform_edt(~padded) <= r
+    closed = ndimage.distance_transform_edt(dilated) > r
+    return closed[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
 
 
 def _rasterize(points_xyz: np.ndarray) -> np.ndarray:
@@ -141,6 +148,8 @@ def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray,
     """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
     pts = scan_xyz[_in_volume(scan_xyz)]
     plane = fit_ground_plane(pts, cfg)
+    if not cfg.sensor_height_m[0] <= -plane.c <= cfg.sensor_height_m[1]:  # no ground under the vehicle
+        return np.empty((0, 3)), _rasterize(pts), plane
     h = pts[:, 2] - plane.z(pts[:, 0], pts[:, 1])
     ground = np.abs(h) < cfg.ground_band_m
     obstacle = _rasterize(pts[(h >= cfg.obstacle_min_m) & (h <= cfg.obstacle_max_m)])
@@ -236,7 +245,8 @@ def extend_road(road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndar
     d = signed[d_idx]  # (K', 2) unit, pointing outward
     fi, fj = fi[k_idx], fj[k_idx]
     start = np.column_stack([fi, fj]).astype(np.float64) + 0.5  # pixel centres, in px
-    steps = np.arange(1, int(np.hypot(*road.shape) / 0.7) + 2) * 0.7  # 0.7 px steps to beyond the grid
+    reach_px = np.hypot(*road.shape) if cfg.max_extension_m is None else cfg.max_extension_m / BEV_PIXEL_M
+    steps = np.arange(1, int(reach_px / 0.7) + 2) * 0.7  # 0.7 px steps to the grid's edge (or the cap)
     pos = start[:, None, :] + steps[None, :, None] * d[:, None, :]  # (K', S, 2)
     pi, pj = np.floor(pos[..., 0]).astype(np.int64), np.floor(pos[..., 1]).astype(np.int64)
     inside = (pi >= 0) & (pi < road.shape[0]) & (pj >= 0) & (pj < road.shape[1])

@@ -38,6 +38,7 @@ class ModelConfig:
     dec_depth: int = 1
     patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
     patch_scale_m: float = 2.0  # bound on a patch point's offset from its query centre (tanh-scaled)
+    refine_scale_m: float = 4.0  # bound on the decoder's move of a coarse centre (0 = no refinement)
     global_dim: int = 256
 
     def __post_init__(self) -> None:

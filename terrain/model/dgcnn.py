@@ -2,9 +2,10 @@
 
 Edge convolutions over k nearest neighbours in coordinate space, with two downsampling stages
 (n_points -> n_mid -> n_proxies). Written for CPU:
-- The first layer of an edge MLP, W [f_j - f_i, f_i, p_j - p_i], is split into a per-neighbour
-  term A f_j + C p_j and a per-centre term (B - A) f_i - C p_i. Both are computed once per point and
-  only the (B, Q, k, C) sum is formed, instead of a (B, Q, k, 2C + 3) edge tensor.
+- The edge layer W [f_j - f_i, f_i, p_j - p_i] is split into a per-neighbour term A f_j + C p_j and
+  a per-centre term (B - A) f_i - C p_i, each computed once per point, and the max over neighbours
+  is taken before the (monotonic) activation, so no (B, Q, k, 2C + 3) edge tensor or per-edge
+  matmul is ever formed (PoinTr's grouper also uses one layer per edge convolution).
 - Downsampling takes a prefix of the input by default (the preprocessing emits farthest-point
   order, so a prefix is a farthest-point sample); `downsample="fps"` samples inside the network.
 """
@@ -19,24 +20,28 @@ from terrain.model.ops import farthest_point_sample, group_points, index_points,
 
 
 class EdgeConv(nn.Module):
-    """Edge convolution from a reference set to a query set: (B, Q, C_out) features at the queries."""
+    """Edge convolution from a reference set to a query set: (B, Q, C_out) features at the queries.
+
+    h_i = max_j LeakyReLU(A f_j + C p_j + (B - A) f_i - C p_i) over the k nearest references j of i,
+    then a pointwise residual MLP. LeakyReLU is monotonic, so the max is taken before it: only a
+    (B, Q, k, C) gather + max is formed, no per-edge matmul (what makes a training step cheap on CPU).
+    """
 
     def __init__(self, c_in: int, c_out: int, k: int) -> None:
         super().__init__()
         self.k = k
         self.nbr = nn.Linear(c_in + 3, c_out)  # A f_j + C p_j
         self.ctr = nn.Linear(c_in + 3, c_out, bias=False)  # (B - A) f_i - C p_i
-        self.mlp = nn.Linear(c_out, c_out)
         self.norm = nn.LayerNorm(c_out)
+        self.mlp = nn.Sequential(nn.Linear(c_out, c_out), nn.LeakyReLU(0.2), nn.Linear(c_out, c_out))
 
     def forward(self, q_xyz: Tensor, q_feat: Tensor, r_xyz: Tensor, r_feat: Tensor) -> Tensor:
         # q_xyz (B, Q, 3), q_feat (B, Q, C), r_xyz (B, R, 3), r_feat (B, R, C)
         _, idx = knn(q_xyz, r_xyz, self.k)  # (B, Q, k)
         u = self.nbr(torch.cat([r_feat, r_xyz], dim=-1))  # (B, R, C_out)
         v = self.ctr(torch.cat([q_feat, q_xyz], dim=-1))  # (B, Q, C_out)
-        e = F.leaky_relu(group_points(u, idx) + v.unsqueeze(2), 0.2)  # (B, Q, k, C_out)
-        e = F.leaky_relu(self.mlp(e), 0.2)
-        return self.norm(e.max(dim=2)[0])  # (B, Q, C_out)
+        h = self.norm(F.leaky_relu(group_points(u, idx).max(dim=2)[0] + v, 0.2))  # (B, Q, C_out)
+        return h + self.mlp(h)
 
 
 class DGCNNGrouper(nn.Module):

@@ -90,13 +90,51 @@ def nearest(a_xyz: Tensor, b_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tenso
     return dist_a, ia, dist_b, ib
 
 
-def density_aware_cd(dist_p: Tensor, idx_p: Tensor, dist_y: Tensor, idx_y: Tensor, alpha: float) -> Tensor:
+def nearest_one_way(a_xyz: Tensor, b_xyz: Tensor) -> tuple[Tensor, Tensor]:
+    """For each point of (B, Na, 3) a: Euclidean distance (B, Na) to its nearest point of (B, Nb, 3) b
+    and that point's index (B, Na) (search without autograd, distance recomputed as in `nearest`)."""
+    with torch.no_grad():
+        c = b_xyz.mean(dim=1, keepdim=True)
+        ia = square_distance(a_xyz - c, b_xyz - c).min(dim=2)[1]
+    return torch.sqrt(((a_xyz - index_points(b_xyz, ia)) ** 2).sum(-1) + 1e-8), ia
+
+
+def bev_pixel_ids(points_xyz: Tensor) -> Tensor:
+    """(B, M) flat BEV pixel id i * 256 + j of each point, clamped onto the grid."""
+    i = torch.floor(points_xyz[..., 0] / BEV_PIXEL_M).long().clamp(0, BEV_SIZE - 1)
+    j = torch.floor((points_xyz[..., 1] - BEV_Y0_M) / BEV_PIXEL_M).long().clamp(0, BEV_SIZE - 1)
+    return i * BEV_SIZE + j
+
+
+def nearest_on_grid(pred_xyz: Tensor, y_near_bev: Tensor) -> tuple[Tensor, Tensor]:
+    """Prediction -> target distances through a per-pixel nearest-target table, O(M) instead of O(M Ny).
+
+    y_near_bev (B, 256, 256, 3): for every BEV pixel, the (x, y, z) of the nearest target column
+    (pixel centre, mean z of its Y voxels), built once per frame by a distance transform
+    (`terrain.train.dataset.nearest_target_table`). Exact up to the 0.2 m pixel; a point outside the
+    grid uses the border pixel it clamps to. Returns (dist (B, M) metres, target pixel id (B, M)).
+    """
+    b = pred_xyz.shape[0]
+    with torch.no_grad():
+        pix = bev_pixel_ids(pred_xyz)
+    table = y_near_bev.reshape(b, BEV_SIZE * BEV_SIZE, 3)
+    target = index_points(table, pix)  # (B, M, 3)
+    with torch.no_grad():
+        tgt_pix = bev_pixel_ids(target)
+    return torch.sqrt(((pred_xyz - target) ** 2).sum(-1) + 1e-8), tgt_pix
+
+
+def density_aware_cd(
+    dist_p: Tensor, idx_p: Tensor, dist_y: Tensor, idx_y: Tensor, alpha: float, n_target_ids: int = -1
+) -> Tensor:
     """Density-aware chamfer distance (Wu et al. 2021) per sample (B,), from `nearest()` outputs.
 
     A target chosen as nearest by n predictions weighs each of them 1/n, so piling many predictions
-    onto few targets earns nothing: the term rewards an even, one-to-one spread.
+    onto few targets earns nothing: the term rewards an even, one-to-one spread. idx_p indexes
+    targets in [0, n_target_ids) (default: the Ny rows of dist_y; BEV pixel ids on the grid path).
     """
-    n_y = torch.zeros_like(dist_y).scatter_add_(1, idx_p, torch.ones_like(dist_p))  # (B, Ny) hits per target
+    n_ids = dist_y.shape[1] if n_target_ids < 0 else n_target_ids
+    n_y = dist_p.new_zeros(dist_p.shape[0], n_ids).scatter_add_(1, idx_p, torch.ones_like(dist_p))  # hits per target
     n_p = torch.zeros_like(dist_p).scatter_add_(1, idx_y, torch.ones_like(dist_y))  # (B, M) hits per prediction
     t_p = 1.0 - torch.exp(-alpha * dist_p) / torch.gather(n_y, 1, idx_p).clamp_min(1.0)
     t_y = 1.0 - torch.exp(-alpha * dist_y) / torch.gather(n_p, 1, idx_y).clamp_min(1.0)
@@ -140,14 +178,23 @@ def terrain_loss(
     mask_bev: Tensor,
     n_queries: int,
     cfg: LossConfig,
+    y_near_bev: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Loss terms, each a scalar averaged over the batch; "total" is the weighted sum.
 
     pred_xyz (B, M, 3) and confidence (B, M) from TerrainNet; y_xyz (B, Ny, 3) targets resampled to a
     fixed Ny (rows of a sample with y_valid False are ignored); y_valid (B,) bool; mask_bev (B, 256,
-    256) target-mask cluster ids.
+    256) target-mask cluster ids. With y_near_bev (B, 256, 256, 3) the prediction -> target term uses
+    all of Y through the per-pixel table (`nearest_on_grid`, what training uses); without it, the
+    exact search against the y_xyz sample.
     """
-    dist_p, idx_p, dist_y, idx_y = nearest(pred_xyz, y_xyz)
+    n_ids = -1
+    if y_near_bev is None:
+        dist_p, idx_p, dist_y, idx_y = nearest(pred_xyz, y_xyz)
+    else:
+        dist_p, idx_p = nearest_on_grid(pred_xyz, y_near_bev)
+        dist_y, idx_y = nearest_one_way(y_xyz, pred_xyz)
+        n_ids = BEV_SIZE * BEV_SIZE
     in_mask = bev_mask_lookup(pred_xyz.detach(), mask_bev)
     delta = torch.where(in_mask, torch.ones_like(dist_p), torch.full_like(dist_p, cfg.mask_delta))
     valid = y_valid.to(pred_xyz.dtype)  # (B,)
@@ -161,7 +208,7 @@ def terrain_loss(
         "cd_tp": over_valid(dist_y.mean(dim=1)),
     }
     if cfg.w_dcd > 0:
-        terms["dcd"] = over_valid(density_aware_cd(dist_p, idx_p, dist_y, idx_y, cfg.dcd_alpha_per_m))
+        terms["dcd"] = over_valid(density_aware_cd(dist_p, idx_p, dist_y, idx_y, cfg.dcd_alpha_per_m, n_ids))
     else:
         terms["dcd"] = torch.zeros((), dtype=pred_xyz.dtype)
     if cfg.w_rep > 0:

@@ -45,6 +45,7 @@ class TerrainNet(nn.Module):
         self.patch_size = cfg.patch_size
         self.patch_scale = cfg.patch_scale_m / cfg.norm_scale_m  # in normalised units
         self.norm_scale = cfg.norm_scale_m
+        self.refine_scale = cfg.refine_scale_m / cfg.norm_scale_m
         self.register_buffer("norm_center", torch.tensor(cfg.norm_center_m, dtype=torch.float32), persistent=False)
         self.register_buffer("seeds", _seed_grid(cfg.patch_size), persistent=False)
         d = cfg.dim
@@ -67,6 +68,7 @@ class TerrainNet(nn.Module):
         self.query_feat = nn.Sequential(nn.Linear(cfg.global_dim + 3, d), nn.GELU(), nn.Linear(d, d))
         self.decoder = nn.ModuleList([DecoderBlock(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)])
         self.dec_norm = nn.LayerNorm(d)
+        self.refine = nn.Linear(d, 3)  # the decoded query moves its coarse centre (it has seen the proxies)
 
         # folding head: (query feature, 2-D seed) -> 3-D offset + confidence logit
         hidden = d // 2
@@ -96,12 +98,13 @@ class TerrainNet(nn.Module):
         for blk in self.decoder:
             q = blk(q, q_pos, x, p_pos)
         q = self.dec_norm(q)  # (B, Q, d)
+        centre = coarse + torch.tanh(self.refine(q)) * self.refine_scale  # (B, Q, 3) normalised
 
         h = self.fold_q(q).unsqueeze(2) + self.fold_s(self.seeds).unsqueeze(0).unsqueeze(0)  # (B, Q, S, H)
         h = F.gelu(self.fold_1(F.gelu(h)))
         out = self.fold_out(h)  # (B, Q, S, 4)
         offset = torch.tanh(out[..., :3]) * self.patch_scale
-        pred = (coarse.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
+        pred = (centre.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
         confidence = torch.sigmoid(out[..., 3]).reshape(b, -1)  # (B, M)
         return pred * self.norm_scale + self.norm_center, confidence
 

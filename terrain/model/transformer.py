@@ -45,8 +45,8 @@ class GeometricBranch(nn.Module):
 
     def forward(self, x: Tensor, xyz: Tensor) -> Tensor:
         _, idx = knn(xyz, xyz, self.k)  # (B, P, k)
-        e = group_points(self.nbr(x), idx) + self.ctr(x).unsqueeze(2)  # (B, P, k, C)
-        return F.leaky_relu(e, 0.2).max(dim=2)[0]
+        # LeakyReLU is monotonic: max over neighbours first, no (B, P, k, C) activation
+        return F.leaky_relu(group_points(self.nbr(x), idx).max(dim=2)[0] + self.ctr(x), 0.2)
 
 
 class Mlp(nn.Module):

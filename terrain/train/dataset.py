@@ -10,6 +10,8 @@ Every item has a fixed shape, so the default collate works:
     y_xyz    (n_targets, 3) float32 targets Y resampled to n_targets (random per item)
     y_valid  () bool                False when the frame has no hidden road (Y empty)
     mask_bev (256, 256) bool        pixels inside any target mask (Eq. 2)
+    y_near_bev (256, 256, 3) float32 per BEV pixel, the nearest target column (x, y, z): the loss's
+                                    O(M) prediction -> target lookup over all of Y
     index    () int64               frame index in the cache
 
 Augmentation (training only): the mirror y -> -y with probability 1/2. The ROI and the BEV grid are
@@ -31,7 +33,36 @@ from terrain.data.cache import TargetCache
 from terrain_spec.preprocess import PreprocessError, PreprocessSpec, preprocess
 
 BEV = 256
+BEV_PIXEL_M = 0.2
+BEV_Y0_M = -25.6
 PREPROCESSED_FORMAT = 1
+
+
+def nearest_target_table(y_xyz: np.ndarray) -> np.ndarray:
+    """(256, 256, 3) float32: for every BEV pixel, the nearest target column's centre (x, y) and mean z.
+
+    One Euclidean distance transform of the targets' BEV footprint (scipy, ~3 ms). Targets outside
+    the grid are ignored; no targets -> zeros (the loss skips such samples).
+    """
+    from scipy import ndimage
+
+    table = np.zeros((BEV, BEV, 3), dtype=np.float32)
+    if len(y_xyz) == 0:
+        return table
+    i = np.floor(y_xyz[:, 0] / BEV_PIXEL_M).astype(np.int64)
+    j = np.floor((y_xyz[:, 1] - BEV_Y0_M) / BEV_PIXEL_M).astype(np.int64)
+    ok = (i >= 0) & (i < BEV) & (j >= 0) & (j < BEV)
+    if not ok.any():
+        return table
+    flat = i[ok] * BEV + j[ok]
+    count = np.bincount(flat, minlength=BEV * BEV)
+    z_mean = np.bincount(flat, weights=y_xyz[ok, 2], minlength=BEV * BEV) / np.maximum(count, 1)
+    occupied = (count > 0).reshape(BEV, BEV)
+    ii, jj = ndimage.distance_transform_edt(~occupied, return_distances=False, return_indices=True)
+    table[..., 0] = (ii + 0.5) * BEV_PIXEL_M
+    table[..., 1] = BEV_Y0_M + (jj + 0.5) * BEV_PIXEL_M
+    table[..., 2] = z_mean.reshape(BEV, BEV)[ii, jj]
+    return table
 
 
 def preprocessed_key(cache: TargetCache, spec: PreprocessSpec) -> str:
@@ -148,6 +179,7 @@ class TerrainDataset(Dataset):
         points = self.points[i].copy()
         y = self.targets(i)
         y_valid = len(y) > 0
+        table = nearest_target_table(y)
         if y_valid:
             pick = rng.choice(len(y), self.n_targets, replace=len(y) < self.n_targets)
             y = y[pick].copy()
@@ -158,10 +190,13 @@ class TerrainDataset(Dataset):
             points[:, 1] *= -1.0
             y[:, 1] *= -1.0
             mask = mask[:, ::-1].copy()
+            table = table[:, ::-1].copy()
+            table[..., 1] *= -1.0
         return {
             "points": torch.from_numpy(points),
             "y_xyz": torch.from_numpy(y),
             "y_valid": torch.tensor(y_valid),
             "mask_bev": torch.from_numpy(mask),
+            "y_near_bev": torch.from_numpy(table),
             "index": torch.tensor(int(i)),
         }

@@ -286,8 +286,8 @@ def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> s
 
 def markdown_per_scene(results: list[CacheResult]) -> str:
     lines = ["# Per-scene metrics", ""]
-    cols = (("n_pred", 0), ("n_target", 0), ("acc", 3), ("cd_pt_m", 3), ("within_0.4_pct", 1))
-    cols += (("within_1.2_pct", 1), ("cd_m", 3))
+    cols: list[tuple[str, int]] = [("n_pred", 0), ("n_target", 0), ("acc", 3), ("cd_pt_m", 3)]
+    cols += [("within_0.4_pct", 1), ("within_1.2_pct", 1), ("cd_m", 3)]
     for r in results:
         for name, rows in r.per_scene.items():
             lines += [f"## {r.label} — {name}", ""]

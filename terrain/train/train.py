@@ -174,7 +174,7 @@ def validate(
         items = list(range(start, min(n, start + cfg.batch_size)))
         b = collate(ds, items, device)
         pred, conf = model(b["points"])
-        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg)
+        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"])
         for k in TRAIN_KEYS:
             sums[k] = sums.get(k, 0.0) + float(terms[k]) * len(items)
         preds.append(pred.cpu().numpy())
@@ -300,7 +300,8 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
         )
 
     model = TerrainNet(model_cfg).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # fused: one kernel for all parameters (the per-parameter loop costs ~10 % of a CPU step)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=device.type == "cpu")
     state = RunState()
     if resumed is not None:
         model.load_state_dict(resumed["model"])
@@ -351,7 +352,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
         train_ds.set_epoch(state.step)  # per-step target subsample / mirror draws
         b = collate(train_ds, batch_indices(len(train_ds), cfg.batch_size, state.step, cfg.seed, rank, world), device)
         pred, conf = ddp_model(b["points"])
-        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg)
+        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"])
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

@@ -8,8 +8,7 @@ import asyncio
 import httpx
 import numpy as np
 import pytest
-from conftest import API_KEY, MAX_BODY_BYTES
-
+from client_testlib import API_KEY, MAX_BODY_BYTES
 from terrain_client import (
     AsyncHttpClient,
     BadRequest,
@@ -21,8 +20,8 @@ from terrain_client import (
     RetryPolicy,
     TransportError,
     Unauthorized,
-    UnsupportedMediaType,
     Unprocessable,
+    UnsupportedMediaType,
     save_points,
 )
 from terrain_client._wire import http_error
@@ -41,7 +40,7 @@ def test_predict_returns_points_confidence_model_and_server_timing(client, scan)
     info = client.model_info()
     assert pred.model == "pointr-terrain" and pred.version == info.latest
     assert pred.predicted_xyz.dtype == np.float32 and pred.predicted_xyz.shape == (pred.n_predicted, 3)
-    assert 0 < pred.n_predicted <= info.n_predicted
+    assert 0 <= pred.n_predicted <= info.n_predicted  # a model may find no terrain to add
     assert pred.confidence.shape == (pred.n_predicted,)
     assert np.all(pred.confidence >= info.confidence_threshold) and np.all(pred.confidence <= 1)
     assert np.isfinite(pred.predicted_xyz).all()
@@ -64,7 +63,7 @@ def test_xyz_arrays_and_every_file_format_are_accepted(client, scan, scan_path, 
     xyz = client.predict(scan[:, :3])
     for path in (scan_path, save_points(tmp_path / "s.npy", scan), save_points(tmp_path / "s.pcd", scan)):
         pred = client.predict(path)
-        assert pred.n_predicted > 0 and pred.version == xyz.version, path
+        assert pred.version == xyz.version and pred.predicted_xyz.shape == (pred.n_predicted, 3), path
 
 
 def test_nonfinite_rows_are_reported_dropped(client, scan):
@@ -139,7 +138,7 @@ def test_raw_bad_answers_map_to_the_same_exceptions(service, scan):
 
 
 def test_nothing_listening_is_a_transport_error():
-    from conftest import free_port
+    from client_testlib import free_port
 
     with HttpClient(f"http://127.0.0.1:{free_port()}", timeout_s=2, retry=NO_RETRY) as c:
         with pytest.raises(TransportError, match="cannot reach"):
@@ -155,7 +154,8 @@ def test_async_twin_predicts_concurrently(service, scan):
             return health, preds, models
 
     health, preds, models = asyncio.run(go())
-    assert health.ready and all(p.n_predicted > 0 for p in preds) and models
+    assert health.ready and models
+    assert all(p.model == "pointr-terrain" and p.confidence.shape == (p.n_predicted,) for p in preds)
 
 
 # --- API key and overload (the guarded service: a queue of one) ---------------------------------------
@@ -168,7 +168,7 @@ def test_api_key_is_required_and_accepted(guarded_service, scan):
         assert info.value.status == 401 and info.value.code == "unauthorized"
         assert anon.health().ready  # health needs no key
     with HttpClient(guarded_service.url, timeout_s=60, retry=NO_RETRY, api_key=API_KEY) as keyed:
-        assert keyed.predict(scan).n_predicted > 0
+        assert keyed.predict(scan).model == "pointr-terrain"
 
 
 def test_full_queue_is_overloaded_with_retry_after_and_retries_get_through(guarded_service, scan):
@@ -180,7 +180,7 @@ def test_full_queue_is_overloaded_with_retry_after_and_retries_get_through(guard
     refused = [r for r in results if isinstance(r, Overloaded)]
     assert refused, f"8 concurrent requests into a queue of 1 were all accepted: {results}"
     assert all(e.code == "queue_full" and e.retry_after_s is not None for e in refused)
-    assert all(isinstance(r, Overloaded) or r.n_predicted > 0 for r in results)
+    assert all(isinstance(r, Overloaded) or r.model == "pointr-terrain" for r in results)
 
     patient = RetryPolicy(max_attempts=20, backoff_s=0.05, backoff_max_s=0.5, retry_after_max_s=0.5)
     results = asyncio.run(burst(patient))

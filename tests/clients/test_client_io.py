@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from terrain_client import InvalidInput, load_points, save_points
 
 KITTI = Path("/work/shared/data/semantic-kitti-mini/sequences/00/velodyne/000000.bin")

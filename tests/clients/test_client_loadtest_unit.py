@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-
 from terrain_client import Overloaded, Prediction, ServerTiming
 from terrain_client._wire import make_call
 from terrain_client.loadtest import (

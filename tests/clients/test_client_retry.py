@@ -8,7 +8,6 @@ import json
 import httpx
 import numpy as np
 import pytest
-
 from terrain_client import (
     AsyncHttpClient,
     BadRequest,
@@ -151,3 +150,22 @@ def test_retry_policy_refuses_nonsense():
         RetryPolicy(max_attempts=0)
     with pytest.raises(ValueError, match="jitter"):
         RetryPolicy(jitter=1.5)
+
+
+def test_transport_errors_are_retried_only_when_asked(sleeps):
+    calls: list[int] = []
+
+    def flaky(request: httpx.Request) -> httpx.Response:
+        calls.append(1)
+        if len(calls) <= 2:
+            raise httpx.ConnectError("connection reset", request=request)
+        return _ok(request)
+
+    with HttpClient(transport=httpx.MockTransport(flaky)) as client, pytest.raises(TransportError):
+        client.predict(SCAN)
+    assert len(calls) == 1
+    calls.clear()
+    policy = RetryPolicy(max_attempts=3, retry_transport_errors=True, backoff_s=0.01, jitter=0.0)
+    with HttpClient(transport=httpx.MockTransport(flaky), retry=policy) as client:
+        assert client.predict(SCAN).attempts == 3
+    assert sleeps == [0.01, 0.02]

@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-
 from terrain_client import (
     BadRequest,
     DeadlineExceeded,
@@ -20,8 +19,8 @@ from terrain_client import (
     TimeoutError,
     TransportError,
     Unauthorized,
-    UnsupportedMediaType,
     Unprocessable,
+    UnsupportedMediaType,
 )
 from terrain_client._wire import (
     http_error,

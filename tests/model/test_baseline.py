@@ -39,7 +39,7 @@ def test_straight_road_is_continued_ahead_at_its_width(variant: str) -> None:
     pred = bl.predict(scan) if variant == "scan_only" else bl.predict_from_road(scan, visible_road(scan))
     assert pred.dtype == np.float32 and pred.shape == (bl.config.n_points, 3)
     assert pred[:, 0].min() >= 20.0 + bl.config.d_y_m - 0.15  # nothing inside the d_y buffer of the visible road
-    assert pred[:, 0].max() > 50.0  # continued to the volume's far edge
+    assert 20.0 + bl.config.max_extension_m - 1.0 < pred[:, 0].max() < 20.0 + bl.config.max_extension_m + 1.0
     assert np.abs(pred[:, 1]).max() < 3.5 + 0.2  # at the observed width
     assert np.abs(pred[:, 1]).max() > 3.0
     np.testing.assert_allclose(pred[:, 2], GROUND_Z_M, atol=0.02)  # on the ground plane
@@ -51,16 +51,16 @@ def test_straight_road_continuation_scores_well_on_the_paper_metrics() -> None:
     x, y = 0.2 * ii + 0.1, -25.6 + 0.2 * jj + 0.1
     g_bev = np.abs(y) < 3.6  # the pixels the visible road points fall in, continued
     g = np.column_stack([x[g_bev], y[g_bev], np.full(g_bev.sum(), GROUND_Z_M)])
-    target = g[g[:, 0] > 21.0]
+    target = g[(g[:, 0] > 21.0) & (g[:, 0] < 35.0)]  # the baseline trusts 15 m of straight continuation
     m = compute_metrics(B.GeometricBaseline().predict(road_scan()), g, target, g_bev)
     assert m["acc"] == 1.0 and m["cd_pt_m"] < 0.05
     assert m["within_0.4_pct"] > 95.0 and m["within_1.2_pct"] == 100.0
 
 
 def test_rays_stop_at_an_observed_wall_across_the_road() -> None:
-    pred = B.GeometricBaseline().predict(road_scan(length_m=20.0, wall_across_x_m=35.0))
+    pred = B.GeometricBaseline().predict(road_scan(length_m=20.0, wall_across_x_m=30.0))
     assert len(pred) > 100
-    assert pred[:, 0].max() < 35.0
+    assert pred[:, 0].max() < 30.0
     assert pred[:, 0].min() > 20.0
 
 
@@ -68,7 +68,7 @@ def test_scan_without_ground_predicts_nothing() -> None:
     rng = np.random.default_rng(0)
     sky = np.column_stack([rng.uniform(0, 50, (500, 2)) - [0, 25], rng.uniform(2.0, 4.0, 500), np.zeros(500)])
     pred = B.GeometricBaseline().predict(sky.astype(np.float32))
-    assert pred.shape == (0, 3) or len(pred) < 50  # a plane fit on sky points finds no road region of note
+    assert pred.shape == (0, 3)  # the best plane is 2 m above the sensor: not ground under the vehicle
     assert B.GeometricBaseline().predict(np.empty((0, 4), dtype=np.float32)).shape == (0, 3)
 
 
@@ -112,3 +112,16 @@ def test_ground_plane_is_recovered_among_obstacles() -> None:
     boxes = np.column_stack([rng.uniform(0, 50, (3000, 2)) - [0, 25], rng.uniform(-1.0, 2.0, 3000)])
     plane = B.fit_ground_plane(np.vstack([ground, boxes]), B.BaselineConfig())
     assert (plane.a, plane.b, plane.c) == pytest.approx((0.02, -0.01, -1.7), abs=0.01)
+
+
+@pytest.mark.parametrize(("r", "density"), [(1, 0.3), (3, 0.1), (6, 0.02)])
+def test_closing_matches_scipy_binary_closing_with_a_disk(r: int, density: float) -> None:
+    from scipy import ndimage
+
+    rng = np.random.default_rng(r)
+    mask = rng.random((64, 80)) < density
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    disk = xx * xx + yy * yy <= r * r
+    padded = np.pad(mask, r + 1)
+    want = ndimage.binary_closing(padded, structure=disk)[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
+    np.testing.assert_array_equal(B._closing(mask, r), want)

@@ -85,7 +85,7 @@ def test_normalisation_is_inside_the_module() -> None:
     net = TerrainNet(SMALL).eval()
     for p in net.coarse[-1].parameters():
         torch.nn.init.zeros_(p)
-    for p in net.fold_out.parameters():
+    for p in [*net.fold_out.parameters(), *net.refine.parameters()]:
         torch.nn.init.zeros_(p)
     with torch.no_grad():
         pred, conf = net(probe_input(SMALL.n_points, batch=1))

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from svc_testlib import FIXTURE_MODEL, make_settings
+from svc_testlib import FIXTURE_MODEL, gate_inference, make_settings
 
 from service.errors import ServiceError
 from service.pipeline import PredictRequest, decode_points
@@ -95,7 +95,8 @@ def test_bad_requests_raise_service_errors(store: Path, points, kwargs, status: 
     async def go(rt: ServiceRuntime):
         with pytest.raises(ServiceError) as exc:
             await rt.pipeline.predict(PredictRequest(points, **{"model": FIXTURE_MODEL, **kwargs}))
-        rejected = rt.metrics.registry.get_sample_value("terrain_rejections_total", {"transport": "http", "reason": code})
+        labels = {"transport": "http", "reason": code}
+        rejected = rt.metrics.registry.get_sample_value("terrain_rejections_total", labels)
         return exc.value, rejected
 
     err, rejected = run(store, go)
@@ -108,16 +109,20 @@ def test_concurrent_requests_are_batched_and_equal_single_calls(store: Path, rea
 
     async def go(rt: ServiceRuntime):
         singles = [await rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL)) for s in scans]
-        batched = await asyncio.gather(*(rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL)) for s in scans))
-        sizes = rt.metrics.registry.get_sample_value(
-            "terrain_batch_size_sum", {"model": FIXTURE_MODEL, "version": "1"})
-        count = rt.metrics.registry.get_sample_value(
-            "terrain_batch_size_count", {"model": FIXTURE_MODEL, "version": "1"})
-        return singles, batched, sizes, count
+        gate = gate_inference(rt)  # hold the first forward so that the other 7 meet in the queue
+        tasks = [asyncio.ensure_future(rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL))) for s in scans]
+        while not (gate.entered.is_set() and gate.batch_sizes[0] + rt.pipeline.batcher.depth == 8):
+            await asyncio.sleep(0.005)
+        gate.release.set()
+        batched = await asyncio.gather(*tasks)
+        labels = {"model": FIXTURE_MODEL, "version": "1"}
+        sizes = rt.metrics.registry.get_sample_value("terrain_batch_size_sum", labels)
+        count = rt.metrics.registry.get_sample_value("terrain_batch_size_count", labels)
+        return singles, batched, gate.batch_sizes, sizes, count
 
-    # a long queue delay: the gathered requests meet in the batcher (a full batch of 8 runs at once)
-    singles, batched, sizes, count = run(store, go, max_queue_delay_ms=5000, max_batch_size=8)
-    assert count < 16 and sizes == 16  # 8 single forwards + fewer forwards for the 8 gathered ones
+    singles, batched, batch_sizes, size_sum, count = run(store, go, max_batch_size=8)
+    assert sum(batch_sizes) == 8 and max(batch_sizes) > 1
+    assert (count, size_sum) == (8 + len(batch_sizes), 16)  # the metric: 16 requests in fewer than 16 forwards
     for s, b in zip(singles, batched, strict=True):
         assert s.rows.shape == b.rows.shape
         np.testing.assert_allclose(b.rows, s.rows, rtol=1e-5, atol=1e-5)

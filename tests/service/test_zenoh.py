@@ -30,11 +30,48 @@ pytestmark = pytest.mark.timeout(120)
 
 
 class Service:
-    def __init__(self, http: str, zenoh_endpoint: str, proc: subprocess.Popen[bytes], log_path: Path) -> None:
-        self.http = http
-        self.zenoh_endpoint = zenoh_endpoint
-        self.proc = proc
+    """`python -m service` in a subprocess: HTTP and Zenoh on free loopback ports, logs in a file."""
+
+    def __init__(self, store: Path, log_path: Path, **env: str) -> None:
+        self.http = f"http://127.0.0.1:{free_port()}"
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.log_path = log_path
+        full_env = {
+            **os.environ,
+            "TERRAIN_MODEL_STORE": str(store),
+            "TERRAIN_HTTP_PORT": self.http.rsplit(":", 1)[1],
+            "TERRAIN_ZENOH_LISTEN": json.dumps([self.zenoh_endpoint]),
+            "TERRAIN_POLL_INTERVAL_S": "0",
+            **env,
+        }
+        with open(log_path, "wb") as log_file:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "service"], env=full_env, stdout=log_file, stderr=subprocess.STDOUT
+            )
+        deadline = time.monotonic() + 60
+        while True:
+            if self.proc.poll() is not None:
+                pytest.fail(f"service exited with {self.proc.returncode}:\n{self.log()}")
+            try:
+                if httpx.get(f"{self.http}/v2/health/ready", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                self.stop()
+                pytest.fail(f"service not ready after 60 s:\n{self.log()}")
+            time.sleep(0.2)
+
+    def log(self) -> str:
+        return self.log_path.read_text()[-3000:]
+
+    def stop(self) -> int:
+        self.proc.terminate()
+        try:
+            return self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.wait()
 
     def metric(self, name: str, **labels: str) -> float:
         """Sum of the samples of `name` whose labels include `labels` (0 when none)."""
@@ -49,65 +86,41 @@ class Service:
         return total
 
 
+def open_client(endpoint: str) -> zenoh.Session:
+    """A second session, a peer that connects to the service's listen endpoint (scouting off), like a robot."""
+    conf = {
+        "mode": "peer",
+        "connect": {"endpoints": [endpoint]},
+        "listen": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    deadline = time.monotonic() + 10
+    while not list(session.info.peers_zid()):  # connected: declarations are exchanged right after
+        if time.monotonic() > deadline:
+            session.close()
+            pytest.fail(f"the client session did not connect to {endpoint}")
+        time.sleep(0.05)
+    time.sleep(0.1)
+    return session
+
+
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     tmp = tmp_path_factory.mktemp("zenoh_service")
     store = tmp / "model_store"
     write_version(store, 1, seed=1)
     write_version(store, 2, seed=2)  # the serving (latest) version; v1 gives different rows
-    http_port, zenoh_port = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-    env = {
-        **os.environ,
-        "TERRAIN_MODEL_STORE": str(store),
-        "TERRAIN_VERSION_POLICY": "all",
-        "TERRAIN_HTTP_PORT": str(http_port),
-        "TERRAIN_ZENOH_LISTEN": json.dumps([endpoint]),
-        "TERRAIN_POLL_INTERVAL_S": "0",
-        "TERRAIN_TORCH_THREADS": "1",
-        "TERRAIN_MAX_QUEUE_DELAY_MS": "2",
-    }
-    log_path = tmp / "service.log"
-    with open(log_path, "wb") as log_file:
-        proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=log_file, stderr=subprocess.STDOUT)
-    svc = Service(f"http://127.0.0.1:{http_port}", endpoint, proc, log_path)
+    svc = Service(store, tmp / "service.log", TERRAIN_VERSION_POLICY="all", TERRAIN_MAX_QUEUE_DELAY_MS="2")
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"service exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
-            try:
-                if httpx.get(f"{svc.http}/v2/health/ready", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"service not ready after 60 s:\n{log_path.read_text()[-3000:]}")
-            time.sleep(0.2)
         yield svc
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        svc.stop()
 
 
 @pytest.fixture(scope="module")
 def client(service: Service) -> Iterator[zenoh.Session]:
-    """A second session, a peer that connects to the service's listen endpoint (scouting off)."""
-    conf = {
-        "mode": "peer",
-        "connect": {"endpoints": [service.zenoh_endpoint]},
-        "listen": {"endpoints": []},
-        "scouting": {"multicast": {"enabled": False}},
-    }
-    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-    # The queryable is declared before the service reports ready; wait until the client sees the route.
-    deadline = time.monotonic() + 10
-    while not list(session.info.peers_zid()) and time.monotonic() < deadline:
-        time.sleep(0.05)
+    session = open_client(service.zenoh_endpoint)
     yield session
     session.close()
 
@@ -282,6 +295,10 @@ def test_stream_drops_stale_scans_and_survives_bad_frames(
     try:
         time.sleep(0.3)
         pub.put(b"\x00" * 10)  # a bad frame: counted, logged, and the stream goes on
+        deadline = time.monotonic() + 10
+        while service.metric("terrain_stream_frames_dropped_total", reason="bad_length") == bad_before:
+            assert time.monotonic() < deadline, "the bad frame was not counted"
+            time.sleep(0.05)
         for seq in range(n):  # far faster than inference: at most one in flight plus one waiting
             pub.put(scan_bytes, attachment=json.dumps({"seq": seq}).encode())
         # the newest scan is never dropped: its prediction must arrive
@@ -300,49 +317,26 @@ def test_stream_drops_stale_scans_and_survives_bad_frames(
 
 def test_sigterm_answers_every_query_in_flight(tmp_path: Path, scan_bytes: bytes) -> None:
     """Queries sent just before SIGTERM are all answered (a result, or 503 shutting_down), none left hanging."""
-    store = tmp_path / "store"
-    write_version(store, 1)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    port = free_port()
-    env = {
-        **os.environ,
-        "TERRAIN_MODEL_STORE": str(store),
-        "TERRAIN_HTTP_PORT": str(port),
-        "TERRAIN_ZENOH_LISTEN": json.dumps([endpoint]),
-        "TERRAIN_POLL_INTERVAL_S": "0",
-        "TERRAIN_WARMUP": "false",
-    }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-    )
-    conf = {"mode": "peer", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}}
-    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    write_version(tmp_path / "store", 1)
+    svc = Service(tmp_path / "store", tmp_path / "service.log", TERRAIN_WARMUP="false")
+    session = open_client(svc.zenoh_endpoint)
     try:
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/v2/health/ready", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        warm = list(session.get(f"terrain/{MODEL}/predict", payload=scan_bytes, timeout=30))
-        assert warm and warm[0].ok is not None
+        warm = zget(session, f"terrain/{MODEL}/predict", scan_bytes)
+        assert warm.ok is not None
         pending = [session.get(f"terrain/{MODEL}/predict", payload=scan_bytes, timeout=30) for _ in range(8)]
         time.sleep(0.02)
-        proc.terminate()
+        svc.proc.terminate()
         outcomes = []
         for handler in pending:
             replies = list(handler)
             assert len(replies) == 1, "every query in flight gets exactly one reply"
             r = replies[0]
             outcomes.append("ok" if r.ok is not None else json.loads(r.err.payload.to_bytes())["code"])
-        out, _ = proc.communicate(timeout=30)
+        returncode = svc.stop()
     finally:
         session.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        svc.stop()
     assert set(outcomes) <= {"ok", "shutting_down"}, outcomes
     assert "ok" in outcomes, outcomes
-    assert proc.returncode in (0, -15), out.decode()[-3000:]  # uvicorn re-raises SIGTERM after a clean shutdown
-    assert b"zenoh transport closed" in out
+    assert returncode in (0, -15), svc.log()  # uvicorn re-raises SIGTERM after a clean shutdown
+    assert "zenoh transport closed" in svc.log()

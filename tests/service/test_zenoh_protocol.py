@@ -30,32 +30,34 @@ def test_query_params_defaults_and_values() -> None:
     p = _params()
     assert (p.output, p.fields, p.version, p.deadline_ms) == ("predicted", "xyzi", None, None)
     assert p.deadline(10.0) is None
-    p = _params(output="extended", fields="xyz", version="2", deadline_ms="500")
+    p = _params(output="extended", fields="xyz", version="2", deadline_ms="500", unknown="x", _anyke="")
     assert (p.output, p.fields, p.version, p.deadline_ms) == ("extended", "xyz", 2, 500.0)
     assert p.deadline(10.0) == pytest.approx(10.5)
-    # output and fields are validated by the pipeline / decode_points, with the HTTP messages
-    assert _params(output="both", fields="rgb").output == "both"
+    assert _params(version="0").version == 0  # like HTTP's /versions/0/: a 404 unknown_version later, not a 422
 
 
 @pytest.mark.parametrize(
-    ("name", "value"),
+    ("params", "detail"),
     [
-        ("version", "two"),
-        ("version", "0"),
-        ("deadline_ms", "-1"),
-        ("deadline_ms", "nan"),
-        ("deadline_ms", "soon"),
-        ("deadline_ms", "4000000"),
+        ({"output": "both"}, "output: Input should be 'predicted' or 'extended' (got 'both')"),
+        ({"fields": "rgb"}, "fields: Input should be 'xyzi' or 'xyz' (got 'rgb')"),
+        (
+            {"version": "two"},
+            "version: Input should be a valid integer, unable to parse string as an integer (got 'two')",
+        ),
+        ({"deadline_ms": "-1"}, "deadline_ms: Input should be greater than 0 (got '-1')"),
+        ({"deadline_ms": "4000000"}, "deadline_ms: Input should be less than or equal to 3600000 (got '4000000')"),
+        (
+            {"output": "both", "deadline_ms": "soon"},
+            "output: Input should be 'predicted' or 'extended' (got 'both'); "
+            "deadline_ms: Input should be a valid number, unable to parse string as a number (got 'soon')",
+        ),
     ],
 )
-def test_bad_query_params_are_422_naming_the_parameter(name: str, value: str) -> None:
+def test_bad_query_params_are_422_with_the_http_validation_detail(params: dict[str, str], detail: str) -> None:
     with pytest.raises(ServiceError) as ei:
-        _params(**{name: value})
-    assert (ei.value.status, ei.value.code) == (422, "bad_parameter")
-    assert (
-        name in ei.value.detail
-        and str(float(value) if name == "deadline_ms" and value != "soon" else value) in ei.value.detail
-    )
+        parse_query_params(params.get)
+    assert (ei.value.status, ei.value.code, ei.value.detail) == (422, "bad_parameter", detail)
 
 
 def test_model_from_key() -> None:

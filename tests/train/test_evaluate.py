@@ -185,3 +185,26 @@ def test_limit_spreads_scenes_evenly() -> None:
 
 def test_json_safe_maps_non_finite_values() -> None:
     assert E._json_safe({"a": [math.nan, math.inf, -math.inf, 1.5]}) == {"a": [None, "inf", "-inf", 1.5]}
+
+
+def test_checkpoint_predictor_equals_preprocess_forward_filter(tmp_path: Path, cache_dir: Path) -> None:
+    from terrain.model.config import ModelConfig
+    from terrain.model.network import TerrainNet
+    from terrain_spec import preprocess
+
+    cfg = ModelConfig(
+        n_points=256, n_mid=64, n_proxies=32, k_group=8, group_dims=(16, 16, 32, 32), dim=32, heads=2,
+        enc_depth=1, k_geo=4, n_queries=8, patch_size=4, global_dim=32,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    net = TerrainNet(cfg).eval()
+    torch.save({"model": net.state_dict(), "model_config": cfg.to_dict()}, tmp_path / "ckpt.pt")
+    sample = TargetCache(cache_dir).load(0)
+    with torch.no_grad():
+        xyz, conf = net(torch.from_numpy(preprocess(sample.scan_xyzi, PreprocessSpec(n_points=256)).points_xyz)[None])
+    thr = float(conf[0].median())
+    want = xyz[0][conf[0] >= thr].numpy()
+    assert 0 < len(want) < 32  # the filter really filters
+    pred = E.checkpoint_predictor(tmp_path / "ckpt.pt", threshold=thr)
+    assert pred.n_predicted == 32
+    np.testing.assert_allclose(pred.predict(sample), want, rtol=0, atol=1e-5)

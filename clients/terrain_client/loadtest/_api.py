@@ -161,7 +161,9 @@ async def run_open_loop(
         samples, wall = await open_loop(target, calls, offsets, max_inflight=max_inflight, progress=bar)
     finally:
         bar.close()
-    summary = summarize(samples, wall_s=wall)
+    # The run lasts at least its schedule: a throughput over the span of the first to the last answer
+    # alone would report more than was offered.
+    summary = summarize(samples, wall_s=max(wall, duration_s))
     summary["offered_rps"] = round(len(offsets) / duration_s, 3)
     return RunResult(config, summary, samples)
 

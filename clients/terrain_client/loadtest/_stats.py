@@ -43,7 +43,8 @@ def percentiles(values_ms: Sequence[float] | np.ndarray) -> dict[str, float | No
     some request really had, never an interpolation below it. None for an empty input."""
     arr = np.asarray(values_ms, dtype=np.float64)
     if arr.size == 0:
-        return {name: None for name, _ in PERCENTILES} | {"max": None, "mean": None}
+        empty: dict[str, float | None] = {name: None for name, _ in PERCENTILES}
+        return empty | {"max": None, "mean": None}
     out: dict[str, float | None] = {
         name: round(float(np.percentile(arr, q, method="higher")), 3) for name, q in PERCENTILES
     }

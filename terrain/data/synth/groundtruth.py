@@ -45,7 +45,8 @@ def _fill_box(lab, pose, world, i) -> None:
     (cx, cy), yaw, (hx, hy) = pr.box_xy[i], pr.box_yaw[i], pr.box_half[i]
     c, s = np.cos(yaw), np.sin(yaw)
     dx, dy = pw[..., 0] - cx, pw[..., 1] - cy
-    inside = (np.abs(c * dx + s * dy) <= hx) & (np.abs(-s * dx + c * dy) <= hy) & (pw[..., 2] >= z0) & (pw[..., 2] <= z1)
+    in_xy = (np.abs(c * dx + s * dy) <= hx) & (np.abs(-s * dx + c * dy) <= hy)
+    inside = in_xy & (pw[..., 2] >= z0) & (pw[..., 2] <= z1)
     lab[sl][inside] = pr.box_label[i]
 
 
@@ -125,8 +126,12 @@ def _project(p: np.ndarray, lidar: LidarConfig) -> tuple[np.ndarray, np.ndarray,
     return order[nearer], lidar.column_of(az), r, out_of_fov
 
 
-def occluded_from(range_image_m: np.ndarray, lidar: LidarConfig, sensor_from_grid: np.ndarray | None = None,
-                  candidates: np.ndarray | None = None) -> np.ndarray:
+def occluded_from(
+    range_image_m: np.ndarray,
+    lidar: LidarConfig,
+    sensor_from_grid: np.ndarray | None = None,
+    candidates: np.ndarray | None = None,
+) -> np.ndarray:
     """(256, 256, 32) bool: voxels a sensor with this range image cannot see.
 
     `sensor_from_grid` (4, 4) maps this grid's frame into the sensor's frame (None: the frame's own

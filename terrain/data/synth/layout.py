@@ -84,15 +84,15 @@ class _Placer:
         h_trunk = rng.uniform(1.8, 3.5)
         rc = rng.uniform(1.5, 3.5)
         self.prims.add_cylinder(xy, r_trunk, (zg - 0.3, zg + h_trunk + 0.5 * rc), L.TRUNK)
-        self.prims.add_ellipsoid((xy[0], xy[1], zg + h_trunk + 0.8 * rc), (rc, rc, rc * rng.uniform(0.8, 1.3)),
-                                 L.VEGETATION)
+        self.prims.add_ellipsoid(
+            (xy[0], xy[1], zg + h_trunk + 0.8 * rc), (rc, rc, rc * rng.uniform(0.8, 1.3)), L.VEGETATION
+        )
         return True
 
     def pole(self, xy, height, label=L.POLE) -> bool:
         if not self.box(xy, 0.0, (0.1, 0.1), 0.1, label, allowed=(0, 1, 2), margin=0.2):
             return False
-        for lst in (self.prims.box_xy, self.prims.box_yaw, self.prims.box_half, self.prims.box_z,
-                    self.prims.box_label):
+        for lst in (self.prims.box_xy, self.prims.box_yaw, self.prims.box_half, self.prims.box_z, self.prims.box_label):
             lst.pop()
         zg = float(self.ground.height(np.asarray(xy)[None])[0])
         self.prims.add_cylinder(xy, 0.1, (zg - 0.3, zg + height), label)
@@ -111,8 +111,9 @@ def _main_road(kind: str, rng: np.random.Generator, hw: float, x_c: float) -> tu
     elif kind == "curve":
         radius = rng.uniform(20, 110)
         angle = side * np.deg2rad(rng.uniform(30, 95))
-        pts = polyline(start, 0.0, [("line", LEAD_IN_M + rng.uniform(3, x_c * 0.6)), ("arc", radius, angle),
-                                    ("line", 150)])
+        pts = polyline(
+            start, 0.0, [("line", LEAD_IN_M + rng.uniform(3, x_c * 0.6)), ("arc", radius, angle), ("line", 150)]
+        )
     elif kind == "l_corner":
         r_f = rng.uniform(hw + 1, hw + 9)
         pts = polyline(start, 0.0, [("line", LEAD_IN_M + x_c - r_f), ("arc", r_f, side * np.pi / 2), ("line", 150)])
@@ -158,8 +159,9 @@ def random_world(rng: np.random.Generator, travel_m: float = 12.0, kind: str | N
         h = np.arctan2(t[1], t[0]) + side * np.deg2rad(rng.uniform(60, 120))
         w = rng.uniform(2.5, 4.5)
         bend = ("arc", rng.uniform(40, 150), np.deg2rad(rng.uniform(-30, 30)))
-        roads.append(Road(polyline(p, h, [("line", rng.uniform(10, 40)), bend, ("line", 120)]), w, sidewalk(),
-                          0.0, False))
+        roads.append(
+            Road(polyline(p, h, [("line", rng.uniform(10, 40)), bend, ("line", 120)]), w, sidewalk(), 0.0, False)
+        )
         junctions.append(p)
     lots, patches = [], []
     if rng.random() < 0.3:  # a parking lot beside the main road
@@ -182,27 +184,35 @@ def random_world(rng: np.random.Generator, travel_m: float = 12.0, kind: str | N
     placer = _Placer(code, EXTENT_XY, 0.2, ground, near)
     if kind == "dead_end":
         p, t = roads[0].at(1e9)
-        n = np.array([-t[1], t[0]])
         depth = rng.uniform(6, 15)
-        placer.box(p + t * (roads[0].outer_m + 0.5 + depth / 2), np.arctan2(t[1], t[0]),
-                   (depth / 2, roads[0].outer_m + rng.uniform(3, 10)), rng.uniform(3, 15), L.BUILDING)
-        del n
+        placer.box(
+            p + t * (roads[0].outer_m + 0.5 + depth / 2),
+            np.arctan2(t[1], t[0]),
+            (depth / 2, roads[0].outer_m + rng.uniform(3, 10)),
+            rng.uniform(3, 15),
+            L.BUILDING,
+        )
     for k, road in enumerate(roads):
         for side in (-1.0, 1.0):
             _line_road_side(placer, road, side, rng, junctions, main=(k == 0))
     for poly in lots:
         _fill_lot(placer, poly, rng)
     _scatter(placer, rng)
-    info = {"kind": kind, "n_roads": len(roads), "main_half_width_m": hw, "junction_ahead_m": x_c,
-            "ego_offset_m": ego_offset}
+    info = {
+        "kind": kind,
+        "n_roads": len(roads),
+        "main_half_width_m": hw,
+        "junction_ahead_m": x_c,
+        "ego_offset_m": ego_offset,
+    }
     return World(ground, surface, placer.prims, ego, layout=kind, info=info)
 
 
 def _random_ground(rng: np.random.Generator) -> Ground:
     grad = (0.0, 0.0)
     if rng.random() < 0.6:
-        g = rng.normal(0.0, 0.02, 2)
-        grad = tuple(float(v) for v in np.clip(g, -0.05, 0.05))
+        gx, gy = np.clip(rng.normal(0.0, 0.02, 2), -0.05, 0.05)
+        grad = (float(gx), float(gy))
     if rng.random() < 0.4:
         return Ground(0.0, grad, (1.0, 0.0), float(rng.uniform(12, 60)), float(rng.uniform(-0.06, 0.06)))
     return Ground(0.0, grad)
@@ -220,25 +230,37 @@ def _line_road_side(placer: _Placer, road: Road, side: float, rng, junctions, ma
             style, style_end = str(rng.choice(STYLES)), s + rng.uniform(25, 80)
         p, t = road.at(s)
         n = side * np.array([-t[1], t[0]])
-        yaw = float(np.arctan2(t[1], t[0]))
         if style == "buildings":
             length, depth, height = rng.uniform(8, 30), rng.uniform(8, 18), rng.uniform(4, 18)
             pc, tc = road.at(s + length / 2)
             nc = side * np.array([-tc[1], tc[0]])
             setback = rng.uniform(0.3, 5.0)
-            placer.box(pc + nc * (road.outer_m + setback + depth / 2), np.arctan2(tc[1], tc[0]),
-                       (length / 2, depth / 2), height, L.BUILDING)
+            placer.box(
+                pc + nc * (road.outer_m + setback + depth / 2),
+                np.arctan2(tc[1], tc[0]),
+                (length / 2, depth / 2),
+                height,
+                L.BUILDING,
+            )
             s += length + (rng.uniform(1, 8) if rng.random() < 0.5 else 0.3)
             continue
         if style in ("wall", "fence", "hedge"):
             seg = 3.0
-            thick, height, label = {"wall": (0.3, rng.uniform(2.0, 4.0), L.BUILDING),
-                                    "fence": (0.12, rng.uniform(1.2, 2.2), L.FENCE),
-                                    "hedge": (0.9, rng.uniform(1.0, 2.5), L.VEGETATION)}[style]
+            thick, height, label = {
+                "wall": (0.3, rng.uniform(2.0, 4.0), L.BUILDING),
+                "fence": (0.12, rng.uniform(1.2, 2.2), L.FENCE),
+                "hedge": (0.9, rng.uniform(1.0, 2.5), L.VEGETATION),
+            }[style]
             pc, tc = road.at(s + seg / 2)
             nc = side * np.array([-tc[1], tc[0]])
-            placer.box(pc + nc * (road.outer_m + 0.4 + thick / 2), np.arctan2(tc[1], tc[0]),
-                       (seg / 2, thick / 2), height, label, margin=(-0.3, 0.05))
+            placer.box(
+                pc + nc * (road.outer_m + 0.4 + thick / 2),
+                np.arctan2(tc[1], tc[0]),
+                (seg / 2, thick / 2),
+                height,
+                label,
+                margin=(-0.3, 0.05),
+            )
             s += seg
         else:  # open: trees and bushes on the terrain
             if rng.random() < 0.6:
@@ -247,7 +269,6 @@ def _line_road_side(placer: _Placer, road: Road, side: float, rng, junctions, ma
         if s > next_lamp:
             placer.pole(p + n * (road.outer_m - 0.4), rng.uniform(5, 8))
             next_lamp = s + lamp_every
-        del yaw
     _park_cars(placer, road, side, rng, junctions)
 
 
@@ -266,8 +287,16 @@ def _park_cars(placer: _Placer, road: Road, side: float, rng, junctions) -> None
         if rng.random() < fill and all(np.linalg.norm(p - j) > 12 for j in junctions):
             n = side * np.array([-t[1], t[0]])
             half = (rng.uniform(1.9, 2.5), rng.uniform(0.8, 1.0))
-            placer.box(p + n * offset, np.arctan2(t[1], t[0]), half, rng.uniform(1.4, 1.9), L.CAR,
-                       allowed=(3, 4), margin=0.1, z_bottom=0.45)
+            placer.box(
+                p + n * offset,
+                np.arctan2(t[1], t[0]),
+                half,
+                rng.uniform(1.4, 1.9),
+                L.CAR,
+                allowed=(3, 4),
+                margin=0.1,
+                z_bottom=0.45,
+            )
         s += rng.uniform(5.5, 7.5)
 
 
@@ -279,8 +308,16 @@ def _fill_lot(placer: _Placer, poly: np.ndarray, rng) -> None:
     for u in np.arange(1.5, np.linalg.norm(b - a) - 1.5, 2.6):
         for v in np.arange(5.0, np.linalg.norm(d - a) - 2.5, 6.0):
             if rng.random() < fill:
-                placer.box(a + t * u + n * v, np.arctan2(n[1], n[0]), (2.2, 0.9), rng.uniform(1.4, 1.8), L.CAR,
-                           allowed=(3,), margin=0.1, z_bottom=0.45)
+                placer.box(
+                    a + t * u + n * v,
+                    np.arctan2(n[1], n[0]),
+                    (2.2, 0.9),
+                    rng.uniform(1.4, 1.8),
+                    L.CAR,
+                    allowed=(3,),
+                    margin=0.1,
+                    z_bottom=0.45,
+                )
 
 
 def _scatter(placer: _Placer, rng) -> None:
@@ -289,7 +326,13 @@ def _scatter(placer: _Placer, rng) -> None:
     for _ in range(int(rng.integers(20, 60))):
         xy = np.array([rng.uniform(x0 + 20, x1 - 20), rng.uniform(y0 + 20, y1 - 20)])
         if rng.random() < 0.5:
-            placer.box(xy, rng.uniform(0, np.pi), (rng.uniform(4, 15), rng.uniform(4, 12)), rng.uniform(4, 20),
-                       L.BUILDING, margin=1.0)
+            placer.box(
+                xy,
+                rng.uniform(0, np.pi),
+                (rng.uniform(4, 15), rng.uniform(4, 12)),
+                rng.uniform(4, 20),
+                L.BUILDING,
+                margin=1.0,
+            )
         else:
             placer.tree(xy, rng)

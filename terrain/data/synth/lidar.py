@@ -34,8 +34,12 @@ class LidarConfig:
     @classmethod
     def reduced(cls, n_beams: int = 16, n_columns: int = 512) -> LidarConfig:
         """A cheap sensor for tests: same field of view, fewer beams and columns."""
-        return cls(n_upper=n_beams // 2, n_lower=n_beams - n_beams // 2, n_columns=n_columns,
-                   upper_step_deg=(2.0 + 8.33) / max(n_beams // 2 - 1, 1))
+        return cls(
+            n_upper=n_beams // 2,
+            n_lower=n_beams - n_beams // 2,
+            n_columns=n_columns,
+            upper_step_deg=(2.0 + 8.33) / max(n_beams // 2 - 1, 1),
+        )
 
     @cached_property
     def elevations_rad(self) -> np.ndarray:
@@ -54,9 +58,7 @@ class LidarConfig:
         """(n_beams, n_columns, 3) unit ray directions in the sensor frame."""
         el = self.elevations_rad[:, None]
         az = self.azimuths_rad[None, :]
-        return np.stack(
-            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1
-        )
+        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
 
     @property
     def n_beams(self) -> int:

@@ -18,9 +18,19 @@ from terrain.data.synth.world import World
 GROUND = -1  # placeholder label: resolved from the surface map after casting
 
 _REMISSION = {  # rough per-class reflectivity (remission in [0, 1])
-    L.ROAD: 0.25, L.PARKING: 0.25, L.LANE_MARKING: 0.75, L.SIDEWALK: 0.3, L.OTHER_GROUND: 0.3,
-    L.BUILDING: 0.35, L.FENCE: 0.3, L.VEGETATION: 0.45, L.TRUNK: 0.35, L.TERRAIN: 0.4, L.POLE: 0.4,
-    L.TRAFFIC_SIGN: 0.9, L.CAR: 0.5,
+    L.ROAD: 0.25,
+    L.PARKING: 0.25,
+    L.LANE_MARKING: 0.75,
+    L.SIDEWALK: 0.3,
+    L.OTHER_GROUND: 0.3,
+    L.BUILDING: 0.35,
+    L.FENCE: 0.3,
+    L.VEGETATION: 0.45,
+    L.TRUNK: 0.35,
+    L.TERRAIN: 0.4,
+    L.POLE: 0.4,
+    L.TRAFFIC_SIGN: 0.9,
+    L.CAR: 0.5,
 }
 
 

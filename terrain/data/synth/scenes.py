@@ -20,5 +20,11 @@ def wall_hides_side_street(wall_y_m: float = 7.0, wall_height_m: float = 3.5, st
     for x in np.arange(-60.0, 90.0, 5.0):
         prims.add_box((x + 2.5, wall_y_m + 0.15), 0.0, (2.5, 0.15), (-0.5, wall_height_m), L.BUILDING)
     ego = np.stack([np.linspace(-80.0, 180.0, 521), np.full(521, -2.0)], axis=1)
-    return World(Ground(), surface, prims, ego, layout="wall_hides_side_street",
-                 info={"wall_y_m": wall_y_m, "street_x_m": street_x_m})
+    return World(
+        Ground(),
+        surface,
+        prims,
+        ego,
+        layout="wall_hides_side_street",
+        info={"wall_y_m": wall_y_m, "street_x_m": street_x_m},
+    )

@@ -155,5 +155,5 @@ class World:
         left = np.cross(n, fwd)
         pose = np.eye(4)
         pose[:3, 0], pose[:3, 1], pose[:3, 2] = fwd, left, n
-        pose[:3, 3] = [xy[0], xy[1], float(self.ground.height(xy)) ] + n * mount_height_m
+        pose[:3, 3] = [xy[0], xy[1], float(self.ground.height(xy))] + n * mount_height_m
         return pose

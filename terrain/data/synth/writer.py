@@ -26,14 +26,22 @@ from terrain.data.voxels import occupancy_from_points, write_voxel_bits, write_v
 
 SYNTH_FORMAT_VERSION = 1
 # KITTI odometry calibration of sequences 04-10 (velodyne -> left camera), so poses.txt is realistic.
-KITTI_TR = np.array([
-    [-1.857739385241e-03, -9.999659513510e-01, -8.039975204516e-03, -4.784029760483e-03],
-    [-6.481465826011e-03, 8.051860151134e-03, -9.999466081774e-01, -7.337429464231e-02],
-    [9.999773098287e-01, -1.805528627661e-03, -6.496203536139e-03, -3.339968064433e-01],
-    [0.0, 0.0, 0.0, 1.0],
-])
-KITTI_P0 = np.array([[7.070912e02, 0.0, 6.018873e02, 0.0], [0.0, 7.070912e02, 1.831104e02, 0.0],
-                     [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+KITTI_TR = np.array(
+    [
+        [-1.857739385241e-03, -9.999659513510e-01, -8.039975204516e-03, -4.784029760483e-03],
+        [-6.481465826011e-03, 8.051860151134e-03, -9.999466081774e-01, -7.337429464231e-02],
+        [9.999773098287e-01, -1.805528627661e-03, -6.496203536139e-03, -3.339968064433e-01],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+KITTI_P0 = np.array(
+    [
+        [7.070912e02, 0.0, 6.018873e02, 0.0],
+        [0.0, 7.070912e02, 1.831104e02, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -45,23 +53,36 @@ class SynthConfig:
     kinds: tuple[str, ...] | None = None  # restrict layouts (None: all)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"n_frames": self.n_frames, "step_m": list(self.step_m), "speed_mps": list(self.speed_mps),
-                "lidar": self.lidar.to_dict(), "kinds": list(self.kinds) if self.kinds else None}
+        return {
+            "n_frames": self.n_frames,
+            "step_m": list(self.step_m),
+            "speed_mps": list(self.speed_mps),
+            "lidar": self.lidar.to_dict(),
+            "kinds": list(self.kinds) if self.kinds else None,
+        }
 
 
-def write_frame_files(seq_dir: Path, frame: int, scan: Scan, labels: np.ndarray, occluded: np.ndarray,
-                      invalid: np.ndarray) -> None:
+def write_frame_files(
+    seq_dir: Path,
+    frame: int,
+    scan: Scan,
+    labels: np.ndarray,
+    occupied: np.ndarray,
+    occluded: np.ndarray,
+    invalid: np.ndarray,
+) -> None:
     name = f"{frame:06d}"
     kitti.write_scan(seq_dir / "velodyne" / f"{name}.bin", scan.xyzi)
     kitti.write_label_file(seq_dir / "labels" / f"{name}.label", scan.label)
-    write_voxel_bits(seq_dir / "voxels" / f"{name}.bin", occupancy_from_points(scan.xyzi[:, :3]))
+    write_voxel_bits(seq_dir / "voxels" / f"{name}.bin", occupied)
     write_voxel_bits(seq_dir / "voxels" / f"{name}.occluded", occluded)
     write_voxel_bits(seq_dir / "voxels" / f"{name}.invalid", invalid)
     write_voxel_labels(seq_dir / "voxels" / f"{name}.label", labels)
 
 
-def generate_sequence(out: str | Path, index: int, seed: int, config: SynthConfig | None = None,
-                      world=None) -> dict[str, Any]:
+def generate_sequence(
+    out: str | Path, index: int, seed: int, config: SynthConfig | None = None, world=None
+) -> dict[str, Any]:
     """Generate sequence `index` of dataset `seed` under `out/sequences/`; returns its world summary."""
     config = config or SynthConfig()
     rng = np.random.default_rng([seed, index])
@@ -77,11 +98,12 @@ def generate_sequence(out: str | Path, index: int, seed: int, config: SynthConfi
     poses = [world.ego_pose(LEAD_IN_M + f * step, lidar.mount_height_m) for f in range(config.n_frames)]
     scans = [scan_world(world, p, lidar, rng) for p in poses]
     for f, (pose, scan) in enumerate(zip(poses, scans, strict=True)):
-        occ = occluded_from(scan.range_image_m, lidar)
+        occupied = occupancy_from_points(scan.xyzi[:, :3])
+        occ = occluded_from(scan.range_image_m, lidar) & ~occupied  # a voxel with a return was seen
         invalid = occ.copy()
         for g in {0, config.n_frames - 1} - {f}:  # also hidden from the first and last sensor positions
             invalid &= occluded_from(scans[g].range_image_m, lidar, np.linalg.inv(poses[g]) @ pose, invalid)
-        write_frame_files(seq_dir, f, scan, voxel_labels(world, pose, lidar.mount_height_m), occ, invalid)
+        write_frame_files(seq_dir, f, scan, voxel_labels(world, pose, lidar.mount_height_m), occupied, occ, invalid)
     w0_inv = np.linalg.inv(poses[0])
     tr_inv = np.linalg.inv(KITTI_TR)
     cam = np.stack([KITTI_TR @ w0_inv @ p @ tr_inv for p in poses])
@@ -91,25 +113,47 @@ def generate_sequence(out: str | Path, index: int, seed: int, config: SynthConfi
     kitti.write_calib(seq_dir / "calib.txt", calib)
     speed = float(rng.uniform(*config.speed_mps))
     kitti.write_times(seq_dir / "times.txt", np.arange(config.n_frames) * step / speed)
-    summary = {"index": index, "seed": seed, "layout": world.layout, "step_m": step,
-               "n_points": [int(len(s.xyzi)) for s in scans], **world.info}
+    summary = {
+        "index": index,
+        "seed": seed,
+        "layout": world.layout,
+        "step_m": step,
+        "n_points": [int(len(s.xyzi)) for s in scans],
+        **world.info,
+    }
     (seq_dir / "world.json").write_text(json.dumps(summary, indent=1, default=float))
     return summary
 
 
-def generate_dataset(out: str | Path, n_sequences: int, seed: int, config: SynthConfig | None = None,
-                     skip_existing: bool = True, progress: bool = True, start: int = 0) -> list[dict[str, Any]]:
+def generate_dataset(
+    out: str | Path,
+    n_sequences: int,
+    seed: int,
+    config: SynthConfig | None = None,
+    skip_existing: bool = True,
+    progress: bool = True,
+    start: int = 0,
+) -> list[dict[str, Any]]:
     """Generate sequences start .. start + n_sequences - 1; complete ones (world.json present) are skipped."""
     from tqdm import tqdm
 
     config = config or SynthConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "synth.json").write_text(json.dumps({
-        "kind": "terrain-synthetic-semantickitti", "format_version": SYNTH_FORMAT_VERSION, "seed": seed,
-        "n_sequences": n_sequences, "start": start, "config": config.to_dict(),
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }, indent=1))
+    (out / "synth.json").write_text(
+        json.dumps(
+            {
+                "kind": "terrain-synthetic-semantickitti",
+                "format_version": SYNTH_FORMAT_VERSION,
+                "seed": seed,
+                "n_sequences": n_sequences,
+                "start": start,
+                "config": config.to_dict(),
+                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            },
+            indent=1,
+        )
+    )
     summaries = []
     for index in tqdm(range(start, start + n_sequences), desc=f"synth {out.name}", unit="seq", disable=not progress):
         done = out / "sequences" / f"{index:02d}" / "world.json"

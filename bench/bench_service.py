@@ -1,0 +1,397 @@
+"""Service benchmark: latency of the in-process pipeline vs HTTP vs Zenoh, and throughput with batching on/off.
+
+On a real 124k-point SemanticKITTI scan (`000000.bin` of sequence 00), with the model store's
+serving model (default: the repository's `model_store/`):
+
+1. latency at one client (sequential requests): in-process `Pipeline.predict` (decode included),
+   native HTTP `POST /v1/models/<m>/predict`, Zenoh `get terrain/<m>/predict`; p50/p99 per run,
+   the median over `--repeats` runs, the ratio HTTP / in-process, and the server-side split
+   (queue, preprocess, inference, total) from `Server-Timing` / the Zenoh attachment;
+2. throughput at 1/4/8 concurrent clients (threads, each sending back to back for `--duration`
+   seconds) with batching on (TERRAIN_MAX_BATCH_SIZE=8) and off (=1): scans/s, p50/p99.
+
+HTTP and Zenoh run against `python -m service` in a subprocess (as deployed); the clients run
+in this process. On a shared 2-core machine the client competes with the service for the CPU,
+which is part of what the numbers show. Writes `bench/results/service.json` and prints a summary.
+
+    .venv/bin/python bench/bench_service.py                 # ~3 minutes
+    .venv/bin/python bench/bench_service.py --quick         # ~1 minute, fewer requests
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import functools
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
+AIMS = {
+    "http_p50_ms": 50.0,
+    "http_p99_ms": 100.0,
+    "sustained_scans_per_s": 25.0,
+    "sustained_p99_ms": 200.0,
+    "http_over_inprocess": 1.10,
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def pct(values_s: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values_s) * 1000.0, q)) if values_s else float("nan")
+
+
+def summarize(latencies_s: list[float]) -> dict[str, float]:
+    return {
+        "n": len(latencies_s),
+        "p50_ms": pct(latencies_s, 50),
+        "p99_ms": pct(latencies_s, 99),
+        "mean_ms": float(np.mean(latencies_s) * 1000.0) if latencies_s else float("nan"),
+    }
+
+
+def median_of_runs(runs: list[dict[str, float]]) -> dict[str, Any]:
+    keys = ("p50_ms", "p99_ms", "mean_ms")
+    out: dict[str, Any] = {k: float(np.median([r[k] for r in runs])) for k in keys}
+    out["n_per_run"] = runs[0]["n"]
+    out["runs"] = runs
+    return out
+
+
+def parse_server_timing(header: str) -> dict[str, float]:
+    out = {}
+    for part in header.split(","):
+        name, _, dur = part.strip().partition(";dur=")
+        if dur:
+            out[name] = float(dur)
+    return out
+
+
+def median_timing(timings: list[dict[str, float]]) -> dict[str, float]:
+    keys = sorted({k for t in timings for k in t})
+    return {k: round(float(np.median([t[k] for t in timings if k in t])), 2) for k in keys}
+
+
+# ---------------------------------------------------------------- in-process
+
+
+def bench_inprocess(store: Path, model: str, scan: bytes, n: int, warmup: int, repeats: int) -> dict[str, Any]:
+    """`Pipeline.predict` on a loop thread, called like a transport does (decode included)."""
+    from service.config import Settings
+    from service.pipeline import PredictRequest, decode_points
+    from service.runtime import ServiceRuntime
+
+    settings = Settings(model_store=store, zenoh_enabled=False, http_enabled=False, poll_interval_s=0)
+    runtime = ServiceRuntime(settings)
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    asyncio.run_coroutine_threadsafe(runtime.start(), loop).result()
+    timings: list[dict[str, float]] = []
+
+    def one() -> None:
+        points = decode_points(scan, "xyzi", max_points=settings.max_points)
+        req = PredictRequest(points=points, model=model, transport="inprocess")
+        result = asyncio.run_coroutine_threadsafe(runtime.pipeline.predict(req), loop).result()
+        timings.append(result.timing_ms)
+
+    try:
+        runs = [sequential(one, n, warmup) for _ in range(repeats)]
+    finally:
+        asyncio.run_coroutine_threadsafe(runtime.stop(), loop).result()
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join()
+    return {**median_of_runs(runs), "server_timing_ms": median_timing(timings)}
+
+
+def sequential(call: Callable[[], None], n: int, warmup: int) -> dict[str, float]:
+    for _ in range(warmup):
+        call()
+    lat = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        call()
+        lat.append(time.perf_counter() - t0)
+    return summarize(lat)
+
+
+# ---------------------------------------------------------------- the service subprocess
+
+
+class ServiceProcess:
+    def __init__(self, store: Path, max_batch_size: int, log_path: Path) -> None:
+        self.http = f"http://127.0.0.1:{free_port()}"
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        env = {
+            **os.environ,
+            "TERRAIN_MODEL_STORE": str(store),
+            "TERRAIN_HTTP_PORT": self.http.rsplit(":", 1)[1],
+            "TERRAIN_ZENOH_LISTEN": json.dumps([self.zenoh_endpoint]),
+            "TERRAIN_POLL_INTERVAL_S": "0",
+            "TERRAIN_MAX_BATCH_SIZE": str(max_batch_size),
+            "TERRAIN_LOG_LEVEL": "warning",
+        }
+        self.log_path = log_path
+        with open(log_path, "wb") as f:
+            self.proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=f, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 120
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"service exited with {self.proc.returncode}: {log_path.read_text()[-2000:]}")
+            try:
+                if httpx.get(f"{self.http}/v2/health/ready", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                self.close()
+                raise RuntimeError(f"service not ready after 120 s: {log_path.read_text()[-2000:]}")
+            time.sleep(0.2)
+
+    def zenoh_session(self) -> zenoh.Session:
+        conf = {
+            "mode": "peer",
+            "connect": {"endpoints": [self.zenoh_endpoint]},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}},
+        }
+        session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        deadline = time.monotonic() + 10
+        while not list(session.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        return session
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def http_caller(
+    svc: ServiceProcess, model: str, scan: bytes, timings: list[dict[str, float]] | None
+) -> tuple[Callable[[], None], Callable[[], None]]:
+    client = httpx.Client(timeout=60)
+    url = f"{svc.http}/v1/models/{model}/predict"
+    headers = {"Content-Type": "application/octet-stream"}
+
+    def call() -> None:
+        r = client.post(url, content=scan, headers=headers)
+        if r.status_code != 200:
+            raise RuntimeError(f"HTTP {r.status_code}: {r.text[:200]}")
+        if timings is not None:
+            timings.append(parse_server_timing(r.headers.get("Server-Timing", "")))
+
+    return call, client.close
+
+
+def zenoh_caller(
+    session: zenoh.Session, model: str, scan: bytes, timings: list[dict[str, float]] | None
+) -> Callable[[], None]:
+    selector = f"terrain/{model}/predict"
+
+    def call() -> None:
+        replies = list(session.get(selector, payload=scan, timeout=60))
+        if len(replies) != 1 or replies[0].ok is None:
+            err = replies[0].err.payload.to_bytes() if replies and replies[0].err else b"no reply"
+            raise RuntimeError(f"zenoh: {err[:200]!r}")
+        if timings is not None:
+            timings.append(json.loads(replies[0].ok.attachment.to_bytes())["timing_ms"])
+
+    return call
+
+
+def caller_factory(
+    transport: str, svc: ServiceProcess, session: zenoh.Session, model: str, scan: bytes
+) -> tuple[Callable[[], None], Callable[[], None]]:
+    """A (call, close) pair for one client thread of `throughput`."""
+    if transport == "http":
+        return http_caller(svc, model, scan, None)
+    return zenoh_caller(session, model, scan, None), lambda: None
+
+
+def throughput(
+    make_call: Callable[[], tuple[Callable[[], None], Callable[[], None]]],
+    clients: int,
+    duration_s: float,
+    warmup_s: float,
+) -> dict[str, Any]:
+    """`clients` threads calling back to back; counts calls that complete inside the measured window."""
+    start = time.perf_counter() + warmup_s
+    stop = start + duration_s
+    lat: list[list[float]] = [[] for _ in range(clients)]
+    errors = [0] * clients
+    barrier = threading.Barrier(clients)
+
+    def worker(i: int) -> None:
+        call, close = make_call()
+        try:
+            barrier.wait()
+            while True:
+                t0 = time.perf_counter()
+                if t0 >= stop:
+                    return
+                try:
+                    call()
+                except Exception:  # noqa: BLE001 - counted, the run goes on
+                    errors[i] += 1
+                    continue
+                t1 = time.perf_counter()
+                if t0 >= start and t1 <= stop:
+                    lat[i].append(t1 - t0)
+        finally:
+            close()
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    flat = [x for per in lat for x in per]
+    return {"clients": clients, "scans_per_s": len(flat) / duration_s, **summarize(flat), "errors": sum(errors)}
+
+
+# ---------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--store", type=Path, default=REPO / "model_store", help="model store (default: the shipped one)")
+    p.add_argument("--model", default="pointr-terrain")
+    p.add_argument("--scan", type=Path, default=DEFAULT_SCAN)
+    p.add_argument("--requests", type=int, default=60, help="sequential requests per latency run")
+    p.add_argument("--warmup", type=int, default=5)
+    p.add_argument("--repeats", type=int, default=3, help="latency runs per transport (the JSON gives medians)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds per throughput run")
+    p.add_argument("--clients", default="1,4,8")
+    p.add_argument("--batch-sizes", default="8,1", help="TERRAIN_MAX_BATCH_SIZE values (batching on, off)")
+    p.add_argument("--throughput-transports", default="http,zenoh")
+    p.add_argument("--quick", action="store_true", help="20 requests x 1 run, 5 s throughput runs")
+    p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "service.json")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.requests, args.repeats, args.duration = 20, 1, 5.0
+    scan = args.scan.read_bytes()
+    clients = [int(c) for c in args.clients.split(",")]
+    batch_sizes = [int(b) for b in args.batch_sizes.split(",")]
+    transports = [t for t in args.throughput_transports.split(",") if t]
+    manifest = json.loads(
+        max((args.store / args.model).iterdir(), key=lambda d: int(d.name) if d.name.isdigit() else -1)
+        .joinpath("manifest.json")
+        .read_text()
+    )
+    results: dict[str, Any] = {
+        "scan": {"path": str(args.scan), "points": len(scan) // 16, "bytes": len(scan)},
+        "model": {
+            "name": args.model,
+            "version": manifest["version"],
+            "description": manifest.get("description", ""),
+            "n_points": manifest["preprocess"]["n_points"],
+        },
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "settings": {"requests": args.requests, "repeats": args.repeats, "duration_s": args.duration},
+        "aims": AIMS,
+        "latency_one_client": {},
+        "throughput": [],
+    }
+    lat = results["latency_one_client"]
+    print(f"scan {args.scan.name}: {len(scan) // 16} points; model {args.model} v{manifest['version']}", flush=True)
+    lat["inprocess"] = bench_inprocess(args.store, args.model, scan, args.requests, args.warmup, args.repeats)
+    print(
+        f"in-process  p50 {lat['inprocess']['p50_ms']:.1f} ms  p99 {lat['inprocess']['p99_ms']:.1f} ms  "
+        f"server {lat['inprocess']['server_timing_ms']}",
+        flush=True,
+    )
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for mbs in batch_sizes:
+            svc = ServiceProcess(args.store, mbs, Path(tmp) / f"service-b{mbs}.log")
+            session = svc.zenoh_session()
+            try:
+                if mbs == batch_sizes[0]:
+                    for name in ("http", "zenoh"):
+                        timings: list[dict[str, float]] = []
+                        runs = []
+                        for _ in range(args.repeats):
+                            if name == "http":
+                                call, close = http_caller(svc, args.model, scan, timings)
+                                runs.append(sequential(call, args.requests, args.warmup))
+                                close()
+                            else:
+                                runs.append(
+                                    sequential(
+                                        zenoh_caller(session, args.model, scan, timings), args.requests, args.warmup
+                                    )
+                                )
+                        lat[name] = {
+                            **median_of_runs(runs),
+                            "server_timing_ms": median_timing(timings),
+                            "max_batch_size": mbs,
+                        }
+                        print(
+                            f"{name:<10}  p50 {lat[name]['p50_ms']:.1f} ms  p99 {lat[name]['p99_ms']:.1f} ms  "
+                            f"server {lat[name]['server_timing_ms']}",
+                            flush=True,
+                        )
+                for transport in transports:
+                    make = functools.partial(caller_factory, transport, svc, session, args.model, scan)
+                    for c in clients:
+                        r = throughput(make, c, args.duration, warmup_s=1.0)
+                        r.update(transport=transport, max_batch_size=mbs, batching="on" if mbs > 1 else "off")
+                        results["throughput"].append(r)
+                        print(
+                            f"{transport:<5} batch {mbs} clients {c}: {r['scans_per_s']:.1f} scans/s  "
+                            f"p50 {r['p50_ms']:.1f} ms  p99 {r['p99_ms']:.1f} ms  errors {r['errors']}",
+                            flush=True,
+                        )
+            finally:
+                session.close()
+                svc.close()
+
+    ratio = {q: lat["http"][q] / lat["inprocess"][q] for q in ("p50_ms", "p99_ms")}
+    results["http_over_inprocess"] = ratio
+    results["zenoh_over_inprocess"] = {q: lat["zenoh"][q] / lat["inprocess"][q] for q in ("p50_ms", "p99_ms")}
+    sustained = [
+        r for r in results["throughput"] if r["transport"] == "http" and r["p99_ms"] <= AIMS["sustained_p99_ms"]
+    ]
+    best = max(sustained, key=lambda r: r["scans_per_s"], default=None)
+    results["verdict"] = {
+        "http_p50_ms": lat["http"]["p50_ms"] <= AIMS["http_p50_ms"],
+        "http_p99_ms": lat["http"]["p99_ms"] <= AIMS["http_p99_ms"],
+        "http_over_inprocess": ratio["p50_ms"] <= AIMS["http_over_inprocess"],
+        "sustained": best is not None and best["scans_per_s"] >= AIMS["sustained_scans_per_s"],
+        "best_sustained_http": best,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"HTTP / in-process: p50 {ratio['p50_ms']:.2f}x  p99 {ratio['p99_ms']:.2f}x")
+    print(f"verdict: {json.dumps({k: v for k, v in results['verdict'].items() if k != 'best_sustained_http'})}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""The shipped default model (model_store/pointr-terrain) through the real service, as `python -m service` serves it."""
+
+import json
+import shutil
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from svc_testlib import make_settings, serve
+
+from service.config import DEFAULT_MODEL, DEFAULT_MODEL_STORE
+from terrain_spec import ModelManifest
+
+OCTET = {"Content-Type": "application/octet-stream"}
+pytestmark = pytest.mark.skipif(not (DEFAULT_MODEL_STORE / DEFAULT_MODEL).is_dir(), reason="no shipped model yet")
+
+
+@pytest.fixture
+def shipped_store(tmp_path: Path) -> Path:
+    root = tmp_path / "model_store"
+    shutil.copytree(DEFAULT_MODEL_STORE / DEFAULT_MODEL, root / DEFAULT_MODEL)
+    return root
+
+
+def latest(store: Path) -> int:
+    return max(int(p.name) for p in (store / DEFAULT_MODEL).iterdir() if p.name.isdigit())
+
+
+def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path, real_scan: np.ndarray) -> None:
+    v = latest(shipped_store)
+    manifest = ModelManifest.read(shipped_store / DEFAULT_MODEL / str(v))
+    with serve(make_settings(shipped_store)) as srv:
+        url = f"{srv.url}/v1/models/{DEFAULT_MODEL}/predict"
+        r = httpx.post(url, content=real_scan.tobytes(), headers=OCTET, timeout=60)
+        assert r.status_code == 200 and r.headers["X-Model-Version"] == str(v)
+        rows = np.frombuffer(r.content, "<f4").reshape(-1, 4)
+        assert rows.shape[0] == int(r.headers["X-Points"]) <= manifest.n_predicted
+        assert (rows[:, 3] >= manifest.confidence_threshold).all() and np.isfinite(rows).all()
+        ext = httpx.post(url, params={"output": "extended"}, content=real_scan.tobytes(), headers=OCTET, timeout=60)
+        assert int(ext.headers["X-Points"]) == real_scan.shape[0] + rows.shape[0]
+
+        # a new version = a copied folder (renamed in, manifest version bumped); a broken one = corrupted bytes
+        src = shipped_store / DEFAULT_MODEL / str(v)
+        for new, corrupt in ((v + 1, True), (v + 2, False)):
+            staged = shipped_store.parent / f"staged-{new}"
+            shutil.copytree(src, staged)
+            m = json.loads((staged / "manifest.json").read_text())
+            m["version"] = new
+            (staged / "manifest.json").write_text(json.dumps(m))
+            if corrupt:
+                data = bytearray((staged / manifest.model_file).read_bytes())
+                data[len(data) // 2] ^= 0xFF
+                (staged / manifest.model_file).write_bytes(bytes(data))
+            staged.rename(shipped_store / DEFAULT_MODEL / str(new))
+            report = httpx.post(srv.url + "/v1/admin/reload", timeout=120).json()
+            if corrupt:
+                assert report["refused"][0]["version"] == new and "sha256" in report["refused"][0]["detail"]
+            else:
+                assert report["loaded"] == [{"name": DEFAULT_MODEL, "version": new}]
+        r2 = httpx.post(url, content=real_scan.tobytes(), headers=OCTET, timeout=60)
+        assert r2.status_code == 200 and r2.headers["X-Model-Version"] == str(v + 2)
+        assert np.allclose(np.frombuffer(r2.content, "<f4").reshape(-1, 4), rows, atol=1e-5)  # same weights
