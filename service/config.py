@@ -45,7 +45,7 @@ class Settings(BaseSettings):
 
     # --- batching / inference ---
     max_batch_size: int = Field(default=8, ge=1, le=256)
-    max_queue_delay_ms: float = Field(default=2.0, ge=0, le=10_000)  # Triton: 0 = batch only what queued
+    max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
     torch_threads: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
@@ -54,6 +54,7 @@ class Settings(BaseSettings):
     # --- input limits ---
     max_points: int = Field(default=400_000, ge=1, le=10_000_000)
     max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=64, le=256 * 1024 * 1024)
+    body_timeout_s: float = Field(default=30.0, gt=0, le=600)  # a body not received by then -> 408 (slow clients)
 
     # --- Zenoh (used by service/zenoh_transport.py) ---
     zenoh_enabled: bool = True
@@ -62,7 +63,8 @@ class Settings(BaseSettings):
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_multicast_scouting: bool = False
     zenoh_prefix: str = "terrain"
-    zenoh_stream_key: str = "robot/*/lidar/points"
+    zenoh_stream_key: str = "robot/*/lidar/points"  # streams: subscribe here
+    zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
     zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(STREAM_OUTPUTS))
 
     log_level: Literal["debug", "info", "warning", "error"] = "info"

@@ -14,8 +14,11 @@ Non-finite input rows (NaN/inf in x, y or z) are dropped before preprocessing an
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import contextvars
 import logging
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -46,6 +49,7 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "extended": ("x", "y", "z", "predicted"),
 }
 SCAN_FIELDS = {"xyzi": 4, "xyz": 3}
+_ADMITTED: contextvars.ContextVar[bool] = contextvars.ContextVar("terrain_admitted", default=False)
 
 
 @dataclass
@@ -56,6 +60,7 @@ class PredictRequest:
     output: str = "predicted"  # "predicted" | "extended"
     deadline: float | None = None  # absolute time.monotonic() seconds
     transport: str = "http"  # metric label: "http" | "zenoh" | "zenoh_stream" | "v2"
+    received_at: float | None = None  # time.monotonic() when the transport got it (latency start); None = now
 
 
 @dataclass
@@ -145,6 +150,34 @@ class Pipeline:
             on_thread_start=lambda: torch.set_num_threads(settings.torch_threads),
         )
         self._pool: ThreadPoolExecutor | None = None
+        # Admission control: requests between body receipt and answer (preprocessing, queued, running).
+        # Bounding them bounds memory too (each holds a scan of up to max_body_bytes).
+        self.max_inflight = settings.max_queue + settings.max_batch_size + settings.preprocess_workers
+        self.inflight = 0
+
+    @contextlib.contextmanager
+    def admission(self, transport: str = "http") -> Iterator[None]:
+        """Reserve a place for one request, or raise 503 queue_full; `predict` inside it does not reserve again.
+
+        Transports enter it before reading a body they would otherwise buffer for nothing; `predict`
+        enters it itself when called outside one. Event-loop only (no lock needed).
+        """
+        if _ADMITTED.get():
+            yield
+            return
+        if self.inflight >= self.max_inflight:
+            raise ServiceError(
+                503, "queue_full",
+                f"the service holds its maximum of {self.max_inflight} requests in flight; retry later",
+                retry_after_s=self.batcher.retry_after_s(),
+            )
+        self.inflight += 1
+        token = _ADMITTED.set(True)
+        try:
+            yield
+        finally:
+            _ADMITTED.reset(token)
+            self.inflight -= 1
 
     def start(self) -> None:
         if self._pool is None:
@@ -209,7 +242,16 @@ class Pipeline:
 
     async def predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...]) -> list[PredictResult]:
         """One inference, several output formats (the v2 endpoint may ask for both)."""
-        t0 = time.monotonic()
+        t0 = req.received_at if req.received_at is not None else time.monotonic()
+        model_label, version_label = UNKNOWN_MODEL_LABEL, ""
+        try:
+            with self.admission(req.transport):
+                return await self._predict_outputs(req, outputs, t0)
+        except ServiceError as err:
+            self.metrics.observe_error(req.transport, err, time.monotonic() - t0, model_label, version_label)
+            raise
+
+    async def _predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...], t0: float) -> list[PredictResult]:
         model_label, version_label = UNKNOWN_MODEL_LABEL, ""
         try:
             lm = self.store.get(req.model, req.version)
@@ -223,9 +265,10 @@ class Pipeline:
             if self._pool is None:
                 raise ServiceError(503, "not_ready", "the pipeline is not started", retry_after_s=1.0)
             loop = asyncio.get_running_loop()
+            t_pre0 = time.monotonic()
             prep: _Prepared = await loop.run_in_executor(self._pool, _prepare, req.points, lm, "extended" in outputs)
             t_pre = time.monotonic()
-            self.metrics.preprocess.labels(model_label, version_label).observe(t_pre - t0)
+            self.metrics.preprocess.labels(model_label, version_label).observe(t_pre - t_pre0)
             self._check_deadline(deadline, "during preprocessing", t0)
             fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
             pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
@@ -237,7 +280,7 @@ class Pipeline:
         total_s = time.monotonic() - t0
         timing_ms = {
             "queue": 1000 * queue_s,
-            "preprocess": 1000 * (t_pre - t0),
+            "preprocess": 1000 * (t_pre - t_pre0),
             "inference": 1000 * inference_s,
             "total": 1000 * total_s,
         }

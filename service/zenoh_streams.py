@@ -199,6 +199,10 @@ class StreamWorker:
         except ServiceError as exc:  # recorded as a request by the pipeline; counted here as a dropped frame
             self._drop(frame, exc.code, exc.detail)
             return
+        except Exception as exc:  # noqa: BLE001 - one broken scan must not end the stream
+            log.exception("stream %s: unexpected error in the pipeline", frame.key)
+            self._drop(frame, "internal_error", f"{type(exc).__name__}: {exc}")
+            return
         extra = {**meta.echo(), "source_key": frame.key}
         messages = []
         for output, out in zip(self._outputs, results, strict=True):

@@ -91,10 +91,19 @@ class ZenohTransport:
         if self._session is not None:
             return
         s = self._settings
-        self._session = zenoh.open(zenoh_config(s))
+        try:
+            self._session = zenoh.open(zenoh_config(s))
+        except zenoh.ZError as exc:
+            raise RuntimeError(
+                f"cannot open the Zenoh session (TERRAIN_ZENOH_MODE={s.zenoh_mode}, TERRAIN_ZENOH_LISTEN="
+                f"{json.dumps(s.zenoh_listen)}, TERRAIN_ZENOH_CONNECT={json.dumps(s.zenoh_connect)}): {exc}"
+            ) from exc
         self._accepting = True
         key = queryable_key(s.zenoh_prefix)
-        self._queryable = self._session.declare_queryable(key, self._on_query)
+        # complete=True: this queryable answers every key it matches (404 for unknown models), so with
+        # several replicas on one Zenoh network a query (default target BEST_MATCHING) runs on one of them
+        # instead of on all of them with the duplicates thrown away by consolidation.
+        self._queryable = self._session.declare_queryable(key, self._on_query, complete=True)
         worker = StreamWorker(
             pipeline=self._pipeline,
             model=str(getattr(s, "zenoh_stream_model", DEFAULT_MODEL)),
@@ -232,7 +241,10 @@ class ZenohTransport:
             )
         )
         rows = np.ascontiguousarray(result.rows, dtype="<f4").tobytes()
-        return rows, json.dumps(result_attachment(result), separators=(",", ":")).encode()
+        # like HTTP's Server-Timing: total counts from receipt (decode and scheduling included)
+        att = result_attachment(result)
+        att["timing_ms"]["total"] = round(1000.0 * (time.monotonic() - received_s), 3)
+        return rows, json.dumps(att, separators=(",", ":")).encode()
 
     def _check_size(self, n_bytes: int, fields: str) -> None:
         """HTTP's 413 rule and message (service/http/routes_native.py): the tighter of the byte and point limits."""
@@ -304,7 +316,7 @@ class ZenohTransport:
                 self._streams.offer(frame)
         except Exception:  # noqa: BLE001 - a Zenoh callback must never raise
             log.exception("stream sample on %s: unexpected error", sample.key_expr)
-            self._count_drop("internal")
+            self._count_drop("internal_error")
 
     def _publish(self, key: str, payload: bytes, attachment: bytes) -> None:
         """IO thread: put one prediction on `key` (declared once, congestion control BLOCK)."""
@@ -338,7 +350,8 @@ class ZenohTransport:
 
 
 def _internal(exc: BaseException) -> ServiceError:
-    return ServiceError(500, "internal", f"internal error: {type(exc).__name__}")
+    """What HTTP answers for an unexpected exception (service/http/app.py)."""
+    return ServiceError(500, "internal_error", f"{type(exc).__name__}: {exc}")
 
 
 def _on_loop_thread(loop: asyncio.AbstractEventLoop) -> bool:

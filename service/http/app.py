@@ -16,7 +16,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from service.config import Settings
 from service.errors import ServiceError
 from service.http import routes_native, routes_v2
-from service.metrics import CONTENT_TYPE
+from service.metrics import CONTENT_TYPE, UNKNOWN_MODEL_LABEL
 from service.runtime import ServiceRuntime
 
 log = logging.getLogger("service.http")
@@ -48,7 +48,10 @@ def _transport(request: Request) -> str:
 def error_response(request: Request, err: ServiceError) -> JSONResponse:
     runtime: ServiceRuntime = request.app.state.runtime
     t0 = request.scope.get("terrain_t0", time.monotonic())
-    runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0)
+    name = request.path_params.get("name")
+    model = name if isinstance(name, str) and name in runtime.store.names() else UNKNOWN_MODEL_LABEL
+    version = str(request.path_params.get("version", "")) if model != UNKNOWN_MODEL_LABEL else ""
+    runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":
         body["error"] = err.detail  # the v2 protocol's error field (tritonclient reads it)

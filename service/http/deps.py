@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import secrets
 from typing import Annotated
 
 from fastapi import Depends, Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from starlette.requests import ClientDisconnect
 
 from service.config import Settings
 from service.errors import ServiceError
@@ -62,7 +64,7 @@ def check_identity_encoding(request: Request) -> None:
         raise ServiceError(415, "unsupported_media_type", f"Content-Encoding {enc!r} is not supported; send identity")
 
 
-async def read_body(request: Request, max_bytes: int, limit_text: str) -> bytes:
+async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s: float = 30.0) -> bytearray:
     """The request body, refusing with 413 before reading past `max_bytes`.
 
     Content-Length is checked first (nothing is read); a chunked body is counted while it streams.
@@ -79,13 +81,22 @@ async def read_body(request: Request, max_bytes: int, limit_text: str) -> bytes:
                 413, "too_large", f"body is {n_declared} bytes; the maximum is {max_bytes} bytes ({limit_text})"
             )
     buf = bytearray()
-    async for chunk in request.stream():
-        buf += chunk
-        if len(buf) > max_bytes:
-            raise ServiceError(
-                413, "too_large", f"body exceeds the maximum of {max_bytes} bytes ({limit_text}); stopped reading"
-            )
-    return bytes(buf)
+    try:
+        async with asyncio.timeout(timeout_s):  # a slow client must not hold its admission slot forever
+            async for chunk in request.stream():
+                buf += chunk
+                if len(buf) > max_bytes:
+                    raise ServiceError(
+                        413, "too_large",
+                        f"body exceeds the maximum of {max_bytes} bytes ({limit_text}); stopped reading",
+                    )
+    except ClientDisconnect:
+        raise ServiceError(400, "client_disconnected", f"the client went away after {len(buf)} body bytes") from None
+    except TimeoutError:
+        raise ServiceError(
+            408, "request_timeout", f"received {len(buf)} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up"
+        ) from None
+    return buf
 
 
 def parse_deadline(deadline_ms: float | None, header_ms: str | None, now: float) -> float | None:

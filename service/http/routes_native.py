@@ -15,13 +15,17 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from service.http.deps import ApiKey, RuntimeDep, check_octet_stream, parse_deadline, read_body
 from service.pipeline import SCAN_FIELDS, PredictRequest, PredictResult, decode_points
 
-router = APIRouter(prefix="/v1", tags=["native"], dependencies=ApiKey)
-
 ERROR_SCHEMA = {
     "type": "object",
     "properties": {"code": {"type": "string"}, "detail": {"type": "string"}},
     "required": ["code", "detail"],
 }
+# Our 422 body is {"code": "bad_parameter", "detail": "..."}, not FastAPI's default validation schema.
+BAD_PARAMETER: dict[int | str, dict[str, Any]] = {
+    422: {"description": "bad_parameter", "content": {"application/json": {"schema": ERROR_SCHEMA}}},
+    401: {"description": "unauthorized", "content": {"application/json": {"schema": ERROR_SCHEMA}}},
+}
+router = APIRouter(prefix="/v1", tags=["native"], dependencies=ApiKey, responses=BAD_PARAMETER)
 _ERRORS = {
     400: "bad_length: the body is not a whole number of float32 rows (the detail names expected and actual sizes)",
     401: "unauthorized: API key configured and missing or wrong",
@@ -85,10 +89,14 @@ async def _predict(
     runtime.store.get(name, version)  # 404 before reading a body we could not use
     row_bytes = 4 * SCAN_FIELDS[fields]
     max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
-    body = await read_body(request, max_bytes, f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes")
-    points = decode_points(body, fields, max_points=s.max_points)
-    req = PredictRequest(points=points, model=name, version=version, output=output, deadline=deadline, transport="http")
-    result = await runtime.pipeline.predict(req)
+    with runtime.pipeline.admission("http"):  # 503 before buffering a body we could not serve
+        limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
+        body = await read_body(request, max_bytes, limit, s.body_timeout_s)
+        points = decode_points(body, fields, max_points=s.max_points)
+        del body
+        req = PredictRequest(points, model=name, version=version, output=output, deadline=deadline, transport="http",
+                             received_at=t0)
+        result = await runtime.pipeline.predict(req)
     return result_response(result, 1000 * (time.monotonic() - t0))
 
 

@@ -21,10 +21,11 @@ from fastapi import APIRouter, Request, Response
 
 from service.errors import ServiceError
 from service.http.deps import ApiKey, RuntimeDep, check_identity_encoding, parse_deadline, read_body
+from service.http.routes_native import BAD_PARAMETER
 from service.pipeline import OUTPUTS, PredictRequest
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
-guarded = APIRouter(prefix="/v2", tags=["v2"], dependencies=ApiKey)
+guarded = APIRouter(prefix="/v2", tags=["v2"], dependencies=ApiKey, responses=BAD_PARAMETER)
 INPUT_NAME = "points"
 HEADER_LENGTH = "Inference-Header-Content-Length"
 
@@ -114,7 +115,9 @@ def _bad(detail: str, code: str = "bad_request") -> ServiceError:
     return ServiceError(400, code, detail)
 
 
-def parse_infer_request(body: bytes, header_length: str | None, max_points: int) -> tuple[dict[str, Any], np.ndarray]:
+def parse_infer_request(
+    body: bytes | bytearray, header_length: str | None, max_points: int
+) -> tuple[dict[str, Any], np.ndarray]:
     """Split JSON header / binary data and return (request JSON, (N, 3|4) float32 points)."""
     if header_length is not None:
         try:
@@ -210,12 +213,16 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
     s = runtime.settings
     check_identity_encoding(request)
     runtime.store.get(name, version)
-    body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}")
-    req, points = parse_infer_request(body, request.headers.get(HEADER_LENGTH), s.max_points)
-    outputs = _requested_outputs(req)
-    deadline = _deadline(req, request, t0)
-    preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2")
-    results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
+    with runtime.pipeline.admission("v2"):  # 503 before buffering a body we could not serve
+        body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
+                               s.body_timeout_s)
+        req, points = parse_infer_request(body, request.headers.get(HEADER_LENGTH), s.max_points)
+        del body
+        outputs = _requested_outputs(req)
+        deadline = _deadline(req, request, t0)
+        preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2",
+                              received_at=t0)
+        results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
     head: dict[str, Any] = {"model_name": name, "model_version": str(results[0].version), "outputs": []}
     if "id" in req:
         head["id"] = req["id"]

@@ -123,7 +123,11 @@ def _entry(rel_path: str, meta: dict[str, Any]) -> dict[str, Any]:
     return {"path": rel_path, **{k: meta[k] for k in keys if k in meta}}
 
 
-def write_manifest(out: Path, dataset_root: Path, source: str, config: TargetConfig, entries: list, complete: bool):
+def write_manifest(
+    out: Path, dataset_root: Path, source: str, config: TargetConfig, entries: list, complete: bool
+) -> dict[str, Any]:
+    """Write `out/manifest.json`; an identical existing manifest is left untouched (its created_utc too),
+    so readers that key derived files on the manifest do not see a change when nothing changed."""
     manifest = {
         "kind": "terrain-target-cache",
         "format_version": CACHE_FORMAT_VERSION,
@@ -136,9 +140,17 @@ def write_manifest(out: Path, dataset_root: Path, source: str, config: TargetCon
         "n_entries": len(entries),
         "entries": entries,
     }
+    path = out / "manifest.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:
+            old = None
+        if old is not None and {**old, "created_utc": None} == {**manifest, "created_utc": None}:
+            return old
     tmp = out / f"manifest.json.{os.getpid()}.tmp"
     tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, out / "manifest.json")
+    os.replace(tmp, path)
     return manifest
 
 

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true", help="rebuild samples that already exist")
 
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
-    w.add_argument("--cache", required=True, type=Path)
+    w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
+    w.add_argument("--layouts", action="store_true", help="also draw one random world per layout kind")
     w.add_argument("--out-dir", type=Path, default=Path("docs/figures"))
     w.add_argument("--index", type=int, nargs="*", default=None, help="cache entries to draw (default: first)")
     w.add_argument("--prefix", default="data_", help="file name prefix")
@@ -103,8 +104,15 @@ def _targets(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
     from terrain.data.cache import TargetCache
-    from terrain.data.figures import plot_sample
+    from terrain.data.figures import plot_layouts, plot_sample
 
+    if args.layouts:
+        print(plot_layouts(args.out_dir / f"{args.prefix}synth_layouts.png"))
+    if args.cache is None:
+        if not args.layouts:
+            print("error: show needs --cache CACHE and/or --layouts", file=sys.stderr)
+            return 2
+        return 0
     cache = TargetCache(args.cache)
     for i in args.index if args.index else [0]:
         sample = cache.load(i)

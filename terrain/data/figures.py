@@ -61,3 +61,52 @@ def plot_sample(sample: TargetSample, path: str | Path, title: str | None = None
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def plot_layouts(path: str | Path, seed: int = 0, dpi: int = 80) -> Path:
+    """One random world per layout kind: ground labels, occluder footprints and the first frame's scan."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from terrain.data.synth.layout import KINDS, LEAD_IN_M, random_world
+    from terrain.data.synth.lidar import LidarConfig
+    from terrain.data.synth.raycast import scan_world
+
+    lidar = LidarConfig()
+    fig, axes = plt.subplots(2, len(KINDS), figsize=(3.2 * len(KINDS), 6.6), constrained_layout=True)
+    for col, kind in enumerate(KINDS):
+        rng = np.random.default_rng([seed, col])
+        world = random_world(rng, travel_m=10.0, kind=kind)
+        pose = world.ego_pose(LEAD_IN_M, lidar.mount_height_m)
+        scan = scan_world(world, pose, lidar, rng)
+        lab = world.surface.labels
+        ext = (
+            world.surface.x0,
+            world.surface.x0 + lab.shape[0] * world.surface.res_m,
+            world.surface.y0,
+            world.surface.y0 + lab.shape[1] * world.surface.res_m,
+        )
+        img = label_colors(lab.reshape(-1)).reshape(*lab.shape, 3)
+        ax = axes[0, col]
+        ax.imshow(np.flipud(img)[:, ::-1], extent=(-ext[3], -ext[2], ext[0], ext[1]), interpolation="nearest")
+        for i in range(world.prims.n_boxes):
+            c = world.prims.box_corners(i)
+            ax.fill(-c[:, 1], c[:, 0], color="0.15", alpha=0.8, lw=0)
+        ax.set_title(kind)
+        pts_w = scan.xyzi[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+        axes[1, col].scatter(-pts_w[:, 1], pts_w[:, 0], s=0.05, c=label_colors(scan.label), linewidths=0)
+        for ax in axes[:, col]:
+            ax.set_xlim(-40, 40)
+            ax.set_ylim(-10, 70)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+    axes[0, 0].set_ylabel("world: labels + occluders")
+    axes[1, 0].set_ylabel("first frame's scan")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

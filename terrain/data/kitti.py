@@ -241,7 +241,10 @@ class SemanticKittiDataset:
         seq_dir = self.root / "sequences"
         if not seq_dir.is_dir():
             raise FileNotFoundError(f"{seq_dir} does not exist (expected DATASET_ROOT/sequences/XX/velodyne)")
-        found = sorted(p.name for p in seq_dir.iterdir() if (p / "velodyne").is_dir())
+        found = sorted(
+            (p.name for p in seq_dir.iterdir() if (p / "velodyne").is_dir()),
+            key=lambda n: (0, int(n), n) if n.isdigit() else (1, 0, n),  # "9" < "10" < "100"
+        )
         self.sequences = [s for s in found if sequences is None or s in sequences]
 
     def sequence(self, name: str) -> SemanticKittiSequence:

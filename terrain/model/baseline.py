@@ -45,7 +45,10 @@ class BaselineConfig:
     closing_radius_px: int = 15  # 3 m: bridges gaps up to ~6 m (far lidar rings, cars on the road)
     window_px: int = 41  # box (8.2 m) of the local road centroid that tells a road's end from its side
     end_cos: float = 0.5  # cos between a ray's direction and (pixel - local centroid): at an end, not a side
+    directions: str = "local"  # "global" (orientation histogram peaks), "local" (edge structure tensor), "both"
     max_directions: int = 3  # dominant road directions (orientation histogram peaks)
+    local_sigma_px: float = 15.0  # 3 m: scale of the local edge direction
+    min_coherence: float = 0.5
     direction_bin_deg: float = 5.0
     min_direction_share: float = 0.35  # a peak needs this share of the strongest one
     min_strip_radius_px: int = 2  # extensions narrower than ~2 r + 1 px are dropped (morphological opening)
@@ -217,6 +220,42 @@ def dominant_directions(road: np.ndarray, observed_nonroad: np.ndarray, cfg: Bas
     return np.column_stack([np.cos(theta), np.sin(theta)])
 
 
+def local_directions(
+    road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndarray, cfg: BaselineConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the road direction of the nearby road edges: ((H, W, 2) unit vectors in (i, j) px,
+    (H, W) bool where the edges agree on one direction).
+
+    Structure tensor of the road mask's gradient at its edges, Gaussian-averaged over
+    `cfg.local_sigma_px`; the road runs perpendicular to the dominant gradient, and coherence
+    (lambda1 - lambda2) / (lambda1 + lambda2) >= `cfg.min_coherence` says the edges are parallel.
+    Follows curves and side-road stubs that one global direction misses.
+    """
+    smooth = ndimage.gaussian_filter(road.astype(np.float64), 1.5)
+    gi, gj = ndimage.sobel(smooth, 0), ndimage.sobel(smooth, 1)
+    edge = road & ndimage.binary_dilation(observed_nonroad, iterations=2)
+    if edge.sum() < 20:
+        edge = road & ~ndimage.binary_erosion(road)  # no kerbs or walls seen: every boundary votes
+    else:
+        # Keep an edge pixel only where stepping outward across the edge (against the gradient)
+        # lands on observed non-road: at the corners of a road's end the gradient points into
+        # unobserved space, and those pixels would bend the direction.
+        ei, ej = np.nonzero(edge)
+        gn = np.maximum(np.hypot(gi[ei, ej], gj[ei, ej]), 1e-12)
+        oi = np.clip(np.round(ei - 2.0 * gi[ei, ej] / gn).astype(np.int64), 0, road.shape[0] - 1)
+        oj = np.clip(np.round(ej - 2.0 * gj[ei, ej] / gn).astype(np.int64), 0, road.shape[1] - 1)
+        edge[ei, ej] = observed_nonroad[oi, oj]
+    w = edge.astype(np.float64)
+    jii = ndimage.gaussian_filter(w * gi * gi, cfg.local_sigma_px)
+    jjj = ndimage.gaussian_filter(w * gj * gj, cfg.local_sigma_px)
+    jij = ndimage.gaussian_filter(w * gi * gj, cfg.local_sigma_px)
+    trace = jii + jjj
+    coherence = np.sqrt((jii - jjj) ** 2 + 4.0 * jij**2) / np.maximum(trace, 1e-12)
+    theta = 0.5 * np.arctan2(2.0 * jij, jii - jjj) + np.pi / 2  # gradient orientation + 90 deg
+    strong = trace > 1e-3 * max(float(trace.max()), 1e-12)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=-1), strong & (coherence >= cfg.min_coherence)
+
+
 def extend_road(road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndarray, cfg: BaselineConfig) -> np.ndarray:
     """(256, 256) bool: pixels reached by rays cast from the road's frontier along dominant directions.
 
@@ -227,22 +266,33 @@ def extend_road(road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndar
     frontier = road & ndimage.binary_dilation(unknown & ~road)
     fi, fj = np.nonzero(frontier)
     out = np.zeros_like(road)
-    dirs = dominant_directions(road, observed_nonroad, cfg)
-    if fi.size == 0 or dirs.size == 0:
+    if fi.size == 0:
         return out
+    cands = []  # (K, C, 2) candidate directions per frontier pixel, both senses
+    if cfg.directions in ("global", "both"):
+        dirs = dominant_directions(road, observed_nonroad, cfg)
+        if dirs.size:
+            cands.append(np.broadcast_to(np.concatenate([dirs, -dirs])[None], (fi.size, 2 * len(dirs), 2)))
+    if cfg.directions in ("local", "both"):
+        local, coherent = local_directions(road, observed_nonroad, unknown, cfg)
+        u = np.where(coherent[fi, fj][:, None], local[fi, fj], np.nan)  # (K, 2); NaN = no local direction
+        cands.append(np.stack([u, -u], axis=1))
+    if not cands:
+        return out
+    signed = np.concatenate(cands, axis=1)  # (K, C, 2)
     off = np.column_stack([fi, fj]) - _local_centroid(road, cfg.window_px)[fi, fj]  # (K, 2) px, outward
     off_n = np.maximum(np.linalg.norm(off, axis=1), 1e-9)
-    signed = np.concatenate([dirs, -dirs])  # (2D, 2): both senses of every direction
-    cos = (off @ signed.T) / off_n[:, None]  # (K, 2D)
+    cos = np.einsum("kd,kcd->kc", off, signed) / off_n[:, None]  # (K, C)
     # the first step along the direction must leave the road into unobserved space
-    nxt = np.floor(np.column_stack([fi, fj])[:, None, :] + 0.5 + 2.0 * signed[None, :, :]).astype(np.int64)
+    nxt = np.floor(np.column_stack([fi, fj])[:, None, :] + 0.5 + 2.0 * np.nan_to_num(signed)).astype(np.int64)
     nxt_in = (nxt[..., 0] >= 0) & (nxt[..., 0] < road.shape[0]) & (nxt[..., 1] >= 0) & (nxt[..., 1] < road.shape[1])
     ni, nj = np.clip(nxt[..., 0], 0, road.shape[0] - 1), np.clip(nxt[..., 1], 0, road.shape[1] - 1)
-    ok = (cos >= cfg.end_cos) & (off_n[:, None] > 1.0) & nxt_in & unknown[ni, nj] & ~road[ni, nj]  # (K, 2D)
-    k_idx, d_idx = np.nonzero(ok)
+    ok = (np.nan_to_num(cos, nan=-1.0) >= cfg.end_cos) & (off_n[:, None] > 1.0)
+    ok &= nxt_in & unknown[ni, nj] & ~road[ni, nj]  # (K, C)
+    k_idx, c_idx = np.nonzero(ok)
     if k_idx.size == 0:
         return out
-    d = signed[d_idx]  # (K', 2) unit, pointing outward
+    d = signed[k_idx, c_idx]  # (K', 2) unit, pointing outward
     fi, fj = fi[k_idx], fj[k_idx]
     start = np.column_stack([fi, fj]).astype(np.float64) + 0.5  # pixel centres, in px
     reach_px = np.hypot(*road.shape) if cfg.max_extension_m is None else cfg.max_extension_m / BEV_PIXEL_M

@@ -40,7 +40,7 @@ class LossConfig:
     w_dcd: float = 0.0
     dcd_alpha_per_m: float = 2.0
     w_rep: float = 1.0
-    rep_h_m: float = 0.4  # repulsion radius: neighbours closer than this are pushed apart
+    rep_h_m: float = 0.3  # repulsion radius: neighbours closer than this are pushed apart
     rep_k: int = 4
     rep_coarse_k: int = 3  # candidate neighbours come from a point's own and the 3 nearest patches
     w_conf: float = 0.2

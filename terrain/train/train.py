@@ -174,7 +174,9 @@ def validate(
         items = list(range(start, min(n, start + cfg.batch_size)))
         b = collate(ds, items, device)
         pred, conf = model(b["points"])
-        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"])
+        terms = terrain_loss(
+            pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"]
+        )
         for k in TRAIN_KEYS:
             sums[k] = sums.get(k, 0.0) + float(terms[k]) * len(items)
         preds.append(pred.cpu().numpy())
@@ -352,7 +354,9 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
         train_ds.set_epoch(state.step)  # per-step target subsample / mirror draws
         b = collate(train_ds, batch_indices(len(train_ds), cfg.batch_size, state.step, cfg.seed, rank, world), device)
         pred, conf = ddp_model(b["points"])
-        terms = terrain_loss(pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"])
+        terms = terrain_loss(
+            pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"]
+        )
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

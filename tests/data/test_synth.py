@@ -139,3 +139,15 @@ def test_ray_caster_matches_marching_reference():
     for b, c in chosen:
         want = _march(pose[:3, 3], dirs[b, c], inside)
         assert t[b, c] == pytest.approx(want, abs=0.01), (b, c, lab[b, c])
+
+
+def test_t_junction_stem_paints_nothing_beyond_the_crossing_road():
+    from terrain.data.synth.roads import Road, polyline, rasterize_roads
+
+    stem = Road(polyline((-50.0, 0.0), 0.0, [("line", 50.0)]), 3.0, sidewalk_m=3.0, parking_m=2.3, open_end=True)
+    cross = Road(polyline((0.0, -50.0), np.pi / 2, [("line", 100.0)]), 3.0, sidewalk_m=1.0)
+    surface, _ = rasterize_roads([stem, cross], (-60.0, 60.0, -60.0, 60.0), 0.2)
+    beyond = surface.lookup(np.array([[x, 0.0] for x in (2.9, 3.5, 4.5, 6.0, 9.0)]))  # past the crossing road
+    assert beyond.tolist() == [L.ROAD, L.SIDEWALK, L.TERRAIN, L.TERRAIN, L.TERRAIN]
+    beside = surface.lookup(np.array([[-10.0, y] for y in (1.0, 4.0, 6.5, 9.0)]))  # across the stem
+    assert beside.tolist() == [L.ROAD, L.PARKING, L.SIDEWALK, L.TERRAIN]

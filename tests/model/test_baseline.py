@@ -125,3 +125,42 @@ def test_closing_matches_scipy_binary_closing_with_a_disk(r: int, density: float
     padded = np.pad(mask, r + 1)
     want = ndimage.binary_closing(padded, structure=disk)[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
     np.testing.assert_array_equal(B._closing(mask, r), want)
+
+
+def test_a_visible_side_road_stub_is_continued_sideways() -> None:
+    # Main road along +x (|y| < 3.5, seen to 20 m) and a side road to the left between x = 10 and 17 m,
+    # seen to y = 8 m; kerb walls along both roads' sides.
+    def grid(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+        xs, ys = np.meshgrid(np.arange(x0 + 0.05, x1, 0.1), np.arange(y0 + 0.05, y1, 0.1), indexing="ij")
+        return np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, GROUND_Z_M)])
+
+    def wall(p0: tuple[float, float], p1: tuple[float, float]) -> np.ndarray:
+        t, z = np.meshgrid(
+            np.linspace(0, 1, int(np.hypot(p1[0] - p0[0], p1[1] - p0[1]) / 0.1)), np.arange(-1.7, -0.7, 0.1)
+        )
+        return np.column_stack([p0[0] + t.ravel() * (p1[0] - p0[0]), p0[1] + t.ravel() * (p1[1] - p0[1]), z.ravel()])
+
+    road = np.vstack([grid(0, 20, -3.5, 3.5), grid(10, 17, 3.5, 8.0)])
+    walls = [wall((0, -3.7), (20, -3.7)), wall((0, 3.7), (9.8, 3.7)), wall((17.2, 3.7), (20, 3.7))]
+    walls += [wall((9.8, 3.7), (9.8, 8.0)), wall((17.2, 3.7), (17.2, 8.0))]
+    pts = np.vstack([road, *walls])
+    scan = np.column_stack([pts, np.zeros(len(pts))]).astype(np.float32)
+    pred = B.GeometricBaseline().predict_from_road(scan, road)
+    side = pred[pred[:, 1] > 9.0]
+    assert len(side) > 200, "the side road is not continued"
+    assert side[:, 0].min() > 9.5 and side[:, 0].max() < 17.5  # at the stub's width
+    assert side[:, 1].max() > 8.0 + 12.0  # ~15 m further
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 100.0])
+def test_local_direction_follows_a_rotated_strip(angle_deg: float) -> None:
+    ii, jj = np.mgrid[0:256, 0:256].astype(np.float64)
+    t = np.deg2rad(angle_deg)
+    u = np.array([np.cos(t), np.sin(t)])
+    along, across = (ii - 128) * u[0] + (jj - 128) * u[1], -(ii - 128) * u[1] + (jj - 128) * u[0]
+    road = (np.abs(across) < 15) & (np.abs(along) < 90)
+    walls = (np.abs(across) >= 15) & (np.abs(across) < 18) & (np.abs(along) < 90)
+    unknown = ~road & ~walls
+    local, coherent = B.local_directions(road, walls, unknown, B.BaselineConfig())
+    assert coherent[128, 128]
+    assert abs(local[128, 128] @ u) > np.cos(np.deg2rad(2.0))

@@ -12,6 +12,7 @@ from terrain.model.loss import (
     bev_mask_lookup,
     density_aware_cd,
     nearest,
+    nearest_on_grid,
     repulsion,
     terrain_loss,
 )
@@ -147,3 +148,33 @@ def test_loss_config_roundtrip_rejects_unknown_keys() -> None:
     assert LossConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown LossConfig keys"):
         LossConfig.from_dict({"w_nope": 1})
+
+
+def test_grid_lookup_matches_exact_search_to_the_pixel() -> None:
+    from terrain.train.dataset import nearest_target_table
+
+    rng = np.random.default_rng(3)
+    # targets on voxel centres of a road patch (one voxel per column), predictions scattered around it
+    cols = np.unique(np.stack([rng.integers(60, 120, 500), rng.integers(100, 160, 500)], 1), axis=0)
+    y = np.stack([(cols[:, 0] + 0.5) * 0.2, -25.6 + (cols[:, 1] + 0.5) * 0.2, np.full(len(cols), -1.7)], 1)
+    y = y.astype(np.float32)
+    pred = np.stack([rng.uniform(5, 30, 300), rng.uniform(-8, 8, 300), rng.uniform(-2, -1, 300)], 1).astype(np.float32)
+    table = torch.from_numpy(nearest_target_table(y))[None]
+    grid_d, _ = nearest_on_grid(torch.from_numpy(pred)[None], table)
+    exact = naive_nn(torch.from_numpy(pred), torch.from_numpy(y))
+    assert float((grid_d[0] - exact).abs().max()) < 0.2 * 2**0.5  # within one pixel diagonal
+
+
+def test_training_path_equals_exact_path_when_targets_are_column_centres() -> None:
+    from terrain.train.dataset import nearest_target_table
+
+    gx, gy = np.meshgrid(np.arange(100, 140), np.arange(120, 136), indexing="ij")
+    y = np.stack([(gx.ravel() + 0.5) * 0.2, -25.6 + (gy.ravel() + 0.5) * 0.2, np.full(gx.size, -1.7)], 1)
+    y_t = torch.from_numpy(y.astype(np.float32))[None]
+    pred = y_t[:, ::5] + torch.tensor([0.0, 0.0, 0.3])  # 0.3 m above a target column each
+    args = (pred, torch.full(pred.shape[:2], 0.5), y_t, torch.tensor([True]), torch.ones(1, 256, 256), 1)
+    cfg = LossConfig(w_rep=0.0)
+    exact = terrain_loss(*args, cfg)
+    grid = terrain_loss(*args, cfg, torch.from_numpy(nearest_target_table(y.astype(np.float32)))[None])
+    assert float(grid["cd_pt"]) == pytest.approx(float(exact["cd_pt"]), abs=1e-4) == pytest.approx(0.3, abs=1e-4)
+    assert float(grid["cd_tp"]) == pytest.approx(float(exact["cd_tp"]), abs=1e-4)

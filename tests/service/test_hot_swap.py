@@ -16,6 +16,7 @@ def stage_version(store: Path, version: int, seed: int) -> Path:
     """Write a version beside the store, then rename it in: it appears atomically, as a deploy would do it."""
     staged = write_version(store.parent / "staging", version, seed=seed)
     dst = store / FIXTURE_MODEL / str(version)
+    dst.parent.mkdir(parents=True, exist_ok=True)
     staged.rename(dst)
     return dst
 
@@ -81,3 +82,16 @@ def test_reload_endpoint_reports_loaded_and_refused(store: Path, real_scan: np.n
         r = httpx.post(f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict", content=real_scan[:20000].tobytes(),
                        headers=OCTET)
         assert r.status_code == 200 and r.headers["X-Model-Version"] == "2"
+
+
+def test_not_ready_without_a_model_until_one_appears(tmp_path: Path) -> None:
+    store = tmp_path / "model_store"
+    store.mkdir()
+    with serve(make_settings(store)) as srv:
+        r = httpx.get(srv.url + "/v2/health/ready")
+        assert r.status_code == 503 and httpx.get(srv.url + "/v2/health/live").status_code == 200
+        r = httpx.post(f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict", content=b"\0" * 16, headers=OCTET)
+        assert r.status_code == 404 and r.json()["code"] == "unknown_model"
+        stage_version(store, 1, seed=1)
+        httpx.post(srv.url + "/v1/admin/reload")
+        assert httpx.get(srv.url + "/v2/health/ready").status_code == 200

@@ -171,3 +171,28 @@ def test_metrics_expose_the_request_path(server, real_scan: np.ndarray) -> None:
         assert name in text or name.removesuffix("_total") in text, name
     assert 'outcome="ok",transport="http",version="1"' in text
     assert 'terrain_rejections_total{reason="bad_length",transport="http"} 1.0' in text
+
+
+def test_slow_body_times_out_with_408(store: Path) -> None:
+    with serve(make_settings(store, body_timeout_s=0.2)) as srv:
+        host, port = srv.url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=30) as s:
+            s.sendall(f"POST {PREDICT} HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                      "Content-Length: 1600\r\n\r\n".encode() + b"\0" * 16)  # and then nothing
+            head = s.recv(65536).decode(errors="replace")
+        assert head.startswith("HTTP/1.1 408") and "request_timeout" in head and "16 body bytes" in head
+        assert srv.runtime.pipeline.inflight == 0  # the slot was given back
+
+
+def test_full_service_refuses_before_reading_the_body(server) -> None:
+    p = server.runtime.pipeline
+    p.inflight = p.max_inflight  # as if every slot were taken by requests in flight
+    try:
+        host, port = server.url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=30) as s:
+            s.sendall(f"POST {PREDICT} HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                      "Content-Length: 1600000\r\n\r\n".encode())  # no body sent: it must not be awaited
+            head = s.recv(65536).decode(errors="replace")
+    finally:
+        p.inflight = 0
+    assert head.startswith("HTTP/1.1 503") and "queue_full" in head and "retry-after:" in head.lower()

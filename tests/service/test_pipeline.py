@@ -126,3 +126,22 @@ def test_concurrent_requests_are_batched_and_equal_single_calls(store: Path, rea
     for s, b in zip(singles, batched, strict=True):
         assert s.rows.shape == b.rows.shape
         np.testing.assert_allclose(b.rows, s.rows, rtol=1e-5, atol=1e-5)
+
+
+def test_admission_bounds_requests_in_flight(store: Path, real_scan: np.ndarray) -> None:
+    async def go(rt: ServiceRuntime):
+        p = rt.pipeline
+        assert p.max_inflight == 64 + 8 + 2  # max_queue + max_batch_size + preprocess_workers
+        with p.admission():
+            assert p.inflight == 1
+            await p.predict(PredictRequest(real_scan, FIXTURE_MODEL))  # admitted once, not twice
+            assert p.inflight == 1
+        assert p.inflight == 0
+        p.inflight = p.max_inflight  # as if that many requests were being served
+        with pytest.raises(ServiceError) as exc:
+            await p.predict(PredictRequest(real_scan, FIXTURE_MODEL))
+        p.inflight = 0
+        return exc.value
+
+    err = run(store, go)
+    assert (err.status, err.code) == (503, "queue_full") and "in flight" in err.detail and err.retry_after_s

@@ -12,6 +12,7 @@ from svc_testlib import make_settings, serve
 
 schemathesis = pytest.importorskip("schemathesis")
 from schemathesis.checks import not_a_server_error  # noqa: E402
+from schemathesis.specs.openapi.checks import status_code_conformance  # noqa: E402
 
 
 def test_no_server_errors_on_any_operation(store: Path) -> None:
@@ -26,7 +27,7 @@ def test_no_server_errors_on_any_operation(store: Path) -> None:
             @settings(max_examples=6, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True,
                       database=None)
             def check(case) -> None:
-                case.call_and_validate(base_url=srv.url, checks=[not_a_server_error])
+                case.call_and_validate(base_url=srv.url, checks=[not_a_server_error, status_code_conformance])
 
             check()
         answered = sum(

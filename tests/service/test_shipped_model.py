@@ -61,3 +61,18 @@ def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path
         r2 = httpx.post(url, content=real_scan.tobytes(), headers=OCTET, timeout=60)
         assert r2.status_code == 200 and r2.headers["X-Model-Version"] == str(v + 2)
         assert np.allclose(np.frombuffer(r2.content, "<f4").reshape(-1, 4), rows, atol=1e-5)  # same weights
+
+
+def test_shipped_model_batched_forward_equals_single_forwards(shipped_store: Path, real_scan: np.ndarray) -> None:
+    from service.model_store import ModelStore
+    from terrain_spec import preprocess
+
+    store = ModelStore(shipped_store)
+    store.scan()
+    lm = store.get(DEFAULT_MODEL)
+    xs = np.stack([preprocess(real_scan[i::4], lm.manifest.preprocess).points_xyz for i in range(4)])  # (4, n, 3)
+    pred_b, conf_b = lm.forward(xs)
+    for i in range(4):
+        pred_1, conf_1 = lm.forward(xs[i : i + 1])
+        np.testing.assert_allclose(pred_b[i], pred_1[0], atol=1e-4)  # metres; float32 rounding only
+        np.testing.assert_allclose(conf_b[i], conf_1[0], atol=1e-5)

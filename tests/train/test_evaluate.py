@@ -13,6 +13,7 @@ import torch
 from terrain.data.cache import TargetCache, TargetSample, save_sample
 from terrain.model.metrics import scene_metrics
 from terrain.train import evaluate as E
+from terrain.train.eval_report import _json_safe
 from terrain_spec import ManifestError, ModelManifest, PreprocessSpec, TensorSpec, sha256_file
 
 GROUND_Z_M = -1.73
@@ -158,6 +159,7 @@ def test_eval_writes_tables_json_and_figures(tmp_path: Path, cache_dir: Path) ->
     assert base["n_pred"] == M and base["acc"] == 1.0 and base["cd_pt_m"] < 0.1
     md = (out / "metrics.md").read_text()
     assert "| fixed/3 | 1.000 |" in md and "fixed/3 beats baseline-scan on" in md
+    assert "fixed/3 against the acceptance criteria (issue 3) — acc >= 0.9: yes; cd_pt <= 0.2: yes" in md
     assert "| 90/000001 |" in (out / "per_scene.md").read_text()
     figs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert figs == ["synth-val_90_000000.png", "synth-val_90_000001.png"]
@@ -184,7 +186,7 @@ def test_limit_spreads_scenes_evenly() -> None:
 
 
 def test_json_safe_maps_non_finite_values() -> None:
-    assert E._json_safe({"a": [math.nan, math.inf, -math.inf, 1.5]}) == {"a": [None, "inf", "-inf", 1.5]}
+    assert _json_safe({"a": [math.nan, math.inf, -math.inf, 1.5]}) == {"a": [None, "inf", "-inf", 1.5]}
 
 
 def test_checkpoint_predictor_equals_preprocess_forward_filter(tmp_path: Path, cache_dir: Path) -> None:

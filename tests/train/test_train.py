@@ -83,6 +83,8 @@ def test_dataset_items_match_preprocess_and_mirror(caches: tuple[Path, Path], tm
         m["points"][:, 0], item["points"][:, 0]
     )
     assert torch.equal(m["mask_bev"], torch.flip(item["mask_bev"], dims=[1]))
+    table = torch.flip(item["y_near_bev"], dims=[1]) * torch.tensor([1.0, -1.0, 1.0])
+    assert torch.allclose(m["y_near_bev"], table, atol=1e-5)
 
 
 def test_batch_order_is_a_pure_function_of_the_step() -> None:

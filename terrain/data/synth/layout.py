@@ -144,10 +144,28 @@ def random_world(rng: np.random.Generator, travel_m: float = 12.0, kind: str | N
     def sidewalk() -> float:
         return 0.0 if rng.random() < 0.2 else rng.uniform(1.2, 4.0)
 
-    roads = [Road(main_pts, hw, sidewalk(), 2.3 if rng.random() < 0.3 else 0.0, rng.random() < 0.7 and hw > 3.2)]
+    roads = [
+        Road(
+            main_pts,
+            hw,
+            sidewalk(),
+            2.3 if rng.random() < 0.3 else 0.0,
+            rng.random() < 0.7 and hw > 3.2,
+            open_end=kind == "t_stem",
+        )
+    ]
     junctions = [np.array([x_c, 0.0])] if kind in ("t_stem", "t_side", "cross") else []
     for pts, w in others:
-        roads.append(Road(pts, w, sidewalk(), 2.3 if rng.random() < 0.2 else 0.0, rng.random() < 0.5 and w > 3.2))
+        roads.append(
+            Road(
+                pts,
+                w,
+                sidewalk(),
+                2.3 if rng.random() < 0.2 else 0.0,
+                rng.random() < 0.5 and w > 3.2,
+                open_start=kind == "t_side",
+            )
+        )
     # extra side streets off the main road, ahead of or beside the car
     arc_main = roads[0].arc_m
     for _ in range(int(rng.choice([0, 1, 2], p=[0.45, 0.4, 0.15]))):

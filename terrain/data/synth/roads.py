@@ -27,6 +27,8 @@ class Road:
     sidewalk_m: float = 2.0
     parking_m: float = 0.0
     center_marking: bool = True
+    open_start: bool = False  # the road starts inside another road: paint nothing behind its first point
+    open_end: bool = False  # ... ends inside another road: paint nothing beyond its last point
 
     @property
     def arc_m(self) -> np.ndarray:
@@ -110,6 +112,8 @@ def rasterize_roads(
         arc_img[r[ok] - r0, c[ok] - c0] = arc[ok]
         dist, (ir, ic) = ndimage.distance_transform_edt(center, return_indices=True)
         dist = dist * res_m
+        cut = _beyond_ends(road, dense, x0 + res_m * (np.arange(r0, r1) + 0.5), y0 + res_m * (np.arange(c0, c1) + 0.5))
+        dist[cut] = np.inf
         sub = np.zeros_like(center, dtype=np.uint8)
         sub[dist < road.outer_m] = _SIDEWALK
         sub[dist < road.half_width_m + road.parking_m] = _PARKING
@@ -124,6 +128,17 @@ def rasterize_roads(
     labels = _lut(code)
     labels[marking & (code == _ROAD) & (road_count == 1)] = L.LANE_MARKING
     return SurfaceMap(labels=labels, x0=x0, y0=y0, res_m=res_m), code
+
+
+def _beyond_ends(road: Road, dense: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(len(xs), len(ys)) bool: pixels behind an open start or beyond an open end of the road."""
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    cut = np.zeros(X.shape, dtype=bool)
+    for is_open, p, q in ((road.open_start, dense[0], dense[1]), (road.open_end, dense[-1], dense[-2])):
+        if is_open and len(dense) > 1:
+            t = (p - q) / (np.linalg.norm(p - q) + 1e-12)  # pointing out of the road at this end
+            cut |= (X - p[0]) * t[0] + (Y - p[1]) * t[1] > 0
+    return cut
 
 
 def _lut(code: np.ndarray) -> np.ndarray:

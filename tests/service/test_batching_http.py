@@ -1,0 +1,44 @@
+"""Concurrent HTTP clients are served in shared batches, with the results of single calls."""
+
+import threading
+from pathlib import Path
+
+import httpx
+import numpy as np
+from svc_testlib import FIXTURE_MODEL, gate_inference, make_settings, serve, wait_for
+
+OCTET = {"Content-Type": "application/octet-stream"}
+
+
+def test_concurrent_http_requests_share_batches_and_equal_single_calls(store: Path, real_scan: np.ndarray) -> None:
+    scans = [real_scan[i::8].copy() for i in range(8)]
+    with serve(make_settings(store, max_batch_size=8)) as srv:
+        url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
+        singles = [httpx.post(url, content=s.tobytes(), headers=OCTET, timeout=60).content for s in scans]
+        gate = gate_inference(srv.runtime)  # hold the first forward: the others must meet in the queue
+        results: dict[int, bytes] = {}
+
+        def send(i: int) -> None:
+            r = httpx.post(url, content=scans[i].tobytes(), headers=OCTET, timeout=60)
+            assert r.status_code == 200
+            results[i] = r.content
+
+        threads = [threading.Thread(target=send, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        batcher = srv.runtime.pipeline.batcher
+        wait_for(lambda: gate.entered.is_set() and gate.batch_sizes[0] + batcher.depth == 8,
+                 "all 8 requests in the batcher")
+        gate.release.set()
+        for t in threads:
+            t.join(60)
+        metrics = httpx.get(srv.url + "/metrics").text
+    assert sum(gate.batch_sizes) == 8 and max(gate.batch_sizes) > 1
+    count = next(line for line in metrics.splitlines() if line.startswith("terrain_batch_size_count"))
+    total = next(line for line in metrics.splitlines() if line.startswith("terrain_batch_size_sum"))
+    assert float(total.split()[-1]) == 16 and float(count.split()[-1]) == 8 + len(gate.batch_sizes)
+    for i, single in enumerate(singles):
+        a = np.frombuffer(single, "<f4").reshape(-1, 4)
+        b = np.frombuffer(results[i], "<f4").reshape(-1, 4)
+        assert a.shape == b.shape
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5)

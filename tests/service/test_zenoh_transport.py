@@ -1,0 +1,185 @@
+"""ZenohTransport's threading and lifecycle, against a controllable pipeline on a real Zenoh link.
+
+The end-to-end answers are tested against the real service in test_zenoh.py; here a fake pipeline
+(which can block, fail or count its concurrent calls) proves what the real one cannot show
+deterministically: Zenoh's callback thread is never blocked by a prediction, every query is
+finalized even when the pipeline raises, and `stop()` answers the queries it had accepted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from svc_testlib import free_port
+
+from service.config import Settings
+from service.errors import ServiceError
+from service.metrics import Metrics
+from service.pipeline import PredictRequest, PredictResult
+from service.zenoh_transport import ZenohTransport
+
+pytestmark = pytest.mark.timeout(60)
+SCAN = np.arange(400 * 4, dtype="<f4").reshape(400, 4)
+
+
+class _Store:
+    def get(self, name: str, version: int | None = None) -> object:
+        if name != "m":
+            raise ServiceError(404, "unknown_model", f"unknown model {name!r}")
+        return object()
+
+
+@dataclass
+class FakePipeline:
+    """`predict` waits for `release` (when set), then answers the input's first row, or raises `fail`."""
+
+    release: threading.Event | None = None
+    fail: BaseException | None = None
+    store: _Store = field(default_factory=_Store)
+    started: threading.Semaphore = field(default_factory=lambda: threading.Semaphore(0))
+    active: int = 0
+    max_active: int = 0
+
+    async def predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...]) -> list[PredictResult]:
+        self.active += 1
+        self.max_active = max(self.max_active, self.active)
+        self.started.release()
+        try:
+            if self.release is not None:
+                await asyncio.to_thread(self.release.wait, 20)
+            if self.fail is not None:
+                raise self.fail
+            rows = np.concatenate([req.points[:1, :3], [[1.0]]], axis=1).astype(np.float32)
+            timing = {"queue": 0.0, "preprocess": 0.0, "inference": 0.0, "total": 0.0}
+            return [PredictResult(rows, ("x", "y", "z", "confidence"), req.model, 7, 0, timing) for _ in outputs]
+        finally:
+            self.active -= 1
+
+    async def predict(self, req: PredictRequest) -> PredictResult:
+        return (await self.predict_outputs(req, (req.output,)))[0]
+
+
+@dataclass
+class Running:
+    transport: ZenohTransport
+    pipeline: FakePipeline
+    metrics: Metrics
+    client: zenoh.Session
+
+
+@pytest.fixture
+def make_running(tmp_path: Path) -> Iterator[object]:
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    started: list[Running] = []
+
+    def make(pipeline: FakePipeline) -> Running:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        settings = Settings(model_store=tmp_path, zenoh_listen=[endpoint], graceful_timeout_s=20)
+        metrics = Metrics()
+        transport = ZenohTransport(settings, pipeline, loop, metrics)
+        transport.start()
+        conf = {"mode": "peer", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}}
+        client = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        deadline = time.monotonic() + 10
+        while not list(client.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        running = Running(transport, pipeline, metrics, client)
+        started.append(running)
+        return running
+
+    yield make
+    for r in started:
+        if r.pipeline.release is not None:
+            r.pipeline.release.set()
+        r.client.close()
+        r.transport.stop(timeout_s=5)
+    loop.call_soon_threadsafe(loop.stop)
+    thread.join(timeout=10)
+    loop.close()
+
+
+def _outcome(reply: zenoh.Reply) -> str:
+    return "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["code"]
+
+
+def test_queries_run_concurrently_not_on_zenohs_callback_thread(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline(release=threading.Event()))
+    handlers = [r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20) for _ in range(4)]
+    for _ in range(4):  # all four are inside the pipeline at once: no callback is waiting for a prediction
+        assert r.pipeline.started.acquire(timeout=10)
+    assert r.pipeline.max_active == 4
+    r.pipeline.release.set()  # type: ignore[union-attr]
+    replies = [list(h) for h in handlers]
+    assert [len(x) for x in replies] == [1, 1, 1, 1]
+    for (reply,) in replies:
+        assert reply.ok is not None
+        np.testing.assert_array_equal(np.frombuffer(reply.ok.payload.to_bytes(), "<f4"), [0, 1, 2, 1])
+        att = json.loads(reply.ok.attachment.to_bytes())
+        assert (att["model"], att["version"], att["points"]) == ("m", 7, 1)
+
+
+def test_an_unexpected_pipeline_error_is_a_500_reply_not_a_hanging_query(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline(fail=RuntimeError("boom")))
+    (reply,) = list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20))
+    err = json.loads(reply.err.payload.to_bytes())
+    assert err == {"status": 500, "code": "internal_error", "detail": "RuntimeError: boom"}
+
+
+def test_errors_before_the_pipeline_are_recorded_in_metrics(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline())
+    (reply,) = list(r.client.get("terrain/nope/predict", payload=SCAN.tobytes(), timeout=20))
+    assert _outcome(reply) == "unknown_model"
+    (reply,) = list(r.client.get("terrain/m/predict", payload=b"\x00" * 5, timeout=20))
+    assert _outcome(reply) == "bad_length"
+    reg = r.metrics.registry
+    for code in ("unknown_model", "bad_length"):
+        assert reg.get_sample_value("terrain_rejections_total", {"transport": "zenoh", "reason": code}) == 1
+
+
+def test_stop_answers_accepted_queries_then_refuses(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline(release=threading.Event()))
+    handler = r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20)
+    assert r.pipeline.started.acquire(timeout=10)
+    stopper = threading.Thread(target=r.transport.stop)
+    stopper.start()
+    time.sleep(0.2)
+    assert stopper.is_alive(), "stop() waits for the query in flight"
+    r.pipeline.release.set()  # type: ignore[union-attr]
+    replies = list(handler)
+    stopper.join(timeout=10)
+    assert not stopper.is_alive()
+    assert [_outcome(x) for x in replies] == ["ok"]
+    assert list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=2)) == []  # nobody serves
+
+
+def test_stream_errors_are_counted_by_reason(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline(fail=ServiceError(503, "queue_full", "queue holds 64 requests", 1.0)))
+    r.client.put("robot/r9/lidar/points", SCAN.tobytes())
+    reg = r.metrics.registry
+    deadline = time.monotonic() + 10
+    while reg.get_sample_value("terrain_stream_frames_dropped_total", {"reason": "queue_full"}) != 1:
+        assert time.monotonic() < deadline, "the refused stream scan was not counted"
+        time.sleep(0.02)
+    r.pipeline.fail = None  # the stream goes on once the service has room again
+    got: list[str] = []
+    sub = r.client.declare_subscriber("robot/r9/terrain/predicted", lambda s: got.append(str(s.key_expr)))
+    time.sleep(0.2)
+    r.client.put("robot/r9/lidar/points", SCAN.tobytes(), attachment=b'{"seq": 2}')
+    deadline = time.monotonic() + 10
+    while not got:
+        assert time.monotonic() < deadline, "no prediction after the stream recovered"
+        time.sleep(0.02)
+    sub.undeclare()
+    assert got == ["robot/r9/terrain/predicted"]
