@@ -95,33 +95,36 @@ def median_timing(timings: list[dict[str, float]]) -> dict[str, float]:
 # ---------------------------------------------------------------- in-process
 
 
-def bench_inprocess(store: Path, model: str, scan: bytes, n: int, warmup: int, repeats: int) -> dict[str, Any]:
-    """`Pipeline.predict` on a loop thread, called like a transport does (decode included)."""
-    from service.config import Settings
-    from service.pipeline import PredictRequest, decode_points
-    from service.runtime import ServiceRuntime
+class InProcess:
+    """The service's pipeline in this process, on its own loop thread, called like a transport calls it."""
 
-    settings = Settings(model_store=store, zenoh_enabled=False, http_enabled=False, poll_interval_s=0)
-    runtime = ServiceRuntime(settings)
-    loop = asyncio.new_event_loop()
-    thread = threading.Thread(target=loop.run_forever, daemon=True)
-    thread.start()
-    asyncio.run_coroutine_threadsafe(runtime.start(), loop).result()
-    timings: list[dict[str, float]] = []
+    def __init__(self, store: Path, model: str) -> None:
+        from service.config import Settings
+        from service.runtime import ServiceRuntime
 
-    def one() -> None:
-        points = decode_points(scan, "xyzi", max_points=settings.max_points)
-        req = PredictRequest(points=points, model=model, transport="inprocess")
-        result = asyncio.run_coroutine_threadsafe(runtime.pipeline.predict(req), loop).result()
-        timings.append(result.timing_ms)
+        self.model = model
+        self.settings = Settings(model_store=store, zenoh_enabled=False, poll_interval_s=0)
+        self.runtime = ServiceRuntime(self.settings)
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self.thread.start()
+        asyncio.run_coroutine_threadsafe(self.runtime.start(), self.loop).result()
 
-    try:
-        runs = [sequential(one, n, warmup) for _ in range(repeats)]
-    finally:
-        asyncio.run_coroutine_threadsafe(runtime.stop(), loop).result()
-        loop.call_soon_threadsafe(loop.stop)
-        thread.join()
-    return {**median_of_runs(runs), "server_timing_ms": median_timing(timings)}
+    def caller(self, scan: bytes, timings: list[dict[str, float]]) -> Callable[[], None]:
+        from service.pipeline import PredictRequest, decode_points
+
+        def call() -> None:
+            points = decode_points(scan, "xyzi", max_points=self.settings.max_points)  # as a transport does
+            req = PredictRequest(points=points, model=self.model, transport="inprocess")
+            result = asyncio.run_coroutine_threadsafe(self.runtime.pipeline.predict(req), self.loop).result()
+            timings.append(result.timing_ms)
+
+        return call
+
+    def close(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.runtime.stop(), self.loop).result()
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join()
 
 
 def sequential(call: Callable[[], None], n: int, warmup: int) -> dict[str, float]:
@@ -218,8 +221,9 @@ def zenoh_caller(
         if len(replies) != 1 or replies[0].ok is None:
             err = replies[0].err.payload.to_bytes() if replies and replies[0].err else b"no reply"
             raise RuntimeError(f"zenoh: {err[:200]!r}")
-        if timings is not None:
-            timings.append(json.loads(replies[0].ok.attachment.to_bytes())["timing_ms"])
+        att = replies[0].ok.attachment
+        if timings is not None and att is not None:
+            timings.append(json.loads(att.to_bytes())["timing_ms"])
 
     return call
 
@@ -274,6 +278,28 @@ def throughput(
     return {"clients": clients, "scans_per_s": len(flat) / duration_s, **summarize(flat), "errors": sum(errors)}
 
 
+def latency_interleaved(
+    svc: ServiceProcess, session: zenoh.Session, args: argparse.Namespace, scan: bytes
+) -> dict[str, dict[str, Any]]:
+    """One client, sequential requests; the runs of the three paths alternate (in-process, HTTP,
+    Zenoh, in-process, ...) so that a change in the machine's load hits all three alike. The
+    in-process pipeline lives in this process while the (idle) service subprocess waits."""
+    inproc = InProcess(args.store, args.model)
+    timings: dict[str, list[dict[str, float]]] = {"inprocess": [], "http": [], "zenoh": []}
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in timings}
+    try:
+        for _ in range(args.repeats):
+            runs["inprocess"].append(sequential(inproc.caller(scan, timings["inprocess"]), args.requests, args.warmup))
+            call, close = http_caller(svc, args.model, scan, timings["http"])
+            runs["http"].append(sequential(call, args.requests, args.warmup))
+            close()
+            zcall = zenoh_caller(session, args.model, scan, timings["zenoh"])
+            runs["zenoh"].append(sequential(zcall, args.requests, args.warmup))
+    finally:
+        inproc.close()
+    return {k: {**median_of_runs(runs[k]), "server_timing_ms": median_timing(timings[k])} for k in runs}
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -319,12 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     lat = results["latency_one_client"]
     print(f"scan {args.scan.name}: {len(scan) // 16} points; model {args.model} v{manifest['version']}", flush=True)
-    lat["inprocess"] = bench_inprocess(args.store, args.model, scan, args.requests, args.warmup, args.repeats)
-    print(
-        f"in-process  p50 {lat['inprocess']['p50_ms']:.1f} ms  p99 {lat['inprocess']['p99_ms']:.1f} ms  "
-        f"server {lat['inprocess']['server_timing_ms']}",
-        flush=True,
-    )
+    results["load_average_start"] = os.getloadavg()
 
     with tempfile.TemporaryDirectory() as tmp:
         for mbs in batch_sizes:
@@ -332,28 +353,11 @@ def main(argv: list[str] | None = None) -> int:
             session = svc.zenoh_session()
             try:
                 if mbs == batch_sizes[0]:
-                    for name in ("http", "zenoh"):
-                        timings: list[dict[str, float]] = []
-                        runs = []
-                        for _ in range(args.repeats):
-                            if name == "http":
-                                call, close = http_caller(svc, args.model, scan, timings)
-                                runs.append(sequential(call, args.requests, args.warmup))
-                                close()
-                            else:
-                                runs.append(
-                                    sequential(
-                                        zenoh_caller(session, args.model, scan, timings), args.requests, args.warmup
-                                    )
-                                )
-                        lat[name] = {
-                            **median_of_runs(runs),
-                            "server_timing_ms": median_timing(timings),
-                            "max_batch_size": mbs,
-                        }
+                    lat.update(latency_interleaved(svc, session, args, scan))
+                    for name, r in lat.items():
                         print(
-                            f"{name:<10}  p50 {lat[name]['p50_ms']:.1f} ms  p99 {lat[name]['p99_ms']:.1f} ms  "
-                            f"server {lat[name]['server_timing_ms']}",
+                            f"{name:<10}  p50 {r['p50_ms']:.1f} ms  p99 {r['p99_ms']:.1f} ms  "
+                            f"server {r['server_timing_ms']}",
                             flush=True,
                         )
                 for transport in transports:
@@ -371,6 +375,7 @@ def main(argv: list[str] | None = None) -> int:
                 session.close()
                 svc.close()
 
+    results["load_average_end"] = os.getloadavg()
     ratio = {q: lat["http"][q] / lat["inprocess"][q] for q in ("p50_ms", "p99_ms")}
     results["http_over_inprocess"] = ratio
     results["zenoh_over_inprocess"] = {q: lat["zenoh"][q] / lat["inprocess"][q] for q in ("p50_ms", "p99_ms")}

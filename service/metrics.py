@@ -10,6 +10,7 @@ Names (all prefixed `terrain_`), for dashboards and for the transports:
 | inference | terrain_inference_seconds (histogram, per batch) | model, version |
 | batch_size | terrain_batch_size (histogram) | model, version |
 | queue_depth | terrain_queue_depth (gauge) | |
+| inflight | terrain_requests_in_flight (gauge) | |
 | rejections | terrain_rejections_total (counter) | transport, reason |
 | stream_frames_dropped | terrain_stream_frames_dropped_total (counter) | reason |
 | versions_refused | terrain_model_versions_refused_total (counter) | model, reason |
@@ -65,6 +66,9 @@ class Metrics:
             ["model", "version"], buckets=[b for b in batch_buckets if b <= max(max_batch_size, 1)], registry=r,
         )
         self.queue_depth = Gauge("terrain_queue_depth", "Requests waiting in the batcher.", registry=r)
+        self.inflight = Gauge(
+            "terrain_requests_in_flight", "Admitted requests: body read, preprocessing, queued or running.", registry=r
+        )
         self.rejections = Counter(
             "terrain_rejections", "Requests answered with an error, by reason (error code).",
             ["transport", "reason"], registry=r,

@@ -172,12 +172,14 @@ class Pipeline:
                 retry_after_s=self.batcher.retry_after_s(),
             )
         self.inflight += 1
+        self.metrics.inflight.set(self.inflight)
         token = _ADMITTED.set(True)
         try:
             yield
         finally:
             _ADMITTED.reset(token)
             self.inflight -= 1
+            self.metrics.inflight.set(self.inflight)
 
     def start(self) -> None:
         if self._pool is None:

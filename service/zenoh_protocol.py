@@ -116,10 +116,6 @@ def result_attachment(result: PredictResult, extra: dict[str, Any] | None = None
     return att
 
 
-def encode_attachment(att: dict[str, Any]) -> bytes:
-    return json.dumps(att, separators=(",", ":")).encode()
-
-
 def derived_key(source_key: str, output: str) -> str:
     """`robot/<id>/lidar/points` -> `robot/<id>/terrain/<output>`.
 

@@ -204,9 +204,12 @@ class StreamWorker:
             self._drop(frame, "internal_error", f"{type(exc).__name__}: {exc}")
             return
         extra = {**meta.echo(), "source_key": frame.key}
+        total_ms = round(1000.0 * (time.monotonic() - frame.received_s), 3)  # from receipt: waiting included
         messages = []
         for output, out in zip(self._outputs, results, strict=True):
-            att = json.dumps(result_attachment(out, extra), separators=(",", ":")).encode()
+            att_dict = result_attachment(out, extra)
+            att_dict["timing_ms"]["total"] = total_ms
+            att = json.dumps(att_dict, separators=(",", ":")).encode()
             rows = np.ascontiguousarray(out.rows, dtype="<f4").tobytes()
             messages.append((derived_key(frame.key, output), rows, att))
         loop = asyncio.get_running_loop()

@@ -44,7 +44,7 @@ from service.zenoh_streams import LatestOnlyScheduler, StreamFrame, StreamWorker
 
 log = logging.getLogger(__name__)
 
-_REPLY_THREADS = 2  # replies are memcpy + socket writes; two threads keep one slow caller from blocking others
+_REPLY_THREADS = 2  # per pool; replies are memcpy + socket writes: two keep one slow caller from blocking others
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
@@ -70,7 +70,9 @@ class ZenohTransport:
         self._session: zenoh.Session | None = None
         self._queryable: Any = None
         self._subscriber: Any = None
-        self._io = concurrent.futures.ThreadPoolExecutor(_REPLY_THREADS, thread_name_prefix="zenoh-io")
+        self._io = concurrent.futures.ThreadPoolExecutor(_REPLY_THREADS, thread_name_prefix="zenoh-reply")
+        # stream publications on their own threads: a congested subscriber (BLOCK) must not delay replies
+        self._pub_io = concurrent.futures.ThreadPoolExecutor(_REPLY_THREADS, thread_name_prefix="zenoh-publish")
         self._inflight = 0  # queries accepted and not yet finalized
         self._inflight_cv = threading.Condition()
         self._accepting = False
@@ -110,20 +112,22 @@ class ZenohTransport:
             outputs=tuple(s.zenoh_stream_outputs),
             decode=self._decode,
             publish=self._publish,
-            io=self._io,
+            io=self._pub_io,
             on_drop=self._count_drop,
             on_error=lambda exc, seconds: self._observe_error("zenoh_stream", exc, seconds),
         )
-        self._streams = LatestOnlyScheduler(self._loop, worker.process, self._count_drop)
-        self._subscriber = self._session.declare_subscriber(s.zenoh_stream_key, self._on_sample)
+        streams = "off"
+        if s.zenoh_stream_enabled:  # off on load-balanced replicas: one consumer per stream keeps "latest only"
+            self._streams = LatestOnlyScheduler(self._loop, worker.process, self._count_drop)
+            self._subscriber = self._session.declare_subscriber(s.zenoh_stream_key, self._on_sample)
+            streams = f"{s.zenoh_stream_key} -> {s.zenoh_stream_outputs}"
         log.info(
-            "zenoh %s listening on %s (connect %s): queryable %s, streams %s -> %s",
+            "zenoh %s listening on %s (connect %s): queryable %s, streams %s",
             s.zenoh_mode,
             s.zenoh_listen,
             s.zenoh_connect,
             key,
-            s.zenoh_stream_key,
-            s.zenoh_stream_outputs,
+            streams,
         )
 
     def stop(self, timeout_s: float | None = None) -> None:
@@ -175,6 +179,7 @@ class ZenohTransport:
 
     def _close(self) -> None:
         self._io.shutdown(wait=True, cancel_futures=False)
+        self._pub_io.shutdown(wait=True, cancel_futures=False)
         with self._publishers_lock:
             pubs = list(self._publishers.values())
             self._publishers.clear()

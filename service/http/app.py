@@ -50,7 +50,9 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     t0 = request.scope.get("terrain_t0", time.monotonic())
     name = request.path_params.get("name")
     model = name if isinstance(name, str) and name in runtime.store.names() else UNKNOWN_MODEL_LABEL
-    version = str(request.path_params.get("version", "")) if model != UNKNOWN_MODEL_LABEL else ""
+    version = str(request.path_params.get("version", ""))
+    if model == UNKNOWN_MODEL_LABEL or not version.isdigit() or int(version) not in runtime.store.versions(model):
+        version = ""  # label only loaded versions: clients must not grow the label set
     runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":

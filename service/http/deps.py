@@ -71,6 +71,7 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
     `limit_text` explains the limit in the error, e.g. "400000 points of 16 bytes".
     """
     declared = request.headers.get("content-length")
+    n_declared = None
     if declared is not None:
         try:
             n_declared = int(declared)
@@ -80,6 +81,8 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
             raise ServiceError(
                 413, "too_large", f"body is {n_declared} bytes; the maximum is {max_bytes} bytes ({limit_text})"
             )
+    if n_declared is not None and n_declared >= 0:  # one allocation, one copy per chunk (a scan is MBs)
+        return await _read_exact(request, n_declared, timeout_s)
     buf = bytearray()
     try:
         async with asyncio.timeout(timeout_s):  # a slow client must not hold its admission slot forever
@@ -96,6 +99,32 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
         raise ServiceError(
             408, "request_timeout", f"received {len(buf)} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up"
         ) from None
+    return buf
+
+
+async def _read_exact(request: Request, n_bytes: int, timeout_s: float) -> bytearray:
+    """Read a body of known length into a preallocated buffer (the server enforces the Content-Length)."""
+    buf = bytearray(n_bytes)
+    view = memoryview(buf)
+    pos = 0
+    try:
+        async with asyncio.timeout(timeout_s):
+            async for chunk in request.stream():
+                end = pos + len(chunk)
+                if end > n_bytes:
+                    raise ServiceError(400, "bad_request", f"body is longer than its Content-Length {n_bytes}")
+                view[pos:end] = chunk
+                pos = end
+    except ClientDisconnect:
+        raise ServiceError(400, "client_disconnected", f"the client went away after {pos} body bytes") from None
+    except TimeoutError:
+        raise ServiceError(
+            408, "request_timeout", f"received {pos} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up"
+        ) from None
+    finally:
+        view.release()
+    if pos != n_bytes:
+        raise ServiceError(400, "bad_request", f"body is {pos} bytes, its Content-Length says {n_bytes}")
     return buf
 
 

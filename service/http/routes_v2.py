@@ -11,6 +11,7 @@ tritonclient's) or `deadline_ms` sets the deadline.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import time
 from importlib.metadata import PackageNotFoundError, version
@@ -22,7 +23,7 @@ from fastapi import APIRouter, Request, Response
 from service.errors import ServiceError
 from service.http.deps import ApiKey, RuntimeDep, check_identity_encoding, parse_deadline, read_body
 from service.http.routes_native import BAD_PARAMETER
-from service.pipeline import OUTPUTS, PredictRequest
+from service.pipeline import OUTPUTS, PredictRequest, PredictResult
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
 guarded = APIRouter(prefix="/v2", tags=["v2"], dependencies=ApiKey, responses=BAD_PARAMETER)
@@ -208,21 +209,13 @@ def _deadline(req: dict[str, Any], request: Request, now: float) -> float | None
     return parse_deadline(ms, request.headers.get("x-deadline-ms"), now)
 
 
-async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int | None) -> Response:
-    t0 = time.monotonic()
-    s = runtime.settings
-    check_identity_encoding(request)
-    runtime.store.get(name, version)
-    with runtime.pipeline.admission("v2"):  # 503 before buffering a body we could not serve
-        body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
-                               s.body_timeout_s)
-        req, points = parse_infer_request(body, request.headers.get(HEADER_LENGTH), s.max_points)
-        del body
-        outputs = _requested_outputs(req)
-        deadline = _deadline(req, request, t0)
-        preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2",
-                              received_at=t0)
-        results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
+_OFFLOAD_BYTES = 256 * 1024  # JSON work above this size runs in a thread, not on the event loop
+
+
+def encode_infer_response(
+    name: str, req: dict[str, Any], outputs: list[tuple[str, bool]], results: list[PredictResult]
+) -> tuple[bytes, int | None]:
+    """(body, JSON header length or None when the body is all JSON) of a v2 inference response."""
     head: dict[str, Any] = {"model_name": name, "model_version": str(results[0].version), "outputs": []}
     if "id" in req:
         head["id"] = req["id"]
@@ -240,11 +233,41 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
             entry["data"] = rows.reshape(-1).tolist()
         head["outputs"].append(entry)
     head_bytes = json.dumps(head, separators=(",", ":")).encode()
-    headers = {"X-Model-Name": name, "X-Model-Version": str(results[0].version)}
     if not blobs:
-        return Response(content=head_bytes, media_type="application/json", headers=headers)
-    headers[HEADER_LENGTH] = str(len(head_bytes))
-    return Response(content=b"".join([head_bytes, *blobs]), media_type="application/octet-stream", headers=headers)
+        return head_bytes, None
+    return b"".join([head_bytes, *blobs]), len(head_bytes)
+
+
+async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int | None) -> Response:
+    t0 = time.monotonic()
+    s = runtime.settings
+    check_identity_encoding(request)
+    runtime.store.get(name, version)
+    with runtime.pipeline.admission("v2"):  # 503 before buffering a body we could not serve
+        body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
+                               s.body_timeout_s)
+        header_length = request.headers.get(HEADER_LENGTH)
+        json_bytes = len(body) if header_length is None else int(header_length) if header_length.isdigit() else 0
+        if json_bytes > _OFFLOAD_BYTES:  # a big JSON tensor: parse it off the event loop
+            req, points = await asyncio.to_thread(parse_infer_request, body, header_length, s.max_points)
+        else:
+            req, points = parse_infer_request(body, header_length, s.max_points)
+        del body
+        outputs = _requested_outputs(req)
+        deadline = _deadline(req, request, t0)
+        preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2",
+                              received_at=t0)
+        results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
+    json_rows = sum(r.rows.shape[0] for (_, binary), r in zip(outputs, results, strict=True) if not binary)
+    if json_rows * 16 > _OFFLOAD_BYTES:
+        content, n_head = await asyncio.to_thread(encode_infer_response, name, req, outputs, results)
+    else:
+        content, n_head = encode_infer_response(name, req, outputs, results)
+    headers = {"X-Model-Name": name, "X-Model-Version": str(results[0].version)}
+    if n_head is None:
+        return Response(content=content, media_type="application/json", headers=headers)
+    headers[HEADER_LENGTH] = str(n_head)
+    return Response(content=content, media_type="application/octet-stream", headers=headers)
 
 
 @guarded.post("/models/{name}/infer", summary="Infer (serving version)", openapi_extra=INFER_OPENAPI,

@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="dataset seed; sequence i uses seed (SEED, i)")
     s.add_argument("--start", type=int, default=0, help="index of the first sequence (to extend a dataset)")
     s.add_argument("--kinds", default=None, help="comma-separated layouts to draw from (default: all)")
+    s.add_argument("--balanced", action="store_true", help="cycle through the layouts (sequence i: kind i mod K)")
     s.add_argument("--reduced-lidar", action="store_true", help="16 beams x 512 columns (fast, for tests)")
     s.add_argument("--overwrite", action="store_true", help="regenerate sequences that already exist")
 
@@ -57,7 +58,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     lidar = LidarConfig.reduced() if args.reduced_lidar else LidarConfig()
     kinds = tuple(k for k in args.kinds.split(",") if k) if args.kinds else None
-    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds)
+    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds, balanced=args.balanced)
     summaries = generate_dataset(
         args.out, args.sequences, args.seed, config, skip_existing=not args.overwrite, start=args.start
     )

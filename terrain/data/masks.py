@@ -73,7 +73,7 @@ class SamSegmenter:
         self._fallback = MorphologySegmenter()
         self.checkpoint, self.model_type = str(path), model_type
 
-    def segment(self, occupancy_bev: np.ndarray) -> np.ndarray:  # pragma: no cover - needs weights
+    def segment(self, occupancy_bev: np.ndarray) -> np.ndarray:
         occ = np.asarray(occupancy_bev, dtype=bool)
         image = np.repeat((occ * 255).astype(np.uint8)[:, :, None], 3, axis=2)
         out = np.zeros(occ.shape, dtype=np.int32)

@@ -44,14 +44,20 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--val-cache", default=None, help="target cache of held-out frames for periodic validation")
     p.add_argument("--out", required=True, help="run folder (checkpoints, logs, loss curve); rerun to resume")
     p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--warmup-steps", type=int, default=100)
-    p.add_argument("--n-targets", type=int, default=2048, help="targets Y resampled per item and step")
+    p.add_argument("--n-targets", type=int, default=1024, help="targets Y sampled per item and step (coverage term)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads per process")
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-frames", type=int, default=64)
+    p.add_argument(
+        "--holdout-sequences",
+        type=int,
+        default=0,
+        help="validate on the last N sequences of --train-cache (not trained on) instead of --val-cache",
+    )
     p.add_argument("--ckpt-every", type=int, default=50)
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this wall time")
@@ -79,6 +85,7 @@ def _run_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         val_every=args.val_every,
         val_frames=args.val_frames,
+        holdout_sequences=args.holdout_sequences,
         ckpt_every=args.ckpt_every,
         log_every=args.log_every,
         max_minutes=args.max_minutes,

@@ -127,6 +127,8 @@ class TerrainDataset(Dataset):
         preprocessed_dir: str | Path | None = None,
         seed: int = 0,
         progress: bool = True,
+        sequences: list[str] | None = None,
+        exclude_sequences: list[str] | None = None,
     ) -> None:
         self.cache = TargetCache(cache_root)
         self.spec = spec
@@ -149,9 +151,24 @@ class TerrainDataset(Dataset):
             self.cache_index = z["cache_index"]
         if self.points.shape[1:] != (spec.n_points, 3):
             raise ValueError(f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, 3)")
+        seqs = [str(self.cache.entries[int(c)].get("sequence", "")) for c in self.cache_index]
+        keep = [
+            r
+            for r, sq in enumerate(seqs)
+            if (sequences is None or sq in sequences) and (exclude_sequences is None or sq not in exclude_sequences)
+        ]
+        if not keep:
+            raise ValueError(
+                f"{self.cache.root}: no frame left after the sequence filter {sequences=} {exclude_sequences=}"
+            )
+        self.rows = np.asarray(keep, dtype=np.int64)  # dataset index -> row of the preprocessed arrays
 
     def __len__(self) -> int:
-        return int(self.points.shape[0])
+        return int(self.rows.shape[0])
+
+    def sequences(self) -> list[str]:
+        """Sorted names of the sequences in this dataset."""
+        return sorted({str(self.meta(i).get("sequence", "")) for i in range(len(self))})
 
     def set_epoch(self, epoch: int) -> None:
         """Reseed the per-item randomness (target subsample, mirror) for a new epoch, reproducibly."""
@@ -159,24 +176,26 @@ class TerrainDataset(Dataset):
 
     def targets(self, i: int) -> np.ndarray:
         """All targets Y of item i, (Ny, 3) float32 (no augmentation)."""
-        return self.y_flat[self.y_offsets[i] : self.y_offsets[i + 1]]
+        r = self.rows[i]
+        return self.y_flat[self.y_offsets[r] : self.y_offsets[r + 1]]
 
     def ground_truth(self, i: int) -> np.ndarray:
         """All traversable voxel centroids G of item i, (Ng, 3) float32 (no augmentation)."""
-        return self.g_flat[self.g_offsets[i] : self.g_offsets[i + 1]]
+        r = self.rows[i]
+        return self.g_flat[self.g_offsets[r] : self.g_offsets[r + 1]]
 
     def mask(self, i: int) -> np.ndarray:
-        return np.unpackbits(self.mask_bits[i])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
+        return np.unpackbits(self.mask_bits[self.rows[i]])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
 
     def g_bev(self, i: int) -> np.ndarray:
-        return np.unpackbits(self.g_bev_bits[i])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
+        return np.unpackbits(self.g_bev_bits[self.rows[i]])[: BEV * BEV].reshape(BEV, BEV).astype(bool)
 
     def meta(self, i: int) -> dict[str, Any]:
-        return dict(self.cache.entries[int(self.cache_index[i])])
+        return dict(self.cache.entries[int(self.cache_index[self.rows[i]])])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng((self.seed, self.epoch, int(i)))
-        points = self.points[i].copy()
+        points = self.points[self.rows[i]].copy()
         y = self.targets(i)
         y_valid = len(y) > 0
         table = nearest_target_table(y)

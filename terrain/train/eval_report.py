@@ -41,7 +41,7 @@ class CacheResult:
         return {name: aggregate(rows) for name, rows in self.per_scene.items()}
 
 
-def _fmt(v: Any, digits: int) -> str:
+def fmt(v: Any, digits: int) -> str:
     if v is None:
         return "–"
     v = float(v)
@@ -52,7 +52,7 @@ def _fmt(v: Any, digits: int) -> str:
     return f"{v:.{digits}f}"
 
 
-def _json_safe(v: Any) -> Any:
+def json_safe(v: Any) -> Any:
     """NaN -> null (undefined), +-inf -> "inf"/"-inf" (strict JSON has neither)."""
     if isinstance(v, float):
         if math.isnan(v):
@@ -61,9 +61,9 @@ def _json_safe(v: Any) -> Any:
             return "inf" if v > 0 else "-inf"
         return v
     if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
+        return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
+        return [json_safe(x) for x in v]
     return v
 
 
@@ -96,14 +96,14 @@ def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> s
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for name, m in means.items():
             t_ms = np.mean([row["time_ms"] for row in r.per_scene[name]]) if r.per_scene[name] else math.nan
-            cells = [_fmt(m[k], d) for k, _, d in MEAN_COLUMNS]
-            extra = [_fmt(m["n_pred"], 0), _fmt(m["n_scenes_empty_pred"], 0), _fmt(t_ms, 0)]
+            cells = [fmt(m[k], d) for k, _, d in MEAN_COLUMNS]
+            extra = [fmt(m["n_pred"], 0), fmt(m["n_scenes_empty_pred"], 0), fmt(t_ms, 0)]
             lines.append("| " + " | ".join([name, *cells, *extra]) + " |")
         lines += ["", "Histogram of target Y -> nearest prediction distance (% of Y, bins [lo, hi) m):", ""]
         hist_head = ["predictor", "0-0.4", "0.4-0.8", "0.8-1.2", "1.2-1.6", "1.6-2.0", ">=2.0"]
         lines += ["| " + " | ".join(hist_head) + " |", "|" + "---|" * len(hist_head)]
         for name, m in means.items():
-            lines.append("| " + " | ".join([name, *[_fmt(m[k], 2) for k in HIST_KEYS]]) + " |")
+            lines.append("| " + " | ".join([name, *[fmt(m[k], 2) for k in HIST_KEYS]]) + " |")
         models = [p.name for p in predictors if p.kind == "model"]
         bases = [p.name for p in predictors if p.kind == "baseline"]
         for mname in models:
@@ -146,7 +146,7 @@ def markdown_per_scene(results: list[CacheResult]) -> str:
             lines += [f"## {r.label} — {name}", ""]
             lines += ["| scene | " + " | ".join(k for k, _ in cols) + " |", "|---|" + "---|" * len(cols)]
             for row in rows:
-                lines.append(f"| {row['scene']} | " + " | ".join(_fmt(row[k], d) for k, d in cols) + " |")
+                lines.append(f"| {row['scene']} | " + " | ".join(fmt(row[k], d) for k, d in cols) + " |")
             lines.append("")
     return "\n".join(lines)
 
@@ -178,7 +178,7 @@ def write_outputs(out: Path, results: list[CacheResult], predictors: list[Predic
         },
     }
     paths = {"json": out / "metrics.json", "md": out / "metrics.md", "per_scene_md": out / "per_scene.md"}
-    paths["json"].write_text(json.dumps(_json_safe(doc), indent=1, allow_nan=False) + "\n")
+    paths["json"].write_text(json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
     paths["md"].write_text(markdown_means(results, predictors))
     paths["per_scene_md"].write_text(markdown_per_scene(results))
     return paths

@@ -11,7 +11,8 @@ Predictors, all with one call shape (a cache sample -> (K, 3) predicted points):
   422 counts as an empty prediction);
 - optionally a training checkpoint (eager TerrainNet, default preprocessing, same threshold rule);
 - the non-learned geometric baseline (`terrain.model.baseline`), label-free ("baseline-scan") and
-  with the labelled visible road X ("baseline-privileged"), d_y taken from the cache.
+  with the labelled visible road X ("baseline-privileged"), d_y taken from the cache;
+- optionally (`--oracle`) the targets Y subsampled to M points: the ceiling for M outputs.
 Writes `metrics.json` (everything, per scene), `metrics.md` (means, histogram, model-vs-baseline),
 `per_scene.md` and BEV figures under `figures/`. Metric definitions: `terrain.model.metrics`.
 """
@@ -29,7 +30,7 @@ import numpy as np
 
 from terrain.model.baseline import BaselineConfig, GeometricBaseline
 from terrain.model.metrics import scene_metrics
-from terrain.train.eval_report import CacheResult, Predictor, _fmt, write_outputs
+from terrain.train.eval_report import CacheResult, Predictor, fmt, write_outputs
 from terrain_spec import ModelManifest, PreprocessError, PreprocessSpec, preprocess
 
 DEFAULT_STORE = "model_store"
@@ -93,6 +94,25 @@ def checkpoint_predictor(path: Path, threshold: float = 0.5):
     pred = _TorchPredictor(f"ckpt:{Path(path).name}", model, spec, threshold, f"checkpoint {path}, eager")
     pred.n_predicted = model.cfg.n_predicted  # type: ignore[attr-defined]
     return pred
+
+
+class OraclePredictor:
+    """The targets Y themselves, farthest-point subsampled to M points: the ceiling of the metrics for
+    a predictor with M outputs (a reference row, compared with nothing; it reads the answer)."""
+
+    kind = "reference"
+
+    def __init__(self, n_points: int = 2048) -> None:
+        self.name, self.n_points = "oracle-Y", n_points
+        self.description = f"the targets Y, farthest-point subsampled to {n_points} points (an upper bound)"
+
+    def predict(self, sample: Any) -> np.ndarray:
+        y = np.ascontiguousarray(sample.y_xyz, dtype=np.float32).reshape(-1, 3)
+        if len(y) <= self.n_points:
+            return y
+        import fpsample
+
+        return y[np.asarray(fpsample.bucket_fps_kdline_sampling(y, self.n_points, 7, start_idx=0), dtype=np.int64)]
 
 
 class BaselinePredictor:
@@ -176,8 +196,8 @@ def evaluate_cache(
 
 def _fig_subtitle(m: dict[str, float]) -> str:
     return (
-        f"acc {_fmt(m['acc'], 3)}  cd_pt {_fmt(m['cd_pt_m'], 3)} m  "
-        f"<0.4 m {_fmt(m['within_0.4_pct'], 1)}%  <1.2 m {_fmt(m['within_1.2_pct'], 1)}%"
+        f"acc {fmt(m['acc'], 3)}  cd_pt {fmt(m['cd_pt_m'], 3)} m  "
+        f"<0.4 m {fmt(m['within_0.4_pct'], 1)}%  <1.2 m {fmt(m['within_1.2_pct'], 1)}%"
     )
 
 
@@ -195,6 +215,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None, help="also evaluate this training checkpoint (eager)")
     parser.add_argument("--threshold", type=float, default=None, help="override the confidence threshold")
     parser.add_argument("--baseline", choices=("both", "scan", "privileged", "none"), default="both")
+    parser.add_argument("--oracle", action="store_true", help="add the reference row oracle-Y (Y itself, M points)")
     parser.add_argument("--limit", type=int, default=None, help="at most this many scenes per cache (evenly spread)")
     parser.add_argument("--figures", type=int, default=3, help="BEV figures per cache (evenly spread scenes)")
     parser.add_argument("--figure-scenes", default="", help="comma-separated scene ids (e.g. 00/000000) to draw")
@@ -213,6 +234,8 @@ def build_predictors(args: argparse.Namespace) -> list[Predictor]:
         preds.append(BaselinePredictor(privileged=False, n_points=n_points))
     if args.baseline in ("both", "privileged"):
         preds.append(BaselinePredictor(privileged=True, n_points=n_points))
+    if args.oracle:
+        preds.append(OraclePredictor(n_points))
     return preds
 
 

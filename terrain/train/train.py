@@ -46,19 +46,21 @@ class TrainConfig:
     val_cache: str | None = "cache/synth-val"
     out_dir: str = "runs/pointr-terrain"
     steps: int = 3000
-    batch_size: int = 16
+    batch_size: int = 8
     lr: float = 1e-3
     min_lr: float = 5e-5
     warmup_steps: int = 100
     weight_decay: float = 0.05
     grad_clip: float = 1.0
-    n_targets: int = 2048  # Y resampled to this many points per item and step
+    n_targets: int = 1024  # Y sampled to this many points per item and step (target -> prediction term)
     augment: bool = True
     seed: int = 0
     threads: int = 2
     log_every: int = 10
     val_every: int = 250
     val_frames: int = 64  # validation frames used by the periodic validation (first N)
+    holdout_sequences: int = 0  # >0: the last N sequences of train_cache are not trained on and are the
+    # periodic validation (checkpoint + threshold selection) set, so val_cache stays untouched for the final test
     ckpt_every: int = 50
     max_minutes: float | None = None  # wall-clock budget of this invocation
     stop_at_step: int | None = None  # end this invocation at that step (as if killed), schedule unchanged
@@ -286,20 +288,21 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{rank % max(1, torch.cuda.device_count())}")
 
     spec = PreprocessSpec(n_points=model_cfg.n_points)
+    common = dict(n_targets=cfg.n_targets, preprocessed_dir=cfg.preprocessed_dir)
+    holdout: list[str] | None = None
+    if cfg.holdout_sequences > 0:
+        all_seqs = TerrainDataset(cfg.train_cache, spec, progress=cfg.progress and rank == 0, **common).sequences()
+        if len(all_seqs) <= cfg.holdout_sequences:
+            raise ValueError(f"holdout_sequences={cfg.holdout_sequences} but {cfg.train_cache} has {len(all_seqs)}")
+        holdout = all_seqs[-cfg.holdout_sequences :]
     train_ds = TerrainDataset(
-        cfg.train_cache,
-        spec,
-        cfg.n_targets,
-        cfg.augment,
-        cfg.preprocessed_dir,
-        cfg.seed,
-        progress=cfg.progress and rank == 0,
+        cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout, **common
     )
     val_ds = None
-    if cfg.val_cache and rank == 0:
-        val_ds = TerrainDataset(
-            cfg.val_cache, spec, cfg.n_targets, False, cfg.preprocessed_dir, cfg.seed + 1, progress=cfg.progress
-        )
+    if rank == 0 and holdout:
+        val_ds = TerrainDataset(cfg.train_cache, spec, seed=cfg.seed + 1, progress=False, sequences=holdout, **common)
+    elif rank == 0 and cfg.val_cache:
+        val_ds = TerrainDataset(cfg.val_cache, spec, seed=cfg.seed + 1, progress=cfg.progress, **common)
 
     model = TerrainNet(model_cfg).to(device)
     # fused: one kernel for all parameters (the per-parameter loop costs ~10 % of a CPU step)
@@ -325,6 +328,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
                     "n_parameters": count_parameters(model),
                     "n_train": len(train_ds),
                     "n_val": len(val_ds) if val_ds else 0,
+                    "holdout_sequences": holdout,
                     "world_size": world,
                 },
                 indent=1,

@@ -58,10 +58,6 @@ def test_build_cache_writes_manifest_and_resumes(real_root, tmp_path):
     assert (tmp_path / "03" / "000000.npz").stat().st_mtime_ns == stamp  # existing samples are kept
     assert m2["n_entries"] == 10 and (tmp_path / "03" / "000009.npz").is_file()
     assert [e["n_y"] for e in m2["entries"]] == [e["n_y"] for e in m["entries"]]
-
-
-def test_unchanged_rebuild_keeps_the_manifest_file(real_root, tmp_path):
-    build_cache(real_root, tmp_path, sequences=["05"], progress=False)
     before = (tmp_path / "manifest.json").read_bytes()
-    build_cache(real_root, tmp_path, sequences=["05"], progress=False)
+    build_cache(real_root, tmp_path, sequences=["03"], progress=False)  # nothing to do: manifest untouched
     assert (tmp_path / "manifest.json").read_bytes() == before

@@ -34,9 +34,9 @@ def test_synth_targets_show_end_to_end(tmp_path, capsys):
     assert main(["targets", "--root", str(data), "--out", str(cache), "--d-y", "1.5", "--traversable", "40,60"]) == 0
     c = TargetCache(cache)
     assert len(c) == 1 and c.params["d_y_m"] == 1.5 and c.params["traversable"] == [40, 60]
-    assert main(["show", "--cache", str(cache), "--out-dir", str(figs)]) == 0
-    png = figs / "data_synthetic_00_000000.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["show", "--cache", str(cache), "--out-dir", str(figs), "--layouts"]) == 0
+    for name in ("data_synthetic_00_000000.png", "data_synth_layouts.png"):
+        assert (figs / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_console_entry_point_help():

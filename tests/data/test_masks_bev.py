@@ -49,3 +49,46 @@ def test_segmenter_factory_and_sam_never_downloads(tmp_path):
         make_segmenter("dbscan")
     with pytest.raises(FileNotFoundError, match="weights must be on disk"):
         SamSegmenter(tmp_path / "sam_vit_b.pth")
+
+
+def test_sam_backend_glue_with_a_stand_in_model(tmp_path, monkeypatch):
+    """The SAM path with a stand-in `segment_anything` (the real one needs weights we do not ship):
+    SAM's masks become clusters, and Y pixels SAM leaves out still land in a fallback cluster."""
+    import sys
+    import types
+
+    calls = {}
+
+    class FakeSam:
+        def to(self, device):
+            calls["device"] = device
+            return self
+
+    class FakeGenerator:
+        def __init__(self, model):
+            calls["model"] = model
+
+        def generate(self, image):
+            assert image.shape == (256, 256, 3) and image.dtype == np.uint8
+            seg = np.zeros((256, 256), dtype=bool)
+            seg[0:50, 0:50] = True  # covers the first blob only
+            return [{"segmentation": seg, "area": int(seg.sum())}]
+
+    def build_vit_b(checkpoint):
+        calls["ckpt"] = checkpoint
+        return FakeSam()
+
+    fake = types.ModuleType("segment_anything")
+    fake.sam_model_registry = {"vit_b": build_vit_b}
+    fake.SamAutomaticMaskGenerator = FakeGenerator
+    monkeypatch.setitem(sys.modules, "segment_anything", fake)
+    ckpt = tmp_path / "sam_vit_b.pth"
+    ckpt.write_bytes(b"weights")
+    seg = make_segmenter("sam", checkpoint=str(ckpt))
+    assert calls["ckpt"] == str(ckpt) and calls["device"] == "cpu"
+    occ = np.zeros((256, 256), dtype=bool)
+    occ[10:20, 10:20] = True  # inside SAM's mask
+    occ[100:110, 100:110] = True  # SAM missed it
+    out = seg.segment(occ)
+    assert (out[occ] > 0).all() and (out[~occ] == 0).all()
+    assert out[15, 15] == 1 and out[105, 105] == 2

@@ -151,3 +151,9 @@ def test_t_junction_stem_paints_nothing_beyond_the_crossing_road():
     assert beyond.tolist() == [L.ROAD, L.SIDEWALK, L.TERRAIN, L.TERRAIN, L.TERRAIN]
     beside = surface.lookup(np.array([[-10.0, y] for y in (1.0, 4.0, 6.5, 9.0)]))  # across the stem
     assert beside.tolist() == [L.ROAD, L.PARKING, L.SIDEWALK, L.TERRAIN]
+
+
+def test_balanced_generation_cycles_layouts(tmp_path):
+    config = SynthConfig(n_frames=1, lidar=LidarConfig.reduced(8, 128), kinds=("cross", "l_corner"), balanced=True)
+    summaries = generate_dataset(tmp_path, 3, seed=1, config=config, progress=False)
+    assert [s["layout"] for s in summaries] == ["cross", "l_corner", "cross"]

@@ -65,3 +65,19 @@ def test_build_targets_checks_shapes():
         build_targets(np.zeros((3, 4), np.float32), np.zeros(3, np.uint16), np.zeros((2, 2, 2), bool))
     with pytest.raises(ValueError, match="2 labels for 3 points"):
         build_targets(np.zeros((3, 4), np.float32), np.zeros(2, np.uint16), np.zeros(GRID_SHAPE, bool))
+
+
+def test_real_poses_align_static_structure_across_frames(real_root):
+    """Frame 9's buildings/fences/trunks/poles, moved into frame 0 with the poses, land on frame 0's:
+    the check that the aggregation of later frames into G uses inv(Tr) P Tr the right way round."""
+    for name in [f"{i:02d}" for i in range(8)]:
+        seq = SemanticKittiSequence(real_root, name)
+
+        def static(f, seq=seq):
+            scan, lab = seq.scan(f), seq.labels(f)
+            p = scan[np.isin(lab, (50, 51, 71, 80)), :3]
+            return p[np.linalg.norm(p[:, :2], axis=1) < 30]
+
+        moved = ground_truth.transform_points(static(9), np.linalg.inv(seq.pose(0)) @ seq.pose(9))
+        d, _ = cKDTree(static(0)).query(moved)
+        assert np.median(d) < 0.15, (name, float(np.median(d)))

@@ -9,7 +9,7 @@ from service.batcher import Batcher, Pending, collect_batch
 from service.errors import ServiceError
 
 
-def p(key: str, t: float, deadline: float | None = None) -> Pending:
+def p(key: object, t: float, deadline: float | None = None) -> Pending:
     return Pending(key=key, payload=None, enqueued_at=t, deadline=deadline)
 
 

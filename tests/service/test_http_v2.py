@@ -113,3 +113,14 @@ def test_raw_protocol_errors_are_4xx_json(server) -> None:
     ]:
         r = httpx.post(url, content=body, headers=headers)
         assert 400 <= r.status_code < 500 and r.json()["error"], (body, r.text)
+
+
+def test_large_json_tensors_in_and_out(client, real_scan: np.ndarray) -> None:
+    """A whole scan as JSON (MBs, parsed and encoded off the event loop) equals the binary answer."""
+    ext = [tritonclient_http.InferRequestedOutput("extended", binary_data=False)]
+    res_json = client.infer(FIXTURE_MODEL, [_input(real_scan, binary=False)], outputs=ext)
+    ext_bin = [tritonclient_http.InferRequestedOutput("extended", binary_data=True)]
+    res_bin = client.infer(FIXTURE_MODEL, [_input(real_scan, binary=True)], outputs=ext_bin)
+    a, b = res_json.as_numpy("extended"), res_bin.as_numpy("extended")
+    assert a.shape == b.shape and a.shape[0] > real_scan.shape[0]
+    np.testing.assert_allclose(a, b, atol=1e-6)

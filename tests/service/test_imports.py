@@ -14,3 +14,10 @@ def test_service_needs_no_training_code() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
+
+
+def test_invalid_configuration_exits_2_naming_the_setting() -> None:
+    env = {"PATH": "/usr/bin:/bin", "TERRAIN_API_KEY": "short", "TERRAIN_ZENOH_ENABLED": "false"}
+    out = subprocess.run([sys.executable, "-m", "service"], cwd=REPO, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2 and "api_key must be at least 16 characters" in out.stderr

@@ -25,7 +25,7 @@ from service.config import Settings
 from service.errors import ServiceError
 from service.metrics import Metrics
 from service.pipeline import PredictRequest, PredictResult
-from service.zenoh_transport import ZenohTransport
+from service.zenoh_transport import ZenohTransport, zenoh_config
 
 pytestmark = pytest.mark.timeout(60)
 SCAN = np.arange(400 * 4, dtype="<f4").reshape(400, 4)
@@ -83,9 +83,9 @@ def make_running(tmp_path: Path) -> Iterator[object]:
     thread.start()
     started: list[Running] = []
 
-    def make(pipeline: FakePipeline) -> Running:
+    def make(pipeline: FakePipeline, **overrides: object) -> Running:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
-        settings = Settings(model_store=tmp_path, zenoh_listen=[endpoint], graceful_timeout_s=20)
+        settings = Settings(model_store=tmp_path, zenoh_listen=[endpoint], graceful_timeout_s=20, **overrides)
         metrics = Metrics()
         transport = ZenohTransport(settings, pipeline, loop, metrics)
         transport.start()
@@ -183,3 +183,47 @@ def test_stream_errors_are_counted_by_reason(make_running) -> None:  # type: ign
         time.sleep(0.02)
     sub.undeclare()
     assert got == ["robot/r9/terrain/predicted"]
+
+
+def test_streams_can_be_switched_off_while_the_queryable_serves(make_running) -> None:  # type: ignore[no-untyped-def]
+    r = make_running(FakePipeline(), zenoh_stream_enabled=False)
+    r.client.put("robot/r1/lidar/points", SCAN.tobytes())
+    (reply,) = list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20))
+    assert _outcome(reply) == "ok"
+    time.sleep(0.3)  # the put went out before the query: had anyone subscribed, it would have run by now
+    assert r.pipeline.max_active == 1 and r.pipeline.started.acquire(timeout=0)
+    assert not r.pipeline.started.acquire(timeout=0), "the stream scan must not reach the pipeline"
+
+
+def test_session_config_from_settings(tmp_path: Path) -> None:
+    conf = zenoh_config(Settings(model_store=tmp_path))
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(conf.get_json("connect/endpoints")) == []
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    conf = zenoh_config(
+        Settings(
+            model_store=tmp_path,
+            zenoh_mode="client",
+            zenoh_connect=["tcp/10.0.0.1:7447"],
+            zenoh_multicast_scouting=True,
+        )
+    )
+    assert json.loads(conf.get_json("mode")) == "client"
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/10.0.0.1:7447"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is True
+
+
+def test_an_unusable_listen_endpoint_fails_start_with_the_setting_named(tmp_path: Path) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    loop = asyncio.new_event_loop()
+    try:
+        with zenoh.open(zenoh_config(Settings(model_store=tmp_path, zenoh_listen=[endpoint]))):  # the port is taken
+            transport = ZenohTransport(
+                Settings(model_store=tmp_path, zenoh_listen=[endpoint]), FakePipeline(), loop, Metrics()
+            )
+            with pytest.raises(RuntimeError, match="TERRAIN_ZENOH_LISTEN"):
+                transport.start()
+    finally:
+        loop.close()

@@ -13,7 +13,7 @@ import torch
 from terrain.data.cache import TargetCache, TargetSample, save_sample
 from terrain.model.metrics import scene_metrics
 from terrain.train import evaluate as E
-from terrain.train.eval_report import _json_safe
+from terrain.train.eval_report import json_safe
 from terrain_spec import ManifestError, ModelManifest, PreprocessSpec, TensorSpec, sha256_file
 
 GROUND_Z_M = -1.73
@@ -144,12 +144,15 @@ def test_eval_writes_tables_json_and_figures(tmp_path: Path, cache_dir: Path) ->
     out = tmp_path / "out"
     args = parse(
         ["--cache", str(cache_dir), "--store", str(tmp_path / "store"), "--model", "fixed", "--out", str(out)]
-        + ["--figures", "1", "--figure-scenes", "90/000001", "--no-progress"]
+        + ["--figures", "1", "--figure-scenes", "90/000001", "--no-progress", "--oracle"]
     )
     assert E.run(args) == 0
     doc = json.loads((out / "metrics.json").read_text())
     cache = doc["caches"]["synth-val"]
-    assert cache["n_scenes"] == 2 and set(cache["mean"]) == {"fixed/3", "baseline-scan", "baseline-privileged"}
+    assert cache["n_scenes"] == 2
+    assert set(cache["mean"]) == {"fixed/3", "baseline-scan", "baseline-privileged", "oracle-Y"}
+    oracle = cache["mean"]["oracle-Y"]  # Y itself, subsampled to M: on G, at distance 0 from G
+    assert oracle["acc"] == 1.0 and oracle["cd_pt_m"] == 0.0 and oracle["n_pred"] == M
     model_mean = cache["mean"]["fixed/3"]
     assert model_mean["acc"] == 1.0 and model_mean["n_pred"] == M // 2
     scenes = [row["scene"] for row in cache["per_scene"]["fixed/3"]]
@@ -186,7 +189,7 @@ def test_limit_spreads_scenes_evenly() -> None:
 
 
 def test_json_safe_maps_non_finite_values() -> None:
-    assert _json_safe({"a": [math.nan, math.inf, -math.inf, 1.5]}) == {"a": [None, "inf", "-inf", 1.5]}
+    assert json_safe({"a": [math.nan, math.inf, -math.inf, 1.5]}) == {"a": [None, "inf", "-inf", 1.5]}
 
 
 def test_checkpoint_predictor_equals_preprocess_forward_filter(tmp_path: Path, cache_dir: Path) -> None:

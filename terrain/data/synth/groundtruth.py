@@ -12,8 +12,8 @@ import numpy as np
 
 from terrain.data.labels import UNLABELED, is_traversable
 from terrain.data.synth.lidar import LidarConfig
-from terrain.data.synth.world import World
-from terrain.data.voxels import GRID_MIN_M, GRID_SHAPE, VOXEL_SIZE_M
+from terrain.data.synth.world import World, rotate
+from terrain.data.voxels import GRID_MIN_M, GRID_SHAPE, N_VOXELS, VOXEL_SIZE_M
 
 _NX, _NY, _NZ = GRID_SHAPE
 
@@ -29,7 +29,7 @@ def all_centroids() -> np.ndarray:
 
 
 def _sensor_to_world(p: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    return p @ pose[:3, :3].T + pose[:3, 3]
+    return rotate(p, pose[:3, :3], pose[:3, 3])
 
 
 def _fill_box(lab, pose, world, i) -> None:
@@ -113,7 +113,7 @@ _PROJ_CACHE: dict = {}
 
 def _project(p: np.ndarray, lidar: LidarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(M, 3) sensor-frame points -> (beam, column, range_m, outside field of view) per point."""
-    r = np.linalg.norm(p, axis=1)
+    r = np.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2 + p[:, 2] ** 2)
     az = np.arctan2(p[:, 1], p[:, 0])
     el = np.arcsin(np.clip(p[:, 2] / np.maximum(r, 1e-9), -1, 1))
     elev = lidar.elevations_rad
@@ -146,12 +146,13 @@ def occluded_from(
             _PROJ_CACHE[key] = _project(all_centroids().reshape(-1, 3).astype(np.float64), lidar)
         beam, col, r, out_of_fov = _PROJ_CACHE[key]
         return (out_of_fov | (r > range_image_m[beam, col] + margin)).reshape(GRID_SHAPE)
-    cent = all_centroids().reshape(-1, 3).astype(np.float64)
-    idx = np.arange(cent.shape[0]) if candidates is None else np.flatnonzero(candidates.reshape(-1))
-    p = cent[idx]
-    if sensor_from_grid is not None:
-        p = p @ sensor_from_grid[:3, :3].T + sensor_from_grid[:3, 3]
-    beam, col, r, out_of_fov = _project(p, lidar)
-    out = np.zeros(cent.shape[0], dtype=bool)
-    out[idx] = out_of_fov | (r > range_image_m[beam, col] + margin)
+    flat = np.arange(N_VOXELS) if candidates is None else np.flatnonzero(candidates.reshape(-1))
+    ijk = np.unravel_index(flat, GRID_SHAPE)
+    c = [np.float32(GRID_MIN_M[a]) + np.float32(VOXEL_SIZE_M) * (ijk[a].astype(np.float32) + 0.5) for a in range(3)]
+    if sensor_from_grid is not None:  # elementwise: a (M, 3) @ (3, 3) BLAS call is slow on a busy machine
+        r, t = sensor_from_grid[:3, :3].astype(np.float32), sensor_from_grid[:3, 3].astype(np.float32)
+        c = [r[k, 0] * c[0] + r[k, 1] * c[1] + r[k, 2] * c[2] + t[k] for k in range(3)]
+    beam, col, rng_m, out_of_fov = _project(np.stack(c, axis=1), lidar)
+    out = np.zeros(N_VOXELS, dtype=bool)
+    out[flat] = out_of_fov | (rng_m > range_image_m[beam, col] + margin)
     return out.reshape(GRID_SHAPE)

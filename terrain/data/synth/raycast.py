@@ -13,7 +13,7 @@ import numpy as np
 
 from terrain.data import labels as L
 from terrain.data.synth.lidar import LidarConfig
-from terrain.data.synth.world import World
+from terrain.data.synth.world import World, rotate
 
 GROUND = -1  # placeholder label: resolved from the surface map after casting
 
@@ -73,7 +73,7 @@ def _update(t_best, lab_best, cols, t_new, label) -> None:
 def cast_rays(world: World, pose: np.ndarray, lidar: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free first hits: ((B, C) range in metres, inf = none; (B, C) int32 label, GROUND = ground)."""
     dirs_s = lidar.directions
-    dirs_w = dirs_s @ pose[:3, :3].T  # (B, C, 3)
+    dirs_w = rotate(dirs_s, pose[:3, :3])  # (B, C, 3)
     o = pose[:3, 3]
     t_best = world.ground.intersect(o, dirs_w)
     lab_best = np.full(t_best.shape, GROUND, dtype=np.int32)
@@ -149,7 +149,7 @@ def scan_world(world: World, pose: np.ndarray, lidar: LidarConfig, rng: np.rando
     dirs_s = lidar.directions
     ground = (lab == GROUND) & (t <= lidar.max_range_m)
     if ground.any():
-        hit_w = pose[:3, 3] + t[ground][:, None] * (dirs_s[ground] @ pose[:3, :3].T)
+        hit_w = pose[:3, 3] + t[ground][:, None] * rotate(dirs_s[ground], pose[:3, :3])
         lab[ground] = world.surface.lookup(hit_w[:, :2])
     valid = np.isfinite(t) & (t >= lidar.min_range_m) & (t <= lidar.max_range_m)
     range_image = np.where(valid, t, np.inf).astype(np.float32)

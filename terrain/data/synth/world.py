@@ -16,6 +16,17 @@ import numpy as np
 from terrain.data.labels import TERRAIN
 
 
+def rotate(points: np.ndarray, rot: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
+    """points (..., 3) -> points @ rot.T + shift, elementwise: small (3, 3) BLAS products on big arrays
+    are slow and thread-hungry on a shared machine."""
+    out = np.empty(points.shape, dtype=np.result_type(points.dtype, np.float32))
+    for k in range(3):
+        out[..., k] = rot[k, 0] * points[..., 0] + rot[k, 1] * points[..., 1] + rot[k, 2] * points[..., 2]
+        if shift is not None:
+            out[..., k] += shift[k]
+    return out
+
+
 @dataclass(frozen=True)
 class Ground:
     """z = base_z + grad . xy + crease_delta * max(0, crease_dir . xy - crease_u)."""

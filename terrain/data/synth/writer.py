@@ -19,7 +19,7 @@ import numpy as np
 
 from terrain.data import kitti
 from terrain.data.synth.groundtruth import occluded_from, voxel_labels
-from terrain.data.synth.layout import LEAD_IN_M, random_world
+from terrain.data.synth.layout import KINDS, LEAD_IN_M, random_world
 from terrain.data.synth.lidar import LidarConfig
 from terrain.data.synth.raycast import Scan, scan_world
 from terrain.data.voxels import occupancy_from_points, write_voxel_bits, write_voxel_labels
@@ -51,6 +51,7 @@ class SynthConfig:
     speed_mps: tuple[float, float] = (6.0, 14.0)  # for times.txt
     lidar: LidarConfig = field(default_factory=LidarConfig)
     kinds: tuple[str, ...] | None = None  # restrict layouts (None: all)
+    balanced: bool = False  # sequence i gets layout kinds[i % len(kinds)] instead of a random draw
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -59,6 +60,7 @@ class SynthConfig:
             "speed_mps": list(self.speed_mps),
             "lidar": self.lidar.to_dict(),
             "kinds": list(self.kinds) if self.kinds else None,
+            "balanced": self.balanced,
         }
 
 
@@ -89,7 +91,11 @@ def generate_sequence(
     step = float(rng.uniform(*config.step_m))
     travel = step * (config.n_frames - 1)
     if world is None:
-        kind = str(rng.choice(config.kinds)) if config.kinds else None
+        if config.balanced:
+            kinds = config.kinds or KINDS
+            kind: str | None = kinds[index % len(kinds)]
+        else:
+            kind = str(rng.choice(config.kinds)) if config.kinds else None
         world = random_world(rng, travel_m=travel, kind=kind)
     lidar = config.lidar
     seq_dir = Path(out) / "sequences" / f"{index:02d}"
