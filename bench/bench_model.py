@@ -70,6 +70,29 @@ def bench_preprocess(spec, repeats: int) -> dict[str, object]:
     }
 
 
+def bench_baseline_and_metrics(repeats: int) -> dict[str, object]:
+    """The geometric baseline on the same real scan (same call shape as the model), and the metrics
+    of its prediction against that frame's cached targets when the real cache exists."""
+    from terrain.model.baseline import GeometricBaseline
+
+    scan = np.fromfile(SCAN, dtype="<f4").reshape(-1, 4)
+    bl = GeometricBaseline()
+    out: dict[str, object] = {"baseline_scan_only": timed(lambda: bl.predict(scan), repeats, warmup=1)}
+    cache_root = REPO / "cache" / "real"
+    if (cache_root / "manifest.json").is_file():
+        from terrain.data.cache import TargetCache
+        from terrain.model.metrics import scene_metrics
+
+        cache = TargetCache(cache_root)
+        i = next((k for k, e in enumerate(cache.entries) if e["path"] == "00/000000.npz"), 0)
+        sample = cache.load(i)
+        pred = bl.predict(sample.scan_xyzi)
+        out["scene_metrics"] = timed(lambda: scene_metrics(pred, sample), repeats, warmup=1)
+        out["scene_metrics"]["n_pred"] = int(len(pred))  # type: ignore[index]
+        out["scene_metrics"]["n_g"] = int(len(sample.g_xyz))  # type: ignore[index]
+    return out
+
+
 def bench_forward(module, inputs: np.ndarray, batches: tuple[int, ...], repeats: int) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for b in batches:
@@ -172,6 +195,10 @@ def main(argv: list[str] | None = None) -> int:
     b1, b8 = fwd["1"]["ms_per_scan"], fwd["8"]["ms_per_scan"]  # type: ignore[index]
     result["ratios"] = {"batch8_vs_batch1_per_scan_speedup": b1 / b8, "aim_30ms_batch1_met": bool(b1 <= 30.0)}
     print(f"batch 8 vs 1 per-scan speedup: {b1 / b8:.2f}x; batch-1 aim <= 30 ms: {'met' if b1 <= 30 else 'missed'}")
+    result["baseline_and_metrics"] = bm = bench_baseline_and_metrics(max(3, args.repeats // 2))
+    print(f"geometric baseline on the same scan: {bm['baseline_scan_only']['median_ms']:.1f} ms")  # type: ignore[index]
+    if "scene_metrics" in bm:
+        print(f"scene metrics (real 00/000000): {bm['scene_metrics']['median_ms']:.1f} ms")  # type: ignore[index]
     if not args.skip_train:
         result["train_step"] = ts = bench_train_step(manifest, inputs, scans, args.train_batch, args.train_repeats)
         print(

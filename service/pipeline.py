@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import contextvars
 import logging
+import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -78,6 +79,9 @@ def decode_points(
 ) -> np.ndarray:
     """Scan bytes (float32 LE rows) -> (N, 4) or (N, 3) float32; raises ServiceError like the HTTP API.
 
+    A `bytearray` is taken over without a copy (the array views it: do not reuse the buffer); other
+    buffers are copied.
+
     400 bad_length (not a whole number of rows), 413 too_large (more than `max_points` rows),
     422 bad_parameter (fields not "xyzi"/"xyz"), 422 too_few_points (no rows at all).
     """
@@ -92,7 +96,11 @@ def decode_points(
             f"({max_points * row_bytes} bytes at {row_bytes} bytes per point)",
         )
     try:
-        points = decode_scan(buf, n_fields)
+        if isinstance(buf, bytearray) and len(buf) % row_bytes == 0 and sys.byteorder == "little":
+            # the transport's own buffer: a zero-copy float32 view instead of decode_scan's copy (MBs per scan)
+            points = np.frombuffer(buf, dtype=np.float32).reshape(-1, n_fields)
+        else:
+            points = decode_scan(buf, n_fields)
     except ScanFormatError as exc:
         raise ServiceError(400, "bad_length", f"{exc} (fields={fields})") from exc
     if points.shape[0] == 0:

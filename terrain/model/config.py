@@ -34,11 +34,16 @@ class ModelConfig:
     k_geo: int = 8  # neighbours of the kNN geometric branch
     mlp_ratio: float = 2.0
     # query generator + transformer decoder + folding head
-    n_queries: int = 128
+    query_mode: str = "anchors"  # "anchors" (BEV anchor cells, scored and top-k selected) or "global" (PoinTr)
+    anchor_grid: int = 32  # anchors per side: 32 x 32 cells of 1.6 m over the 51.2 m ROI
+    anchor_z_m: float = -1.7  # anchor height (sensor frame: the ground ~1.73 m below a KITTI lidar)
+    anchor_k: int = 4  # nearest proxies (in BEV) pooled into an anchor's feature
+    anchor_dim: int = 64
+    n_queries: int = 160
     dec_depth: int = 1
     patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
-    patch_scale_m: float = 2.0  # bound on a patch point's offset from its query centre (tanh-scaled)
-    refine_scale_m: float = 4.0  # bound on the decoder's move of a coarse centre (0 = no refinement)
+    patch_scale_m: float = 1.2  # bound on a patch point's offset from its query centre (tanh-scaled)
+    refine_scale_m: float = 1.6  # bound on the decoder's move of a coarse centre (0 = no refinement)
     global_dim: int = 256
 
     def __post_init__(self) -> None:
@@ -55,6 +60,12 @@ class ModelConfig:
             raise ValueError(f"dim ({self.dim}) must be divisible by heads ({self.heads})")
         if len(self.group_dims) != 4 or self.group_dims[-1] != self.dim:
             raise ValueError(f"group_dims must be 4 widths ending in dim={self.dim}, got {self.group_dims}")
+        if self.query_mode not in ("anchors", "global"):
+            raise ValueError(f"query_mode must be 'anchors' or 'global', got {self.query_mode!r}")
+        if self.query_mode == "anchors" and (256 % self.anchor_grid or self.n_queries > self.anchor_grid**2):
+            raise ValueError(
+                f"anchor_grid must divide 256 and hold >= n_queries anchors, got {self.anchor_grid}, {self.n_queries}"
+            )
         if self.k_geo > self.n_proxies:
             raise ValueError(f"k_geo ({self.k_geo}) must be <= n_proxies ({self.n_proxies})")
 

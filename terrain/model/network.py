@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from terrain.model.config import ModelConfig
 from terrain.model.dgcnn import DGCNNGrouper
+from terrain.model.queries import AnchorQueries, GlobalQueries, anchor_grid
 from terrain.model.transformer import DecoderBlock, EncoderBlock
 
 
@@ -58,14 +59,19 @@ class TerrainNet(nn.Module):
         )
         self.enc_norm = nn.LayerNorm(d)
 
-        # query generator (PoinTr): global feature -> coarse centres -> query features
-        self.global_proj = nn.Sequential(
-            nn.Linear(d, cfg.global_dim), nn.GELU(), nn.Linear(cfg.global_dim, cfg.global_dim)
+        self.use_anchors = cfg.query_mode == "anchors"
+        self.queries = (
+            AnchorQueries(
+                d,
+                cfg.heads,
+                cfg.n_queries,
+                anchor_grid(cfg.anchor_grid, cfg.anchor_z_m, cfg.norm_center_m, cfg.norm_scale_m),
+                cfg.anchor_k,
+                cfg.anchor_dim,
+            )
+            if self.use_anchors
+            else GlobalQueries(d, cfg.global_dim, cfg.n_queries)
         )
-        self.coarse = nn.Sequential(
-            nn.Linear(cfg.global_dim, cfg.global_dim), nn.GELU(), nn.Linear(cfg.global_dim, 3 * cfg.n_queries)
-        )
-        self.query_feat = nn.Sequential(nn.Linear(cfg.global_dim + 3, d), nn.GELU(), nn.Linear(d, d))
         self.decoder = nn.ModuleList([DecoderBlock(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)])
         self.dec_norm = nn.LayerNorm(d)
         self.refine = nn.Linear(d, 3)  # the decoded query moves its coarse centre (it has seen the proxies)
@@ -79,6 +85,11 @@ class TerrainNet(nn.Module):
 
     def forward(self, points_xyz: Tensor) -> tuple[Tensor, Tensor]:
         """points_xyz (B, n_points, 3) metres -> (pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1])."""
+        pred, confidence, _ = self.forward_train(points_xyz)
+        return pred, confidence
+
+    def forward_train(self, points_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """As forward, plus the anchor logits (B, A) the loss trains (empty (B, 0) for global queries)."""
         if points_xyz.dim() != 3 or points_xyz.shape[1] != self.n_points or points_xyz.shape[2] != 3:
             raise ValueError(f"expected points_xyz of shape (B, {self.n_points}, 3), got {list(points_xyz.shape)}")
         b = points_xyz.shape[0]
@@ -91,9 +102,7 @@ class TerrainNet(nn.Module):
             x = blk(x, p_pos, p_xyz)
         x = self.enc_norm(x)  # (B, P, d)
 
-        g = self.global_proj(x).max(dim=1)[0]  # (B, G)
-        coarse = self.coarse(g).reshape(b, self.n_queries, 3)  # (B, Q, 3) normalised
-        q = self.query_feat(torch.cat([g.unsqueeze(1).expand(-1, self.n_queries, -1), coarse], dim=-1))
+        coarse, q, q_logit, anchor_logits = self.queries(x, p_pos, p_xyz)  # (B, Q, 3), (B, Q, d), (B, Q), (B, A)
         q_pos = self.pos_embed(coarse)
         for blk in self.decoder:
             q = blk(q, q_pos, x, p_pos)
@@ -105,8 +114,8 @@ class TerrainNet(nn.Module):
         out = self.fold_out(h)  # (B, Q, S, 4)
         offset = torch.tanh(out[..., :3]) * self.patch_scale
         pred = (centre.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
-        confidence = torch.sigmoid(out[..., 3]).reshape(b, -1)  # (B, M)
-        return pred * self.norm_scale + self.norm_center, confidence
+        confidence = torch.sigmoid(out[..., 3] + q_logit.unsqueeze(-1)).reshape(b, -1)  # (B, M)
+        return pred * self.norm_scale + self.norm_center, confidence, anchor_logits
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -145,3 +145,12 @@ def test_admission_bounds_requests_in_flight(store: Path, real_scan: np.ndarray)
 
     err = run(store, go)
     assert (err.status, err.code) == (503, "queue_full") and "in flight" in err.detail and err.retry_after_s
+
+
+def test_decode_points_takes_over_a_bytearray_and_copies_bytes() -> None:
+    pts = np.arange(24, dtype=np.float32).reshape(6, 4)
+    owned = bytearray(encode_scan(pts))
+    view = decode_points(owned, "xyzi")
+    assert np.array_equal(view, pts) and np.shares_memory(view, np.frombuffer(owned, np.float32))
+    copied = decode_points(bytes(owned), "xyzi")
+    assert np.array_equal(copied, pts) and copied.flags.writeable

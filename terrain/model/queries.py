@@ -1,0 +1,89 @@
+"""Query generators: where the decoder's queries (and so the predicted patches) start.
+
+- `GlobalQueries` (PoinTr): a global feature regresses n_queries coarse centres. Measured here: on
+  scenes of varied layout it regresses to the *mean* layout (every scene gets the same cluster of
+  points near the average road) - the seed paper's collapse.
+- `AnchorQueries` (after AdaPoinTr's adaptive query selection): a fixed bird's-eye-view grid of
+  anchor cells over the ROI; every anchor gathers scene evidence (cross-attention to the proxies, its
+  nearest proxies in BEV, the global feature) and is scored "holds hidden road"; the top n_queries
+  anchors become the queries. Positions are tied to the grid, so predictions cannot collapse, and the
+  score doubles as a per-query confidence.
+
+Both return (centres (B, Q, 3) normalised, features (B, Q, d), query logit (B, Q), anchor logits (B, A)).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from terrain.model.ops import group_points, index_points, knn
+
+
+class GlobalQueries(nn.Module):
+    def __init__(self, dim: int, global_dim: int, n_queries: int) -> None:
+        super().__init__()
+        self.n_queries = n_queries
+        self.global_proj = nn.Sequential(nn.Linear(dim, global_dim), nn.GELU(), nn.Linear(global_dim, global_dim))
+        self.coarse = nn.Sequential(
+            nn.Linear(global_dim, global_dim), nn.GELU(), nn.Linear(global_dim, 3 * n_queries)
+        )
+        self.query_feat = nn.Sequential(nn.Linear(global_dim + 3, dim), nn.GELU(), nn.Linear(dim, dim))
+
+    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        b = x.shape[0]
+        g = self.global_proj(x).max(dim=1)[0]  # (B, G)
+        coarse = self.coarse(g).reshape(b, self.n_queries, 3)  # (B, Q, 3)
+        q = self.query_feat(torch.cat([g.unsqueeze(1).expand(-1, self.n_queries, -1), coarse], dim=-1))
+        return coarse, q, torch.zeros(b, self.n_queries, device=x.device), torch.zeros(b, 0, device=x.device)
+
+
+def anchor_grid(grid: int, z_m: float, center_m: tuple[float, float, float], scale_m: float) -> Tensor:
+    """(grid * grid, 3) anchor centres, normalised: cell (a, c) covers x in [51.2 a / grid, ...),
+    y in [-25.6 + 51.2 c / grid, ...) (the BEV grid of docs/contracts.md, coarsened), index a * grid + c."""
+    cell = 51.2 / grid
+    a, c = torch.meshgrid(torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32), indexing="ij")
+    xyz = torch.stack([(a + 0.5) * cell, -25.6 + (c + 0.5) * cell, torch.full_like(a, z_m)], dim=-1).reshape(-1, 3)
+    return (xyz - torch.tensor(center_m)) / scale_m
+
+
+class AnchorQueries(nn.Module):
+    def __init__(self, dim: int, heads: int, n_queries: int, anchors: Tensor, k: int, anchor_dim: int) -> None:
+        super().__init__()
+        if n_queries > anchors.shape[0]:
+            raise ValueError(f"n_queries ({n_queries}) must be <= the number of anchors ({anchors.shape[0]})")
+        self.n_queries = n_queries
+        self.k = k
+        self.heads = heads
+        self.register_buffer("anchors", anchors, persistent=False)  # (A, 3) normalised
+        da = anchor_dim
+        self.pos = nn.Sequential(nn.Linear(3, da), nn.GELU(), nn.Linear(da, da))
+        self.q = nn.Linear(da, da)
+        self.norm_m = nn.LayerNorm(dim)
+        self.kv = nn.Linear(dim, 2 * da)
+        self.local = nn.Linear(dim, da)
+        self.glob = nn.Linear(dim, da)
+        self.norm = nn.LayerNorm(da)
+        self.score = nn.Sequential(nn.Linear(da, da), nn.GELU(), nn.Linear(da, 1))
+        self.up = nn.Sequential(nn.Linear(da, dim), nn.GELU(), nn.Linear(dim, dim))
+
+    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        # x (B, P, d) encoder output, x_pos (B, P, d), p_xyz (B, P, 3) normalised proxy centres
+        b, p, _ = x.shape
+        n_a, da = self.anchors.shape[0], self.q.out_features
+        h = self.heads
+        emb = self.pos(self.anchors)  # (A, da): the same for every scan, computed once
+        q = self.q(emb).reshape(1, n_a, h, da // h).transpose(1, 2).expand(b, -1, -1, -1)  # (B, h, A, da/h)
+        kv = self.kv(self.norm_m(x + x_pos)).reshape(b, p, 2, h, da // h).permute(2, 0, 3, 1, 4)
+        att = F.scaled_dot_product_attention(q, kv[0], kv[1]).transpose(1, 2).reshape(b, n_a, da)
+        anchors = self.anchors.unsqueeze(0).expand(b, -1, -1)  # (B, A, 3)
+        _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)  # BEV neighbours
+        loc = group_points(self.local(x), idx).max(dim=2)[0]  # (B, A, da)
+        glob = self.glob(x.max(dim=1)[0]).unsqueeze(1)  # (B, 1, da)
+        f = self.norm(emb.unsqueeze(0) + att + loc + glob)  # (B, A, da)
+        logits = self.score(f).squeeze(-1)  # (B, A)
+        top = torch.topk(logits.detach(), self.n_queries, dim=1)[1]  # (B, Q)
+        centres = index_points(anchors, top)
+        feats = self.up(index_points(f, top))  # (B, Q, d)
+        return centres, feats, torch.gather(logits, 1, top), logits
