@@ -39,6 +39,7 @@ class ModelConfig:
     anchor_z_m: float = -1.7  # anchor height (sensor frame: the ground ~1.73 m below a KITTI lidar)
     anchor_k: int = 4  # nearest proxies (in BEV) pooled into an anchor's feature
     anchor_dim: int = 64
+    bev_dim: int = 32  # channels of the BEV pillar CNN that scores the anchors
     n_queries: int = 160
     dec_depth: int = 1
     patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size

@@ -7,6 +7,7 @@ All distances are Euclidean (L2 norm, not squared) in metres, as Eq. 1 writes ||
       + w_dcd * DCD(P, Y)                              (density-aware CD, Wu et al. 2021; optional)
       + w_rep * mean_p mean_{k nearest p'} relu(h - ||p - p'||)   (repulsion: no tight clusters)
       + w_conf * BCE(confidence_p, [min_y ||p - y|| < conf_radius_m])
+      + w_anchor * BCE(anchor score, [anchor cell holds a target])   (anchor query mode)
 
 Delta_p = mask_delta when the predicted point p falls outside every target mask (BEV pixel with
 cluster id 0, or outside the BEV grid), else 1 - the seed's matrix Delta of Eq. 2, applied per
@@ -43,6 +44,7 @@ class LossConfig:
     rep_h_m: float = 0.3  # repulsion radius: neighbours closer than this are pushed apart
     rep_k: int = 4
     rep_coarse_k: int = 3  # candidate neighbours come from a point's own and the 3 nearest patches
+    w_anchor: float = 1.0  # BCE of the anchor scores (anchor cell holds hidden road), query_mode="anchors"
     w_conf: float = 0.2
     conf_radius_m: float = 0.5  # a point within this distance of Y is a positive for the confidence
 
@@ -179,6 +181,8 @@ def terrain_loss(
     n_queries: int,
     cfg: LossConfig,
     y_near_bev: Tensor | None = None,
+    anchor_logits: Tensor | None = None,
+    anchor_target: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Loss terms, each a scalar averaged over the batch; "total" is the weighted sum.
 
@@ -186,7 +190,8 @@ def terrain_loss(
     fixed Ny (rows of a sample with y_valid False are ignored); y_valid (B,) bool; mask_bev (B, 256,
     256) target-mask cluster ids. With y_near_bev (B, 256, 256, 3) the prediction -> target term uses
     all of Y through the per-pixel table (`nearest_on_grid`, what training uses); without it, the
-    exact search against the y_xyz sample.
+    exact search against the y_xyz sample. anchor_logits (B, A) and anchor_target (B, A) bool (the
+    anchor cell holds a target) add the anchor-score BCE.
     """
     n_ids = -1
     if y_near_bev is None:
@@ -217,12 +222,17 @@ def terrain_loss(
         terms["rep"] = torch.zeros((), dtype=pred_xyz.dtype)
     conf_target = ((dist_p.detach() < cfg.conf_radius_m) & y_valid.unsqueeze(1)).to(pred_xyz.dtype)
     terms["conf"] = F.binary_cross_entropy(confidence.clamp(1e-6, 1 - 1e-6), conf_target)
+    if anchor_logits is not None and anchor_target is not None and anchor_logits.shape[1] > 0:
+        terms["anchor"] = F.binary_cross_entropy_with_logits(anchor_logits, anchor_target.to(anchor_logits.dtype))
+    else:
+        terms["anchor"] = torch.zeros((), dtype=pred_xyz.dtype)
     terms["total"] = (
         cfg.w_pt * terms["cd_pt"]
         + cfg.w_tp * terms["cd_tp"]
         + cfg.w_dcd * terms["dcd"]
         + cfg.w_rep * terms["rep"]
         + cfg.w_conf * terms["conf"]
+        + cfg.w_anchor * terms["anchor"]
     )
     terms["in_mask_frac"] = in_mask.to(pred_xyz.dtype).mean().detach()
     return terms

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from terrain.model.config import ModelConfig
 from terrain.model.dgcnn import DGCNNGrouper
-from terrain.model.queries import AnchorQueries, GlobalQueries, anchor_grid
+from terrain.model.queries import AnchorQueries, BevEncoder, GlobalQueries, anchor_grid
 from terrain.model.transformer import DecoderBlock, EncoderBlock
 
 
@@ -68,6 +68,7 @@ class TerrainNet(nn.Module):
                 anchor_grid(cfg.anchor_grid, cfg.anchor_z_m, cfg.norm_center_m, cfg.norm_scale_m),
                 cfg.anchor_k,
                 cfg.anchor_dim,
+                BevEncoder(cfg.anchor_grid, cfg.bev_dim, cfg.norm_center_m, cfg.norm_scale_m),
             )
             if self.use_anchors
             else GlobalQueries(d, cfg.global_dim, cfg.n_queries)
@@ -102,7 +103,7 @@ class TerrainNet(nn.Module):
             x = blk(x, p_pos, p_xyz)
         x = self.enc_norm(x)  # (B, P, d)
 
-        coarse, q, q_logit, anchor_logits = self.queries(x, p_pos, p_xyz)  # (B, Q, 3), (B, Q, d), (B, Q), (B, A)
+        coarse, q, q_logit, anchor_logits = self.queries(x, p_pos, p_xyz, xyz)  # (B, Q, 3), (B, Q, d), (B, Q), (B, A)
         q_pos = self.pos_embed(coarse)
         for blk in self.decoder:
             q = blk(q, q_pos, x, p_pos)

@@ -4,8 +4,9 @@
   scenes of varied layout it regresses to the *mean* layout (every scene gets the same cluster of
   points near the average road) - the seed paper's collapse.
 - `AnchorQueries` (after AdaPoinTr's adaptive query selection): a fixed bird's-eye-view grid of
-  anchor cells over the ROI; every anchor gathers scene evidence (cross-attention to the proxies, its
-  nearest proxies in BEV, the global feature) and is scored "holds hidden road"; the top n_queries
+  anchor cells over the ROI; every anchor gathers scene evidence (a BEV pillar CNN over the input
+  points, cross-attention to the proxies, its nearest proxies in BEV, the global feature) and is
+  scored "holds hidden road"; the top n_queries
   anchors become the queries. Positions are tied to the grid, so predictions cannot collapse, and the
   score doubles as a per-query confidence.
 
@@ -26,12 +27,10 @@ class GlobalQueries(nn.Module):
         super().__init__()
         self.n_queries = n_queries
         self.global_proj = nn.Sequential(nn.Linear(dim, global_dim), nn.GELU(), nn.Linear(global_dim, global_dim))
-        self.coarse = nn.Sequential(
-            nn.Linear(global_dim, global_dim), nn.GELU(), nn.Linear(global_dim, 3 * n_queries)
-        )
+        self.coarse = nn.Sequential(nn.Linear(global_dim, global_dim), nn.GELU(), nn.Linear(global_dim, 3 * n_queries))
         self.query_feat = nn.Sequential(nn.Linear(global_dim + 3, dim), nn.GELU(), nn.Linear(dim, dim))
 
-    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         b = x.shape[0]
         g = self.global_proj(x).max(dim=1)[0]  # (B, G)
         coarse = self.coarse(g).reshape(b, self.n_queries, 3)  # (B, Q, 3)
@@ -43,13 +42,63 @@ def anchor_grid(grid: int, z_m: float, center_m: tuple[float, float, float], sca
     """(grid * grid, 3) anchor centres, normalised: cell (a, c) covers x in [51.2 a / grid, ...),
     y in [-25.6 + 51.2 c / grid, ...) (the BEV grid of docs/contracts.md, coarsened), index a * grid + c."""
     cell = 51.2 / grid
-    a, c = torch.meshgrid(torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32), indexing="ij")
+    a, c = torch.meshgrid(
+        torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32), indexing="ij"
+    )
     xyz = torch.stack([(a + 0.5) * cell, -25.6 + (c + 0.5) * cell, torch.full_like(a, z_m)], dim=-1).reshape(-1, 3)
     return (xyz - torch.tensor(center_m)) / scale_m
 
 
+class BevEncoder(nn.Module):
+    """Pillar features of the input points on a bird's-eye-view grid, then a small dilated 2-D CNN.
+
+    Where the hidden road is, is a spatial question ("the road surface ends here, continues there"),
+    which convolutions over the BEV answer with a 50 m receptive field at little cost. Points are
+    embedded, max-pooled per fine cell (2 x the anchor resolution) with a log-count channel, then
+    convolved down to the anchor grid. -> (B, grid * grid, c) in anchor order (x-major).
+    """
+
+    def __init__(self, grid: int, c: int, norm_center_m: tuple[float, float, float], norm_scale_m: float) -> None:
+        super().__init__()
+        self.fine = 2 * grid
+        self.cell_n = 51.2 / self.fine / norm_scale_m  # fine cell size in normalised units
+        self.x0_n = (0.0 - norm_center_m[0]) / norm_scale_m
+        self.y0_n = (-25.6 - norm_center_m[1]) / norm_scale_m
+        self.point = nn.Sequential(nn.Linear(3, c), nn.GELU(), nn.Linear(c, c))
+        self.stem = nn.Sequential(nn.Conv2d(c + 1, c, 3, padding=1), nn.GELU(), nn.Conv2d(c, c, 3, stride=2, padding=1))
+        self.blocks = nn.ModuleList([nn.Conv2d(c, c, 3, padding=dil, dilation=dil) for dil in (1, 2, 4, 8)])
+        self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in range(4)])
+
+    def forward(self, xyz: Tensor) -> Tensor:
+        b, n, _ = xyz.shape
+        f = self.fine
+        i = torch.floor((xyz[..., 0] - self.x0_n) / self.cell_n).long().clamp(0, f - 1)
+        j = torch.floor((xyz[..., 1] - self.y0_n) / self.cell_n).long().clamp(0, f - 1)
+        cell = (i * f + j).unsqueeze(-1)  # (B, N, 1)
+        feat = self.point(xyz)  # (B, N, c)
+        c = feat.shape[-1]
+        pooled = torch.zeros(b, f * f, c, dtype=xyz.dtype, device=xyz.device)
+        pooled = pooled.scatter_reduce(1, cell.expand(-1, -1, c), feat, reduce="amax", include_self=False)
+        count = torch.zeros(b, f * f, 1, dtype=xyz.dtype, device=xyz.device)
+        count = count.scatter_add(1, cell, torch.ones(b, n, 1, dtype=xyz.dtype, device=xyz.device))
+        img = torch.cat([pooled, torch.log1p(count)], dim=-1).transpose(1, 2).reshape(b, c + 1, f, f)
+        h = self.stem(img)  # (B, c, grid, grid)
+        for conv, norm in zip(self.blocks, self.norms):
+            h = h + conv(F.gelu(norm(h)))
+        return h.flatten(2).transpose(1, 2)  # (B, grid * grid, c)
+
+
 class AnchorQueries(nn.Module):
-    def __init__(self, dim: int, heads: int, n_queries: int, anchors: Tensor, k: int, anchor_dim: int) -> None:
+    def __init__(
+        self,
+        dim: int,
+        heads: int,
+        n_queries: int,
+        anchors: Tensor,
+        k: int,
+        anchor_dim: int,
+        bev: BevEncoder,
+    ) -> None:
         super().__init__()
         if n_queries > anchors.shape[0]:
             raise ValueError(f"n_queries ({n_queries}) must be <= the number of anchors ({anchors.shape[0]})")
@@ -67,9 +116,12 @@ class AnchorQueries(nn.Module):
         self.norm = nn.LayerNorm(da)
         self.score = nn.Sequential(nn.Linear(da, da), nn.GELU(), nn.Linear(da, 1))
         self.up = nn.Sequential(nn.Linear(da, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.bev = bev
+        self.bev_proj = nn.Linear(bev.point[-1].out_features, da)
 
-    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        # x (B, P, d) encoder output, x_pos (B, P, d), p_xyz (B, P, 3) normalised proxy centres
+    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        # x (B, P, d) encoder output, x_pos (B, P, d), p_xyz (B, P, 3) normalised proxy centres,
+        # xyz (B, N, 3) the normalised input points (for the BEV encoder)
         b, p, _ = x.shape
         n_a, da = self.anchors.shape[0], self.q.out_features
         h = self.heads
@@ -81,7 +133,8 @@ class AnchorQueries(nn.Module):
         _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)  # BEV neighbours
         loc = group_points(self.local(x), idx).max(dim=2)[0]  # (B, A, da)
         glob = self.glob(x.max(dim=1)[0]).unsqueeze(1)  # (B, 1, da)
-        f = self.norm(emb.unsqueeze(0) + att + loc + glob)  # (B, A, da)
+        bev = self.bev_proj(self.bev(xyz))  # (B, A, da)
+        f = self.norm(emb.unsqueeze(0) + att + loc + glob + bev)  # (B, A, da)
         logits = self.score(f).squeeze(-1)  # (B, A)
         top = torch.topk(logits.detach(), self.n_queries, dim=1)[1]  # (B, Q)
         centres = index_points(anchors, top)

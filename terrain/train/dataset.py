@@ -12,6 +12,7 @@ Every item has a fixed shape, so the default collate works:
     mask_bev (256, 256) bool        pixels inside any target mask (Eq. 2)
     y_near_bev (256, 256, 3) float32 per BEV pixel, the nearest target column (x, y, z): the loss's
                                     O(M) prediction -> target lookup over all of Y
+    y_cells  (32, 32) bool          coarse BEV cells (1.6 m) holding a target: the anchor-score target
     index    () int64               frame index in the cache
 
 Augmentation (training only): the mirror y -> -y with probability 1/2. The ROI and the BEV grid are
@@ -36,6 +37,18 @@ BEV = 256
 BEV_PIXEL_M = 0.2
 BEV_Y0_M = -25.6
 PREPROCESSED_FORMAT = 1
+
+
+def target_cells(y_xyz: np.ndarray, grid: int = 32) -> np.ndarray:
+    """(grid, grid) bool: coarse BEV cells (256 / grid pixels a side) holding at least one target."""
+    occ = np.zeros((BEV, BEV), dtype=bool)
+    if len(y_xyz):
+        i = np.floor(y_xyz[:, 0] / BEV_PIXEL_M).astype(np.int64)
+        j = np.floor((y_xyz[:, 1] - BEV_Y0_M) / BEV_PIXEL_M).astype(np.int64)
+        ok = (i >= 0) & (i < BEV) & (j >= 0) & (j < BEV)
+        occ[i[ok], j[ok]] = True
+    f = BEV // grid
+    return occ.reshape(grid, f, grid, f).any(axis=(1, 3))
 
 
 def nearest_target_table(y_xyz: np.ndarray) -> np.ndarray:
@@ -129,11 +142,13 @@ class TerrainDataset(Dataset):
         progress: bool = True,
         sequences: list[str] | None = None,
         exclude_sequences: list[str] | None = None,
+        anchor_grid: int = 32,
     ) -> None:
         self.cache = TargetCache(cache_root)
         self.spec = spec
         self.n_targets = n_targets
         self.augment = augment
+        self.anchor_grid = anchor_grid
         self.seed = seed
         self.epoch = 0
         pre_dir = Path(preprocessed_dir) if preprocessed_dir else self.cache.root.parent / "preprocessed"
@@ -199,6 +214,7 @@ class TerrainDataset(Dataset):
         y = self.targets(i)
         y_valid = len(y) > 0
         table = nearest_target_table(y)
+        cells = target_cells(y, self.anchor_grid)
         if y_valid:
             pick = rng.choice(len(y), self.n_targets, replace=len(y) < self.n_targets)
             y = y[pick].copy()
@@ -211,11 +227,13 @@ class TerrainDataset(Dataset):
             mask = mask[:, ::-1].copy()
             table = table[:, ::-1].copy()
             table[..., 1] *= -1.0
+            cells = cells[:, ::-1].copy()
         return {
             "points": torch.from_numpy(points),
             "y_xyz": torch.from_numpy(y),
             "y_valid": torch.tensor(y_valid),
             "mask_bev": torch.from_numpy(mask),
             "y_near_bev": torch.from_numpy(table),
+            "y_cells": torch.from_numpy(cells),
             "index": torch.tensor(int(i)),
         }

@@ -37,7 +37,7 @@ from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.dataset import TerrainDataset
 from terrain_spec.preprocess import PreprocessSpec
 
-TRAIN_KEYS = ("total", "cd_pt", "cd_tp", "dcd", "rep", "conf", "in_mask_frac")
+TRAIN_KEYS = ("total", "cd_pt", "cd_tp", "dcd", "rep", "conf", "anchor", "in_mask_frac")
 
 
 @dataclass
@@ -116,6 +116,40 @@ def collate(ds: TerrainDataset, items: list[int], device: torch.device) -> dict[
     return {k: torch.stack([r[k] for r in rows]).to(device) for k in rows[0]}
 
 
+class TrainForward(torch.nn.Module):
+    """`forward` = TerrainNet.forward_train, so DistributedDataParallel (which wraps forward) sees the
+    anchor logits too."""
+
+    def __init__(self, net: TerrainNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, points_xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.net.forward_train(points_xyz)
+
+
+def compute_loss(
+    pred: torch.Tensor,
+    conf: torch.Tensor,
+    logits: torch.Tensor,
+    b: dict[str, torch.Tensor],
+    n_queries: int,
+    loss_cfg: LossConfig,
+) -> dict[str, torch.Tensor]:
+    return terrain_loss(
+        pred,
+        conf,
+        b["y_xyz"],
+        b["y_valid"],
+        b["mask_bev"],
+        n_queries,
+        loss_cfg,
+        b["y_near_bev"],
+        logits,
+        b["y_cells"].reshape(b["y_cells"].shape[0], -1),
+    )
+
+
 def save_checkpoint(
     path: Path,
     model: torch.nn.Module,
@@ -175,10 +209,8 @@ def validate(
     for start in range(0, n, cfg.batch_size):
         items = list(range(start, min(n, start + cfg.batch_size)))
         b = collate(ds, items, device)
-        pred, conf = model(b["points"])
-        terms = terrain_loss(
-            pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"]
-        )
+        pred, conf, logits = model.forward_train(b["points"])
+        terms = compute_loss(pred, conf, logits, b, model.n_queries, loss_cfg)
         for k in TRAIN_KEYS:
             sums[k] = sums.get(k, 0.0) + float(terms[k]) * len(items)
         preds.append(pred.cpu().numpy())
@@ -288,7 +320,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{rank % max(1, torch.cuda.device_count())}")
 
     spec = PreprocessSpec(n_points=model_cfg.n_points)
-    common = dict(n_targets=cfg.n_targets, preprocessed_dir=cfg.preprocessed_dir)
+    common = dict(n_targets=cfg.n_targets, preprocessed_dir=cfg.preprocessed_dir, anchor_grid=model_cfg.anchor_grid)
     holdout: list[str] | None = None
     if cfg.holdout_sequences > 0:
         all_seqs = TerrainDataset(cfg.train_cache, spec, progress=cfg.progress and rank == 0, **common).sequences()
@@ -313,10 +345,10 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
         opt.load_state_dict(resumed["optimizer"])
         state = RunState(**resumed["state"])
         torch.set_rng_state(resumed["torch_rng"])
-    ddp_model: torch.nn.Module = model
+    ddp_model: torch.nn.Module = TrainForward(model)
     if world > 1:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
+            ddp_model, device_ids=[device.index] if device.type == "cuda" else None
         )
     if rank == 0:
         (out / "config.json").write_text(
@@ -357,10 +389,8 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
             g["lr"] = lr
         train_ds.set_epoch(state.step)  # per-step target subsample / mirror draws
         b = collate(train_ds, batch_indices(len(train_ds), cfg.batch_size, state.step, cfg.seed, rank, world), device)
-        pred, conf = ddp_model(b["points"])
-        terms = terrain_loss(
-            pred, conf, b["y_xyz"], b["y_valid"], b["mask_bev"], model.n_queries, loss_cfg, b["y_near_bev"]
-        )
+        pred, conf, logits = ddp_model(b["points"])
+        terms = compute_loss(pred, conf, logits, b, model.n_queries, loss_cfg)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

@@ -27,7 +27,7 @@ SMALL = ModelConfig(
 def test_config_roundtrip_and_validation() -> None:
     cfg = ModelConfig()
     again = ModelConfig.from_dict(cfg.to_dict())
-    assert again == cfg and again.n_predicted == 2048
+    assert again == cfg and again.n_predicted == cfg.n_queries * cfg.patch_size
     with pytest.raises(ValueError, match="unknown ModelConfig keys"):
         ModelConfig.from_dict({"depth": 3})
     with pytest.raises(ValueError, match="divisible"):
@@ -36,15 +36,31 @@ def test_config_roundtrip_and_validation() -> None:
         ModelConfig(n_mid=4096)
 
 
-@pytest.mark.parametrize("downsample", ["prefix", "fps"])
-def test_forward_shapes_and_ranges(downsample: str) -> None:
-    cfg = ModelConfig.from_dict({**SMALL.to_dict(), "downsample": downsample})
+@pytest.mark.parametrize(
+    ("downsample", "query_mode"), [("prefix", "anchors"), ("fps", "anchors"), ("prefix", "global")]
+)
+def test_forward_shapes_and_ranges(downsample: str, query_mode: str) -> None:
+    cfg = ModelConfig.from_dict({**SMALL.to_dict(), "downsample": downsample, "query_mode": query_mode})
     net = TerrainNet(cfg).eval()
     with torch.no_grad():
         pred, conf = net(probe_input(cfg.n_points, batch=3))
     assert pred.shape == (3, cfg.n_predicted, 3) and conf.shape == (3, cfg.n_predicted)
     assert pred.dtype == torch.float32 and torch.isfinite(pred).all()
     assert ((conf >= 0) & (conf <= 1)).all()
+    _, _, logits = net.forward_train(probe_input(cfg.n_points, batch=3))
+    assert logits.shape == ((3, cfg.anchor_grid**2) if query_mode == "anchors" else (3, 0))
+
+
+def test_anchor_queries_start_on_the_best_scored_cells() -> None:
+    net = TerrainNet(SMALL).eval()
+    x = probe_input(SMALL.n_points, batch=1)
+    with torch.no_grad():
+        enc = net.enc_norm(net.input_proj(net.grouper((x - net.norm_center) / net.norm_scale)[1]))
+        p_xyz, _ = net.grouper((x - net.norm_center) / net.norm_scale)
+        centres, _, q_logit, logits = net.queries(enc, net.pos_embed(p_xyz), p_xyz, (x - net.norm_center) / net.norm_scale)
+    best = torch.topk(logits, SMALL.n_queries, dim=1)[1]
+    assert torch.equal(centres, net.queries.anchors[best])
+    assert torch.equal(q_logit, torch.gather(logits, 1, best))
 
 
 def test_default_model_is_small() -> None:
@@ -81,9 +97,9 @@ def test_torchscript_matches_eager_at_several_batch_sizes() -> None:
 
 
 def test_normalisation_is_inside_the_module() -> None:
-    """Output lives in metres around the ROI: a zero-initialised head predicts the ROI centre."""
-    net = TerrainNet(SMALL).eval()
-    for p in net.coarse[-1].parameters():
+    """Output lives in metres: with a zero head, global queries put every point at the ROI centre."""
+    net = TerrainNet(ModelConfig.from_dict({**SMALL.to_dict(), "query_mode": "global"})).eval()
+    for p in net.queries.coarse[-1].parameters():
         torch.nn.init.zeros_(p)
     for p in [*net.fold_out.parameters(), *net.refine.parameters()]:
         torch.nn.init.zeros_(p)
