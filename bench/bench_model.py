@@ -147,6 +147,23 @@ def bench_train_step(manifest, inputs: np.ndarray, scans: list[np.ndarray], batc
     return t
 
 
+def forward_variants(vdir: Path, repeats: int) -> list[dict]:
+    """The forward benchmark again in fresh processes: 2 threads with OMP_WAIT_POLICY=PASSIVE, and 1
+    thread. On a loaded machine OpenMP's default spin-waiting makes 2 threads much slower than 1."""
+    import subprocess
+
+    out = []
+    for threads, env_extra in ((2, {"OMP_WAIT_POLICY": "PASSIVE"}), (1, {})):
+        cmd = [sys.executable, __file__, "--model-dir", str(vdir), "--repeats", str(repeats)]
+        cmd += ["--threads", str(threads), "--forward-only", "--no-variants"]
+        env = {**os.environ, **env_extra}
+        if not env_extra:
+            env.pop("OMP_WAIT_POLICY", None)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+        out.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--store", default=str(REPO / "model_store"))
@@ -157,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-batch", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-train", action="store_true")
+    ap.add_argument("--forward-only", action="store_true", help="(internal) print the forward timings as JSON")
+    ap.add_argument("--no-variants", action="store_true", help="skip the 1-thread / OMP_WAIT_POLICY runs")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "model.json"))
     args = ap.parse_args(argv)
 
@@ -190,11 +209,20 @@ def main(argv: list[str] | None = None) -> int:
     scans = real_scans(8)
     inputs = np.stack([preprocess(s, manifest.preprocess).points_xyz for s in scans])  # (8, n_points, 3)
     result["forward"] = fwd = bench_forward(module, inputs, (1, 4, 8), args.repeats)
+    result["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY", "default")
+    if args.forward_only:
+        print(json.dumps({"forward": fwd, "threads": args.threads, "omp_wait_policy": result["omp_wait_policy"]}))
+        return 0
     for b, t in fwd.items():
         print(f"TorchScript forward batch {b}: {t['median_ms']:.1f} ms/batch, {t['ms_per_scan']:.1f} ms/scan")
     b1, b8 = fwd["1"]["ms_per_scan"], fwd["8"]["ms_per_scan"]  # type: ignore[index]
     result["ratios"] = {"batch8_vs_batch1_per_scan_speedup": b1 / b8, "aim_30ms_batch1_met": bool(b1 <= 30.0)}
     print(f"batch 8 vs 1 per-scan speedup: {b1 / b8:.2f}x; batch-1 aim <= 30 ms: {'met' if b1 <= 30 else 'missed'}")
+    if not args.no_variants:
+        result["forward_variants"] = variants = forward_variants(vdir, args.repeats)
+        for v in variants:
+            per_scan = ", ".join(f"batch {b}: {t['ms_per_scan']:.1f}" for b, t in v["forward"].items())
+            print(f"  threads={v['threads']} OMP_WAIT_POLICY={v['omp_wait_policy']}: ms/scan {per_scan}")
     result["baseline_and_metrics"] = bm = bench_baseline_and_metrics(max(3, args.repeats // 2))
     print(f"geometric baseline on the same scan: {bm['baseline_scan_only']['median_ms']:.1f} ms")  # type: ignore[index]
     if "scene_metrics" in bm:

@@ -7,7 +7,9 @@ serving model (default: the repository's `model_store/`):
    native HTTP `POST /v1/models/<m>/predict`, Zenoh `get terrain/<m>/predict`; p50/p99 per run,
    the median over `--repeats` runs, the ratio HTTP / in-process, and the server-side split
    (queue, preprocess, inference, total) from `Server-Timing` / the Zenoh attachment;
-2. throughput at 1/4/8 concurrent clients (threads, each sending back to back for `--duration`
+2. Zenoh streams: one robot publishing at 10 and 30 Hz; publish -> prediction latency and the
+   fraction of scans answered (the rest are dropped as stale, latest-only);
+3. throughput at 1/4/8 concurrent clients (threads, each sending back to back for `--duration`
    seconds) with batching on (TERRAIN_MAX_BATCH_SIZE=8) and off (=1): scans/s, p50/p99.
 
 HTTP and Zenoh run against `python -m service` in a subprocess (as deployed); the clients run
@@ -278,6 +280,47 @@ def throughput(
     return {"clients": clients, "scans_per_s": len(flat) / duration_s, **summarize(flat), "errors": sum(errors)}
 
 
+def stream_run(
+    svc: ServiceProcess, session: zenoh.Session, scan: bytes, rate_hz: float, duration_s: float
+) -> dict[str, Any]:
+    """One robot publishing scans at `rate_hz` on robot/<id>/lidar/points; latency = publish -> prediction
+    received (`robot/<id>/terrain/predicted`), and how many scans were answered / dropped as stale."""
+    robot = f"bench{int(rate_hz)}"
+    arrivals: dict[int, float] = {}
+    lock = threading.Lock()
+
+    def on_prediction(sample: zenoh.Sample) -> None:
+        att = json.loads(sample.attachment.to_bytes()) if sample.attachment is not None else {}
+        with lock:
+            arrivals[int(att["seq"])] = time.perf_counter()
+
+    sub = session.declare_subscriber(f"robot/{robot}/terrain/predicted", on_prediction)
+    pub = session.declare_publisher(f"robot/{robot}/lidar/points", congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.3)
+    sent: dict[int, float] = {}
+    period = 1.0 / rate_hz
+    t_start = time.perf_counter()
+    seq = 0
+    while (now := time.perf_counter()) < t_start + duration_s:
+        sent[seq] = now
+        pub.put(scan, attachment=json.dumps({"seq": seq, "stamp": time.time()}).encode())
+        seq += 1
+        time.sleep(max(0.0, t_start + seq * period - time.perf_counter()))
+    time.sleep(1.0)  # the last predictions
+    sub.undeclare()
+    pub.undeclare()
+    with lock:
+        lat = [arrivals[k] - sent[k] for k in arrivals if k in sent]
+    return {
+        "rate_hz": rate_hz,
+        "published": len(sent),
+        "answered": len(lat),
+        "answered_fraction": len(lat) / max(1, len(sent)),
+        "answered_per_s": len(lat) / duration_s,
+        **summarize(lat),
+    }
+
+
 def latency_interleaved(
     svc: ServiceProcess, session: zenoh.Session, args: argparse.Namespace, scan: bytes
 ) -> dict[str, dict[str, Any]]:
@@ -315,6 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", default="1,4,8")
     p.add_argument("--batch-sizes", default="8,1", help="TERRAIN_MAX_BATCH_SIZE values (batching on, off)")
     p.add_argument("--throughput-transports", default="http,zenoh")
+    p.add_argument("--stream-rates", default="10,30", help="robot scan rates (Hz) for the Zenoh stream runs")
     p.add_argument("--quick", action="store_true", help="20 requests x 1 run, 5 s throughput runs")
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "service.json")
     args = p.parse_args(argv)
@@ -324,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     clients = [int(c) for c in args.clients.split(",")]
     batch_sizes = [int(b) for b in args.batch_sizes.split(",")]
     transports = [t for t in args.throughput_transports.split(",") if t]
+    streams = [float(r) for r in args.stream_rates.split(",") if r]
     manifest = json.loads(
         max((args.store / args.model).iterdir(), key=lambda d: int(d.name) if d.name.isdigit() else -1)
         .joinpath("manifest.json")
@@ -342,6 +387,7 @@ def main(argv: list[str] | None = None) -> int:
         "aims": AIMS,
         "latency_one_client": {},
         "throughput": [],
+        "streams": [],
     }
     lat = results["latency_one_client"]
     print(f"scan {args.scan.name}: {len(scan) // 16} points; model {args.model} v{manifest['version']}", flush=True)
@@ -358,6 +404,15 @@ def main(argv: list[str] | None = None) -> int:
                         print(
                             f"{name:<10}  p50 {r['p50_ms']:.1f} ms  p99 {r['p99_ms']:.1f} ms  "
                             f"server {r['server_timing_ms']}",
+                            flush=True,
+                        )
+                if mbs == batch_sizes[0]:
+                    for rate in streams:
+                        r = stream_run(svc, session, scan, rate, args.duration)
+                        results["streams"].append(r)
+                        print(
+                            f"stream {rate:g} Hz: answered {r['answered']}/{r['published']}  "
+                            f"p50 {r['p50_ms']:.1f} ms  p99 {r['p99_ms']:.1f} ms",
                             flush=True,
                         )
                 for transport in transports:

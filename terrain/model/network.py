@@ -4,10 +4,13 @@ points_xyz (B, N, 3), sensor frame, metres
   -> fixed normalisation (inside the module, so the store's TorchScript file takes raw metres)
   -> DGCNN grouper: N -> n_mid -> n_proxies point proxies (centres + features)
   -> geometry-aware transformer encoder (self-attention + kNN geometric branch, positional embedding)
-  -> query generator: global feature -> n_queries coarse centres + query features
-  -> transformer decoder (queries attend to the proxies)
+  -> query generator (queries.py): the n_queries best-scored bird's-eye-view anchor cells (default;
+     scored by a BEV pillar CNN + attention to the proxies), or PoinTr's global-feature regression
+     of coarse centres (query_mode="global", which collapses to the mean layout here)
+  -> transformer decoder (queries attend to the proxies), which also moves each query centre
   -> folding head: every query folds a 2-D seed patch into patch_size points + a confidence logit
 -> pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1], M = n_queries * patch_size
+confidence = sigmoid(point logit + its anchor's score logit).
 """
 
 from __future__ import annotations

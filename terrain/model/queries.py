@@ -83,7 +83,7 @@ class BevEncoder(nn.Module):
         count = count.scatter_add(1, cell, torch.ones(b, n, 1, dtype=xyz.dtype, device=xyz.device))
         img = torch.cat([pooled, torch.log1p(count)], dim=-1).transpose(1, 2).reshape(b, c + 1, f, f)
         h = self.stem(img)  # (B, c, grid, grid)
-        for conv, norm in zip(self.blocks, self.norms):
+        for conv, norm in zip(self.blocks, self.norms):  # noqa: B905 (TorchScript has no strict=)
             h = h + conv(F.gelu(norm(h)))
         return h.flatten(2).transpose(1, 2)  # (B, grid * grid, c)
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +113,7 @@ def build_preprocessed(cache: TargetCache, spec: PreprocessSpec, out_path: Path,
     y_len = np.array([len(y) for y in y_list], dtype=np.int64)
     g_len = np.array([len(g) for g in g_list], dtype=np.int64)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + ".tmp.npz")
+    tmp = out_path.with_name(f"{out_path.name}.{os.getpid()}.tmp.npz")  # ranks may build it at once
     np.savez(
         tmp,
         points=np.stack(points).astype(np.float32),

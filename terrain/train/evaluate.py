@@ -219,7 +219,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=None, help="at most this many scenes per cache (evenly spread)")
     parser.add_argument("--figures", type=int, default=3, help="BEV figures per cache (evenly spread scenes)")
     parser.add_argument("--figure-scenes", default="", help="comma-separated scene ids (e.g. 00/000000) to draw")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (timings: see bench/)")
     parser.add_argument("--no-progress", action="store_true")
 
 

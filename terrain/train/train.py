@@ -17,7 +17,6 @@ rank 0 logs, validates and saves.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -35,6 +34,7 @@ from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig, terrain_loss
 from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.dataset import TerrainDataset
+from terrain.train.runlog import plot_curves, thr_key, write_logs
 from terrain_spec.preprocess import PreprocessSpec
 
 TRAIN_KEYS = ("total", "cd_pt", "cd_tp", "dcd", "rep", "conf", "anchor", "in_mask_frac")
@@ -230,7 +230,7 @@ def validate(
                 )
             agg = metrics.aggregate(per_scene)
             for k in ("acc", "cd_pt_m", "within_0.4_pct", "within_1.2_pct", "cd_m", "n_pred"):
-                out[f"t{thr:.1f}_{k}"] = float(agg[k])
+                out[f"{thr_key(thr)}_{k}"] = float(agg[k])
             s = _score(agg)
             if s > best:
                 best = s
@@ -246,53 +246,6 @@ def _score(agg: dict[str, float]) -> float:
         return -math.inf
     acc, cd_pt, w04, w12 = vals
     return w04 + w12 + 100.0 * acc - 100.0 * cd_pt
-
-
-def plot_curves(history: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tr = [h for h in history if h["kind"] == "train"]
-    va = [h for h in history if h["kind"] == "val"]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for key in ("total", "cd_pt", "cd_tp", "rep"):
-        axes[0].plot([h["step"] for h in tr], [h[key] for h in tr], label=f"train {key}")
-    if va:
-        axes[0].plot([h["step"] for h in va], [h["val_total"] for h in va], "k--o", label="val total")
-        for key in ("within_0.4_pct", "within_1.2_pct"):
-            thr = va[-1].get("best_threshold", 0.0)
-            col = f"t{thr:.1f}_{key}"
-            if col in va[-1]:
-                axes[1].plot([h["step"] for h in va], [h.get(col, math.nan) for h in va], "-o", label=f"val {key}")
-        if "t0.0_acc" in va[-1]:
-            axes[1].plot(
-                [h["step"] for h in va], [100 * h.get("t0.0_acc", math.nan) for h in va], "-o", label="val acc x100"
-            )
-    axes[0].set_xlabel("step")
-    axes[0].set_ylabel("loss (m)")
-    axes[0].set_yscale("log")
-    if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(fontsize=7)
-    axes[1].set_xlabel("step")
-    axes[1].set_ylabel("%")
-    if axes[1].get_legend_handles_labels()[0]:
-        axes[1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
-def _write_logs(out: Path, history: list[dict[str, Any]]) -> None:
-    (out / "log.json").write_text(json.dumps(history, indent=1))
-    keys: list[str] = []
-    for h in history:
-        keys += [k for k in h if k not in keys]
-    with open(out / "log.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(history)
 
 
 def _dist_info() -> tuple[int, int]:
@@ -370,7 +323,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     def checkpoint() -> None:
         if rank == 0:
             save_checkpoint(ckpt_path, model, opt, state, model_cfg, loss_cfg, cfg)
-            _write_logs(out, state.history)
+            write_logs(out, state.history)
 
     from tqdm import tqdm
 

@@ -9,6 +9,16 @@ from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.export import probe_input, torchscript_warnings_silenced
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 SMALL = ModelConfig(
     n_points=256,
     n_mid=64,
@@ -57,7 +67,9 @@ def test_anchor_queries_start_on_the_best_scored_cells() -> None:
     with torch.no_grad():
         enc = net.enc_norm(net.input_proj(net.grouper((x - net.norm_center) / net.norm_scale)[1]))
         p_xyz, _ = net.grouper((x - net.norm_center) / net.norm_scale)
-        centres, _, q_logit, logits = net.queries(enc, net.pos_embed(p_xyz), p_xyz, (x - net.norm_center) / net.norm_scale)
+        centres, _, q_logit, logits = net.queries(
+            enc, net.pos_embed(p_xyz), p_xyz, (x - net.norm_center) / net.norm_scale
+        )
     best = torch.topk(logits, SMALL.n_queries, dim=1)[1]
     assert torch.equal(centres, net.queries.anchors[best])
     assert torch.equal(q_logit, torch.gather(logits, 1, best))
