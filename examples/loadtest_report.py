@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     with HttpClient(args.url, timeout_s=30) as client:
         models = [m.__dict__ | {"versions": list(m.versions)} for m in client.models()]
         info = client.model_info()
+    load_before = list(os.getloadavg())
     out = asyncio.run(measure(args))
     runs, sweep = out["runs"], out["sweep"]
     sweep_results = sweep.pop("_results")
@@ -117,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     plot_sweep(fig / "loadtest_sweep.png", sweep,
                title=f"{info.name} v{info.latest}: sweep to p99 <= {args.slo_p99_ms:g} ms")
     report = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+                    # the 2 cores are shared: other jobs' load skews every latency below
+                    "loadavg_1_5_15_before": load_before, "loadavg_1_5_15_after": list(os.getloadavg())},
         "service": {"url": args.url, "zenoh": args.zenoh_connect, "models": models},
         "model": {"name": info.name, "version": info.latest, "n_points": info.n_points,
                   "n_predicted": info.n_predicted, "metrics": dict(info.metrics)},
