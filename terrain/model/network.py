@@ -97,7 +97,8 @@ class TerrainNet(nn.Module):
         if points_xyz.dim() != 3 or points_xyz.shape[1] != self.n_points or points_xyz.shape[2] != 3:
             raise ValueError(f"expected points_xyz of shape (B, {self.n_points}, 3), got {list(points_xyz.shape)}")
         b = points_xyz.shape[0]
-        xyz = (points_xyz - self.norm_center) / self.norm_scale  # (B, N, 3), about [-1, 1]
+        center = self.norm_center  # a registered buffer, (3,)
+        xyz = (points_xyz - center) / self.norm_scale  # (B, N, 3), about [-1, 1]
 
         p_xyz, p_feat = self.grouper(xyz)  # (B, P, 3), (B, P, C)
         p_pos = self.pos_embed(p_xyz)
@@ -119,7 +120,7 @@ class TerrainNet(nn.Module):
         offset = torch.tanh(out[..., :3]) * self.patch_scale
         pred = (centre.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
         confidence = torch.sigmoid(out[..., 3] + q_logit.unsqueeze(-1)).reshape(b, -1)  # (B, M)
-        return pred * self.norm_scale + self.norm_center, confidence, anchor_logits
+        return pred * self.norm_scale + center, confidence, anchor_logits
 
 
 def count_parameters(model: nn.Module) -> int:

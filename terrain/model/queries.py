@@ -61,6 +61,7 @@ class BevEncoder(nn.Module):
     def __init__(self, grid: int, c: int, norm_center_m: tuple[float, float, float], norm_scale_m: float) -> None:
         super().__init__()
         self.fine = 2 * grid
+        self.channels = c
         self.cell_n = 51.2 / self.fine / norm_scale_m  # fine cell size in normalised units
         self.x0_n = (0.0 - norm_center_m[0]) / norm_scale_m
         self.y0_n = (-25.6 - norm_center_m[1]) / norm_scale_m
@@ -117,19 +118,20 @@ class AnchorQueries(nn.Module):
         self.score = nn.Sequential(nn.Linear(da, da), nn.GELU(), nn.Linear(da, 1))
         self.up = nn.Sequential(nn.Linear(da, dim), nn.GELU(), nn.Linear(dim, dim))
         self.bev = bev
-        self.bev_proj = nn.Linear(bev.point[-1].out_features, da)
+        self.bev_proj = nn.Linear(bev.channels, da)
 
     def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         # x (B, P, d) encoder output, x_pos (B, P, d), p_xyz (B, P, 3) normalised proxy centres,
         # xyz (B, N, 3) the normalised input points (for the BEV encoder)
         b, p, _ = x.shape
-        n_a, da = self.anchors.shape[0], self.q.out_features
+        anchors_n = self.anchors  # a registered buffer, (A, 3)
+        n_a, da = anchors_n.shape[0], self.q.out_features
         h = self.heads
-        emb = self.pos(self.anchors)  # (A, da): the same for every scan, computed once
+        emb = self.pos(anchors_n)  # (A, da): the same for every scan, computed once
         q = self.q(emb).reshape(1, n_a, h, da // h).transpose(1, 2).expand(b, -1, -1, -1)  # (B, h, A, da/h)
         kv = self.kv(self.norm_m(x + x_pos)).reshape(b, p, 2, h, da // h).permute(2, 0, 3, 1, 4)
         att = F.scaled_dot_product_attention(q, kv[0], kv[1]).transpose(1, 2).reshape(b, n_a, da)
-        anchors = self.anchors.unsqueeze(0).expand(b, -1, -1)  # (B, A, 3)
+        anchors = anchors_n.unsqueeze(0).expand(b, -1, -1)  # (B, A, 3)
         _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)  # BEV neighbours
         loc = group_points(self.local(x), idx).max(dim=2)[0]  # (B, A, da)
         glob = self.glob(x.max(dim=1)[0]).unsqueeze(1)  # (B, 1, da)

@@ -49,7 +49,7 @@ def target_cells(y_xyz: np.ndarray, grid: int = 32) -> np.ndarray:
         ok = (i >= 0) & (i < BEV) & (j >= 0) & (j < BEV)
         occ[i[ok], j[ok]] = True
     f = BEV // grid
-    return occ.reshape(grid, f, grid, f).any(axis=(1, 3))
+    return np.asarray(occ.reshape(grid, f, grid, f).any(axis=(1, 3)), dtype=bool)
 
 
 def nearest_target_table(y_xyz: np.ndarray) -> np.ndarray:

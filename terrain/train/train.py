@@ -17,6 +17,7 @@ rank 0 logs, validates and saves.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -273,21 +274,26 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{rank % max(1, torch.cuda.device_count())}")
 
     spec = PreprocessSpec(n_points=model_cfg.n_points)
-    common = dict(n_targets=cfg.n_targets, preprocessed_dir=cfg.preprocessed_dir, anchor_grid=model_cfg.anchor_grid)
+    common = functools.partial(
+        TerrainDataset,
+        n_targets=cfg.n_targets,
+        preprocessed_dir=cfg.preprocessed_dir,
+        anchor_grid=model_cfg.anchor_grid,
+    )
     holdout: list[str] | None = None
     if cfg.holdout_sequences > 0:
-        all_seqs = TerrainDataset(cfg.train_cache, spec, progress=cfg.progress and rank == 0, **common).sequences()
+        all_seqs = common(cfg.train_cache, spec, progress=cfg.progress and rank == 0).sequences()
         if len(all_seqs) <= cfg.holdout_sequences:
             raise ValueError(f"holdout_sequences={cfg.holdout_sequences} but {cfg.train_cache} has {len(all_seqs)}")
         holdout = all_seqs[-cfg.holdout_sequences :]
-    train_ds = TerrainDataset(
-        cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout, **common
+    train_ds = common(
+        cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout
     )
     val_ds = None
     if rank == 0 and holdout:
-        val_ds = TerrainDataset(cfg.train_cache, spec, seed=cfg.seed + 1, progress=False, sequences=holdout, **common)
+        val_ds = common(cfg.train_cache, spec, seed=cfg.seed + 1, progress=False, sequences=holdout)
     elif rank == 0 and cfg.val_cache:
-        val_ds = TerrainDataset(cfg.val_cache, spec, seed=cfg.seed + 1, progress=cfg.progress, **common)
+        val_ds = common(cfg.val_cache, spec, seed=cfg.seed + 1, progress=cfg.progress)
 
     model = TerrainNet(model_cfg).to(device)
     # fused: one kernel for all parameters (the per-parameter loop costs ~10 % of a CPU step)
