@@ -66,6 +66,7 @@ class Settings(BaseSettings):
     zenoh_stream_key: str = "robot/*/lidar/points"  # streams: subscribe here
     zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
     zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(STREAM_OUTPUTS))
+    zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
 
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from service.config import DEFAULT_MODEL, Settings
+from service.config import Settings
 from service.errors import ServiceError
 from service.pipeline import SCAN_FIELDS, PredictRequest, decode_points
 from service.zenoh_protocol import (
@@ -108,7 +108,7 @@ class ZenohTransport:
         self._queryable = self._session.declare_queryable(key, self._on_query, complete=True)
         worker = StreamWorker(
             pipeline=self._pipeline,
-            model=str(getattr(s, "zenoh_stream_model", DEFAULT_MODEL)),
+            model=s.zenoh_stream_model,
             outputs=tuple(s.zenoh_stream_outputs),
             decode=self._decode,
             publish=self._publish,

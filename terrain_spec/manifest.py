@@ -80,7 +80,9 @@ class ModelManifest:
         try:
             fmt = int(d.get("format_version", MANIFEST_FORMAT_VERSION))
             if fmt != MANIFEST_FORMAT_VERSION:
-                raise ManifestError(f"manifest format_version {fmt} is not supported (expected {MANIFEST_FORMAT_VERSION})")
+                raise ManifestError(
+                    f"manifest format_version {fmt} is not supported (expected {MANIFEST_FORMAT_VERSION})"
+                )
             m = cls(
                 name=str(d["name"]),
                 version=int(d["version"]),
