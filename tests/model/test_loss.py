@@ -18,15 +18,6 @@ from terrain.model.loss import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def naive_nn(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """For each row of (Na, 3) a, the Euclidean distance to its nearest row of (Nb, 3) b (loops)."""
     return torch.tensor([min(float(torch.linalg.norm(p.double() - q.double())) for q in b) for p in a])

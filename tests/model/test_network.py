@@ -9,16 +9,6 @@ from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.export import probe_input, torchscript_warnings_silenced
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 SMALL = ModelConfig(
     n_points=256,
     n_mid=64,

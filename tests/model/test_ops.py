@@ -11,15 +11,6 @@ from terrain.train.export import torchscript_warnings_silenced
 from terrain_spec.preprocess import naive_fps
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def assert_close(a: torch.Tensor, b: torch.Tensor, atol: float, what: str) -> None:
     diff = float((a.double() - b.double()).abs().max())
     assert diff <= atol, f"{what}: largest difference {diff:.3g} > {atol}"

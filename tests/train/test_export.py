@@ -16,16 +16,6 @@ from terrain.train.export import ExportError, export_model, load_torchscript, pr
 from terrain.train.train import RunState, TrainConfig, save_checkpoint  # noqa: I001
 from terrain_spec.manifest import ManifestError, ModelManifest
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 SMALL = ModelConfig(
     n_points=256,
     n_mid=64,

@@ -19,16 +19,6 @@ from terrain.train.dataset import TerrainDataset  # noqa: E402
 from terrain.train.train import TrainConfig, batch_indices, load_model, lr_at, train  # noqa: E402
 from terrain_spec.preprocess import PreprocessSpec, preprocess  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine, 2 OpenMP threads are several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 TINY = ModelConfig(
     n_points=256,
     n_mid=64,
