@@ -30,6 +30,17 @@ def _plt():  # type: ignore[no-untyped-def]
     return plt
 
 
+def _save(fig: Any, path: str | Path, title: str) -> Path:
+    """Title, lay out, write and close a figure; returns the PNG's path."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    _plt().close(fig)
+    return out
+
+
 def plot_runs(path: str | Path, runs: Sequence[RunResult], *, title: str = "", slo_p99_ms: float | None = None) -> Path:
     """Left: latency (from intended send time) over the run, one colour per run, errors as red x.
     Right: the latency histogram (log x) with p50/p99 marked per run."""
@@ -62,13 +73,7 @@ def plot_runs(path: str | Path, runs: Sequence[RunResult], *, title: str = "", s
     ax_h.set_xlabel("latency [ms]  (dotted p50, dashed p99)")
     ax_h.set_ylabel("requests")
     ax_h.grid(True, which="both", lw=0.3, alpha=0.5)
-    fig.suptitle(title or "terrain service load test")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, path, title or "terrain service load test")
 
 
 def _label(run: RunResult) -> str:
@@ -103,10 +108,4 @@ def plot_sweep(path: str | Path, sweep: dict[str, Any], *, title: str = "") -> P
     ax_r.set_ylabel("achieved [req/s]")
     ax_r.grid(True, lw=0.3, alpha=0.5)
     ax_r.legend(fontsize=8)
-    fig.suptitle(title or "terrain service rate sweep")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, path, title or "terrain service rate sweep")
