@@ -37,19 +37,29 @@ class ModelConfig:
     query_mode: str = "anchors"  # "anchors" (BEV anchor cells, scored and top-k selected) or "global" (PoinTr)
     anchor_grid: int = 32  # anchors per side: 32 x 32 cells of 1.6 m over the 51.2 m ROI
     anchor_z_m: float = -1.7  # anchor height (sensor frame: the ground ~1.73 m below a KITTI lidar)
-    anchor_k: int = 4  # nearest proxies (in BEV) pooled into an anchor's feature
+    anchor_k: int = 4  # nearest proxies (in BEV) pooled into an anchor's feature (0: none)
     anchor_dim: int = 64
     bev_dim: int = 32  # channels of the BEV pillar CNN that scores the anchors
+    bev_stride: int = 2  # BEV pillars on a grid bev_stride x finer than the anchors (1 or 2)
+    bev_dilations: tuple[int, ...] = (1, 2, 4, 8)  # one residual 3x3 conv block per dilation (receptive field)
     n_queries: int = 160
     dec_depth: int = 1
     patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
+    # "fold" (PoinTr): a patch's points are free offsets from the query centre, each bounded by
+    # patch_scale_m. "grid": they sit on a fixed sqrt(S) x sqrt(S) sub-grid of the query's anchor
+    # cell, each moved by at most patch_scale_m in x and y and given a height within z_range_m of
+    # the centre: every point owns one sub-cell, so points cannot pile up and the per-point
+    # confidence becomes a fine bird's-eye-view road classification.
+    patch_layout: str = "fold"
     patch_scale_m: float = 1.2  # bound on a patch point's offset from its query centre (tanh-scaled)
+    z_range_m: float = 2.0  # "grid" layout: bound on a point's height offset from the anchor height
     refine_scale_m: float = 1.6  # bound on the decoder's move of a coarse centre (0 = no refinement)
     global_dim: int = 256
 
     def __post_init__(self) -> None:
         self.norm_center_m = tuple(float(v) for v in self.norm_center_m)  # type: ignore[assignment]
         self.group_dims = tuple(int(v) for v in self.group_dims)  # type: ignore[assignment]
+        self.bev_dilations = tuple(int(v) for v in self.bev_dilations)
         if self.downsample not in ("prefix", "fps"):
             raise ValueError(f"downsample must be 'prefix' or 'fps', got {self.downsample!r}")
         if not self.n_points >= self.n_mid >= self.n_proxies >= self.k_group:
@@ -67,6 +77,17 @@ class ModelConfig:
             raise ValueError(
                 f"anchor_grid must divide 256 and hold >= n_queries anchors, got {self.anchor_grid}, {self.n_queries}"
             )
+        if self.bev_stride not in (1, 2):
+            raise ValueError(f"bev_stride must be 1 or 2, got {self.bev_stride}")
+        if self.patch_layout not in ("fold", "grid"):
+            raise ValueError(f"patch_layout must be 'fold' or 'grid', got {self.patch_layout!r}")
+        if self.patch_layout == "grid" and (
+            self.query_mode != "anchors" or round(self.patch_size**0.5) ** 2 != self.patch_size
+        ):
+            raise ValueError(
+                f"patch_layout='grid' needs query_mode='anchors' and a square patch_size, got "
+                f"{self.query_mode!r}, {self.patch_size}"
+            )
         if self.k_geo > self.n_proxies:
             raise ValueError(f"k_geo ({self.k_geo}) must be <= n_proxies ({self.n_proxies})")
 
@@ -79,6 +100,7 @@ class ModelConfig:
         d = asdict(self)
         d["norm_center_m"] = list(self.norm_center_m)
         d["group_dims"] = list(self.group_dims)
+        d["bev_dilations"] = list(self.bev_dilations)
         return d
 
     @classmethod

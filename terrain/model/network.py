@@ -9,6 +9,8 @@ points_xyz (B, N, 3), sensor frame, metres
      of coarse centres (query_mode="global", which collapses to the mean layout here)
   -> transformer decoder (queries attend to the proxies), which also moves each query centre
   -> folding head: every query folds a 2-D seed patch into patch_size points + a confidence logit
+     (patch_layout="grid": the points sit on a fixed sub-grid of the anchor cell and only move a
+     little in x/y, plus a height: a fine BEV road classification with regressed heights)
 -> pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1], M = n_queries * patch_size
 confidence = sigmoid(point logit + its anchor's score logit).
 """
@@ -52,6 +54,16 @@ class TerrainNet(nn.Module):
         self.refine_scale = cfg.refine_scale_m / cfg.norm_scale_m
         self.register_buffer("norm_center", torch.tensor(cfg.norm_center_m, dtype=torch.float32), persistent=False)
         self.register_buffer("seeds", _seed_grid(cfg.patch_size), persistent=False)
+        # pred = centre + seed_xyz + tanh(raw offset) * offset_scale, normalised (see patch_layout)
+        seed_xyz = torch.zeros(cfg.patch_size, 3)
+        offset_scale = torch.full((3,), self.patch_scale)
+        if cfg.patch_layout == "grid":
+            side = int(round(math.sqrt(cfg.patch_size)))
+            cell_n = 51.2 / cfg.anchor_grid / cfg.norm_scale_m
+            seed_xyz[:, :2] = self.seeds * (0.5 * cell_n * (side - 1) / side)  # the sub-cell centres
+            offset_scale[2] = cfg.z_range_m / cfg.norm_scale_m
+        self.register_buffer("seed_xyz", seed_xyz, persistent=False)
+        self.register_buffer("offset_scale", offset_scale, persistent=False)
         d = cfg.dim
 
         self.grouper = DGCNNGrouper(cfg.n_mid, cfg.n_proxies, cfg.k_group, cfg.group_dims, cfg.downsample == "fps")
@@ -71,7 +83,9 @@ class TerrainNet(nn.Module):
                 anchor_grid(cfg.anchor_grid, cfg.anchor_z_m, cfg.norm_center_m, cfg.norm_scale_m),
                 cfg.anchor_k,
                 cfg.anchor_dim,
-                BevEncoder(cfg.anchor_grid, cfg.bev_dim, cfg.norm_center_m, cfg.norm_scale_m),
+                BevEncoder(
+                    cfg.anchor_grid, cfg.bev_dim, cfg.norm_center_m, cfg.norm_scale_m, cfg.bev_stride, cfg.bev_dilations
+                ),
             )
             if self.use_anchors
             else GlobalQueries(d, cfg.global_dim, cfg.n_queries)
@@ -117,7 +131,7 @@ class TerrainNet(nn.Module):
         h = self.fold_q(q).unsqueeze(2) + self.fold_s(self.seeds).unsqueeze(0).unsqueeze(0)  # (B, Q, S, H)
         h = F.gelu(self.fold_1(F.gelu(h)))
         out = self.fold_out(h)  # (B, Q, S, 4)
-        offset = torch.tanh(out[..., :3]) * self.patch_scale
+        offset = self.seed_xyz + torch.tanh(out[..., :3]) * self.offset_scale  # (B, Q, S, 3)
         pred = (centre.unsqueeze(2) + offset).reshape(b, -1, 3)  # (B, M, 3) normalised
         confidence = torch.sigmoid(out[..., 3] + q_logit.unsqueeze(-1)).reshape(b, -1)  # (B, M)
         return pred * self.norm_scale + center, confidence, anchor_logits

@@ -58,25 +58,45 @@ class BevEncoder(nn.Module):
     convolved down to the anchor grid. -> (B, grid * grid, c) in anchor order (x-major).
     """
 
-    def __init__(self, grid: int, c: int, norm_center_m: tuple[float, float, float], norm_scale_m: float) -> None:
+    def __init__(
+        self,
+        grid: int,
+        c: int,
+        norm_center_m: tuple[float, float, float],
+        norm_scale_m: float,
+        stride: int = 2,
+        dilations: tuple[int, ...] = (1, 2, 4, 8),
+    ) -> None:
         super().__init__()
-        self.fine = 2 * grid
+        if stride not in (1, 2):
+            raise ValueError(f"BEV stride must be 1 or 2, got {stride}")
+        self.fine = stride * grid
+        self.with_offset = stride == 1
         self.channels = c
         self.cell_n = 51.2 / self.fine / norm_scale_m  # fine cell size in normalised units
         self.x0_n = (0.0 - norm_center_m[0]) / norm_scale_m
         self.y0_n = (-25.6 - norm_center_m[1]) / norm_scale_m
-        self.point = nn.Sequential(nn.Linear(3, c), nn.GELU(), nn.Linear(c, c))
-        self.stem = nn.Sequential(nn.Conv2d(c + 1, c, 3, padding=1), nn.GELU(), nn.Conv2d(c, c, 3, stride=2, padding=1))
-        self.blocks = nn.ModuleList([nn.Conv2d(c, c, 3, padding=dil, dilation=dil) for dil in (1, 2, 4, 8)])
-        self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in range(4)])
+        # stride 2: pool on a grid twice as fine, then a strided conv; stride 1 (cheaper for fine
+        # anchor grids): pool on the anchor grid itself, each point also given its offset in the cell
+        self.point = nn.Sequential(nn.Linear(5 if self.with_offset else 3, c), nn.GELU(), nn.Linear(c, c))
+        self.stem = nn.Sequential(
+            nn.Conv2d(c + 1, c, 3, padding=1), nn.GELU(), nn.Conv2d(c, c, 3, stride=stride, padding=1)
+        )
+        self.blocks = nn.ModuleList([nn.Conv2d(c, c, 3, padding=dil, dilation=dil) for dil in dilations])
+        self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in dilations])
 
     def forward(self, xyz: Tensor) -> Tensor:
         b, n, _ = xyz.shape
         f = self.fine
-        i = torch.floor((xyz[..., 0] - self.x0_n) / self.cell_n).long().clamp(0, f - 1)
-        j = torch.floor((xyz[..., 1] - self.y0_n) / self.cell_n).long().clamp(0, f - 1)
+        u = (xyz[..., 0] - self.x0_n) / self.cell_n  # (B, N) position in fine cells
+        v = (xyz[..., 1] - self.y0_n) / self.cell_n
+        i = torch.floor(u).long().clamp(0, f - 1)
+        j = torch.floor(v).long().clamp(0, f - 1)
         cell = (i * f + j).unsqueeze(-1)  # (B, N, 1)
-        feat = self.point(xyz)  # (B, N, c)
+        if self.with_offset:
+            feat = self.point(torch.cat([xyz, (u - i).unsqueeze(-1) - 0.5, (v - j).unsqueeze(-1) - 0.5], dim=-1))
+        else:
+            feat = self.point(xyz)  # (B, N, c)
         c = feat.shape[-1]
         pooled = torch.zeros(b, f * f, c, dtype=xyz.dtype, device=xyz.device)
         pooled = pooled.scatter_reduce(1, cell.expand(-1, -1, c), feat, reduce="amax", include_self=False)
@@ -132,11 +152,13 @@ class AnchorQueries(nn.Module):
         kv = self.kv(self.norm_m(x + x_pos)).reshape(b, p, 2, h, da // h).permute(2, 0, 3, 1, 4)
         att = F.scaled_dot_product_attention(q, kv[0], kv[1]).transpose(1, 2).reshape(b, n_a, da)
         anchors = anchors_n.unsqueeze(0).expand(b, -1, -1)  # (B, A, 3)
-        _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)  # BEV neighbours
-        loc = group_points(self.local(x), idx).max(dim=2)[0]  # (B, A, da)
         glob = self.glob(x.max(dim=1)[0]).unsqueeze(1)  # (B, 1, da)
         bev = self.bev_proj(self.bev(xyz))  # (B, A, da)
-        f = self.norm(emb.unsqueeze(0) + att + loc + glob + bev)  # (B, A, da)
+        f = emb.unsqueeze(0) + att + glob + bev
+        if self.k > 0:  # the anchor's nearest proxies in BEV (k = 0: the BEV CNN alone is the local view)
+            _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)
+            f = f + group_points(self.local(x), idx).max(dim=2)[0]  # (B, A, da)
+        f = self.norm(f)  # (B, A, da)
         logits = self.score(f).squeeze(-1)  # (B, A)
         top = torch.topk(logits.detach(), self.n_queries, dim=1)[1]  # (B, Q)
         centres = index_points(anchors, top)

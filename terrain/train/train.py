@@ -67,7 +67,7 @@ class TrainConfig:
     stop_at_step: int | None = None  # end this invocation at that step (as if killed), schedule unchanged
     preprocessed_dir: str | None = None
     device: str = "cpu"
-    conf_thresholds: tuple[float, ...] = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7)
+    conf_thresholds: tuple[float, ...] = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
     progress: bool = True
 
     @classmethod

@@ -109,3 +109,76 @@ def test_normalisation_is_inside_the_module() -> None:
         pred, conf = net(probe_input(SMALL.n_points, batch=1))
     assert torch.allclose(pred, torch.tensor(SMALL.norm_center_m).expand_as(pred), atol=1e-5)
     assert torch.allclose(conf, torch.full_like(conf, 0.5))
+
+
+GRID = ModelConfig.from_dict(
+    {
+        **SMALL.to_dict(),
+        "anchor_grid": 16,
+        "n_queries": 12,
+        "patch_size": 4,
+        "patch_layout": "grid",
+        "patch_scale_m": 0.4,
+        "refine_scale_m": 0.0,
+        "bev_stride": 1,
+        "anchor_k": 0,
+        "dec_depth": 0,
+    }
+)
+
+
+def test_grid_layout_gives_every_point_its_own_sub_cell() -> None:
+    """With a zero head, the grid layout puts a query's 2 x 2 points on its anchor cell's sub-cell
+    centres at the anchor height; a trained head moves them by at most patch_scale_m in x/y."""
+    net = TerrainNet(GRID).eval()
+    x = probe_input(GRID.n_points, batch=2)
+    with torch.no_grad():
+        moved, _ = net(x)
+        for p in net.fold_out.parameters():
+            torch.nn.init.zeros_(p)
+        pred, _ = net(x)
+        centres = net.queries(  # the selected anchor centres, metres
+            *_encode(net, x)
+        )[0] * net.norm_scale + net.norm_center
+    cell_m = 51.2 / GRID.anchor_grid
+    patches = pred.reshape(2, GRID.n_queries, 4, 3)
+    offsets = patches - centres.unsqueeze(2)  # (B, Q, 4, 3)
+    quarter = cell_m / 4
+    assert torch.allclose(offsets[..., :2].abs(), torch.full_like(offsets[..., :2], quarter), atol=1e-4)
+    assert len({tuple(o) for o in offsets[0, 0, :, :2].round(decimals=3).tolist()}) == 4  # four distinct sub-cells
+    assert torch.allclose(pred[..., 2], torch.full_like(pred[..., 2], GRID.anchor_z_m), atol=1e-4)
+    shift = (moved - pred).reshape(2, GRID.n_queries, 4, 3)
+    assert (shift[..., :2].abs() <= GRID.patch_scale_m + 1e-4).all()
+    assert (shift[..., 2].abs() <= GRID.z_range_m + 1e-4).all()
+
+
+def _encode(net: TerrainNet, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    xyz = (x - net.norm_center) / net.norm_scale
+    p_xyz, p_feat = net.grouper(xyz)
+    p_pos = net.pos_embed(p_xyz)
+    h = net.input_proj(p_feat)
+    for blk in net.encoder:
+        h = blk(h, p_pos, p_xyz)
+    return net.enc_norm(h), p_pos, p_xyz, xyz
+
+
+def test_grid_layout_config_is_validated() -> None:
+    with pytest.raises(ValueError, match="patch_layout must be"):
+        ModelConfig(patch_layout="spiral")
+    with pytest.raises(ValueError, match="square patch_size"):
+        ModelConfig(patch_layout="grid", patch_size=6)
+    with pytest.raises(ValueError, match="query_mode='anchors'"):
+        ModelConfig(patch_layout="grid", patch_size=4, query_mode="global")
+    with pytest.raises(ValueError, match="bev_stride must be 1 or 2"):
+        ModelConfig(bev_stride=3)
+
+
+def test_grid_model_scripts_and_matches_eager() -> None:
+    torch.manual_seed(1)
+    net = TerrainNet(GRID).eval()
+    with torchscript_warnings_silenced():
+        scripted = torch.jit.script(net)
+    x = probe_input(GRID.n_points, batch=2, seed=4)
+    with torch.no_grad():
+        e, s = net(x), scripted(x)
+    assert torch.allclose(e[0], s[0], atol=1e-4) and torch.allclose(e[1], s[1], atol=1e-5)
