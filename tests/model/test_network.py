@@ -137,9 +137,8 @@ def test_grid_layout_gives_every_point_its_own_sub_cell() -> None:
         for p in net.fold_out.parameters():
             torch.nn.init.zeros_(p)
         pred, _ = net(x)
-        centres = net.queries(  # the selected anchor centres, metres
-            *_encode(net, x)
-        )[0] * net.norm_scale + net.norm_center
+        anchors_n = net.queries(*_encode(net, x))[0]  # the selected anchor centres, normalised
+    centres = anchors_n * net.norm_scale + net.norm_center
     cell_m = 51.2 / GRID.anchor_grid
     patches = pred.reshape(2, GRID.n_queries, 4, 3)
     offsets = patches - centres.unsqueeze(2)  # (B, Q, 4, 3)
