@@ -42,6 +42,7 @@ class ModelConfig:
     bev_dim: int = 32  # channels of the BEV pillar CNN that scores the anchors
     bev_stride: int = 2  # BEV pillars on a grid bev_stride x finer than the anchors (1 or 2)
     bev_dilations: tuple[int, ...] = (1, 2, 4, 8)  # one residual 3x3 conv block per dilation (receptive field)
+    bev_unet_levels: int = 0  # > 0: a U-Net with this many stride-2 levels after the dilated blocks
     n_queries: int = 160
     dec_depth: int = 1
     patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
@@ -79,6 +80,11 @@ class ModelConfig:
             )
         if self.bev_stride not in (1, 2):
             raise ValueError(f"bev_stride must be 1 or 2, got {self.bev_stride}")
+        if self.bev_unet_levels < 0 or self.anchor_grid % 2**self.bev_unet_levels:
+            raise ValueError(
+                f"bev_unet_levels ({self.bev_unet_levels}) must be >= 0 and the anchor grid ({self.anchor_grid}) "
+                f"divisible by 2^bev_unet_levels"
+            )
         if self.patch_layout not in ("fold", "grid"):
             raise ValueError(f"patch_layout must be 'fold' or 'grid', got {self.patch_layout!r}")
         if self.patch_layout == "grid" and (

@@ -84,7 +84,13 @@ class TerrainNet(nn.Module):
                 cfg.anchor_k,
                 cfg.anchor_dim,
                 BevEncoder(
-                    cfg.anchor_grid, cfg.bev_dim, cfg.norm_center_m, cfg.norm_scale_m, cfg.bev_stride, cfg.bev_dilations
+                    cfg.anchor_grid,
+                    cfg.bev_dim,
+                    cfg.norm_center_m,
+                    cfg.norm_scale_m,
+                    cfg.bev_stride,
+                    cfg.bev_dilations,
+                    cfg.bev_unet_levels,
                 ),
             )
             if self.use_anchors

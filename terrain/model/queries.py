@@ -49,8 +49,48 @@ def anchor_grid(grid: int, z_m: float, center_m: tuple[float, float, float], sca
     return (xyz - torch.tensor(center_m)) / scale_m
 
 
+class ResBlock2d(nn.Module):
+    """h + conv3x3(gelu(groupnorm(h))): the residual block of the BEV CNNs."""
+
+    def __init__(self, c: int, dilation: int = 1) -> None:
+        super().__init__()
+        self.norm = nn.GroupNorm(4, c)
+        self.conv = nn.Conv2d(c, c, 3, padding=dilation, dilation=dilation)
+
+    def forward(self, h: Tensor) -> Tensor:
+        return h + self.conv(F.gelu(self.norm(h)))
+
+
+class BevUNet(nn.Module):
+    """A small U-Net over the anchor grid: `levels` stride-2 stages (channels c, 2c, 4c, 4c, ...) and
+    back up with additive skips. The coarsest level (grid / 2^levels cells; 8 x 8 cells of 6.4 m for
+    the 64 grid) sees the whole ROI, so a cell can learn that the road it lies on continues where
+    the scan shows nothing, at about the cost of the flat dilated stack at full resolution."""
+
+    def __init__(self, c: int, levels: int = 3) -> None:
+        super().__init__()
+        widths = [c * min(2**i, 4) for i in range(levels + 1)]
+        self.enc0 = ResBlock2d(c)
+        self.downs = nn.ModuleList([nn.Conv2d(widths[i], widths[i + 1], 3, stride=2, padding=1) for i in range(levels)])
+        self.encs = nn.ModuleList([ResBlock2d(widths[i + 1]) for i in range(levels)])
+        # coarse-to-fine order, so forward can zip them (TorchScript cannot index a ModuleList in reverse)
+        self.ups = nn.ModuleList([nn.Conv2d(widths[i + 1], widths[i], 1) for i in reversed(range(levels))])
+        self.decs = nn.ModuleList([ResBlock2d(widths[i]) for i in reversed(range(levels))])
+
+    def forward(self, h: Tensor) -> Tensor:
+        h = self.enc0(h)
+        skips: list[Tensor] = []
+        for down, enc in zip(self.downs, self.encs):  # noqa: B905 (TorchScript has no strict=)
+            skips.append(h)
+            h = enc(down(h))
+        for up, dec in zip(self.ups, self.decs):  # noqa: B905
+            h = dec(skips.pop() + up(F.interpolate(h, scale_factor=2.0, mode="nearest")))
+        return h
+
+
 class BevEncoder(nn.Module):
-    """Pillar features of the input points on a bird's-eye-view grid, then a small dilated 2-D CNN.
+    """Pillar features of the input points on a bird's-eye-view grid, then a small 2-D CNN (residual
+    dilated blocks, then optionally a U-Net: `unet_levels`).
 
     Where the hidden road is, is a spatial question ("the road surface ends here, continues there"),
     which convolutions over the BEV answer with a 50 m receptive field at little cost. Points are
@@ -66,6 +106,7 @@ class BevEncoder(nn.Module):
         norm_scale_m: float,
         stride: int = 2,
         dilations: tuple[int, ...] = (1, 2, 4, 8),
+        unet_levels: int = 0,
     ) -> None:
         super().__init__()
         if stride not in (1, 2):
@@ -84,6 +125,7 @@ class BevEncoder(nn.Module):
         )
         self.blocks = nn.ModuleList([nn.Conv2d(c, c, 3, padding=dil, dilation=dil) for dil in dilations])
         self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in dilations])
+        self.unet = BevUNet(c, unet_levels) if unet_levels > 0 else nn.Identity()
 
     def forward(self, xyz: Tensor) -> Tensor:
         b, n, _ = xyz.shape
@@ -106,6 +148,7 @@ class BevEncoder(nn.Module):
         h = self.stem(img)  # (B, c, grid, grid)
         for conv, norm in zip(self.blocks, self.norms):  # noqa: B905 (TorchScript has no strict=)
             h = h + conv(F.gelu(norm(h)))
+        h = self.unet(h)
         return h.flatten(2).transpose(1, 2)  # (B, grid * grid, c)
 
 

@@ -170,11 +170,14 @@ def test_grid_layout_config_is_validated() -> None:
         ModelConfig(patch_layout="grid", patch_size=4, query_mode="global")
     with pytest.raises(ValueError, match="bev_stride must be 1 or 2"):
         ModelConfig(bev_stride=3)
+    with pytest.raises(ValueError, match="divisible by 2\\^bev_unet_levels"):
+        ModelConfig(anchor_grid=32, bev_unet_levels=6)
 
 
-def test_grid_model_scripts_and_matches_eager() -> None:
+@pytest.mark.parametrize("bev", [{}, {"bev_dilations": [1], "bev_unet_levels": 2}])
+def test_grid_model_scripts_and_matches_eager(bev: dict) -> None:
     torch.manual_seed(1)
-    net = TerrainNet(GRID).eval()
+    net = TerrainNet(ModelConfig.from_dict({**GRID.to_dict(), **bev})).eval()
     with torchscript_warnings_silenced():
         scripted = torch.jit.script(net)
     x = probe_input(GRID.n_points, batch=2, seed=4)
