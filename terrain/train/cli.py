@@ -1,8 +1,9 @@
-"""`terrain-model`: train | export | eval.
+"""`terrain-model`: train | export | sweep | eval.
 
     terrain-model train --train-cache cache/synth-train --val-cache cache/synth-val --out runs/pointr-terrain \
         --steps 3000 --batch-size 16 [--model dim=96 --loss w_rep=0.5 ...] [--max-minutes 80]
     terrain-model export --checkpoint runs/pointr-terrain/ckpt_best.pt --store model_store [--version 1 --overwrite]
+    terrain-model sweep --checkpoint runs/pointr-terrain/ckpt_last.pt --cache cache/synth-val-balanced
     terrain-model eval ...   (see terrain.train.evaluate)
 
 Rerunning `train` with the same --out resumes from its last checkpoint.
@@ -165,11 +166,18 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     evaluate.add_arguments(p)
 
 
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    from terrain.train import sweep
+
+    sweep.add_arguments(sub.add_parser("sweep", help="metrics of checkpoints at many confidence thresholds"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="terrain-model", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_export(sub)
+    _add_sweep(sub)
     try:
         _add_eval(sub)
     except ImportError:  # evaluate not written yet / optional deps missing: train and export still work
@@ -183,6 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         return _run_train(args)
     if args.command == "export":
         return _run_export(args)
+    if args.command == "sweep":
+        from terrain.train import sweep
+
+        return sweep.run(args)
     from terrain.train import evaluate
 
     return int(evaluate.run(args) or 0)

@@ -126,3 +126,48 @@ def test_resume_continues_exactly_where_it_stopped(caches: tuple[Path, Path], tm
     b, _ = load_model(tmp_path / "split" / "ckpt_last.pt")
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         assert torch.allclose(pa, pb, atol=1e-5), name
+
+
+TINY_GRID = ModelConfig.from_dict(
+    {
+        **TINY.to_dict(),
+        "anchor_grid": 16,
+        "n_queries": 24,
+        "patch_size": 4,
+        "patch_layout": "grid",
+        "patch_scale_m": 0.4,
+        "refine_scale_m": 0.0,
+        "bev_stride": 1,
+        "bev_dilations": [1],
+        "bev_unet_levels": 2,
+        "anchor_k": 0,
+        "dec_depth": 0,
+    }
+)
+
+
+def test_grid_model_trains_and_sweep_reports_every_threshold(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    """The grid layout + BEV U-Net config trains through the same loss, and `terrain-model sweep`
+    reports the metrics of its checkpoint at each threshold (fewer points as the threshold rises)."""
+    from terrain.train.cli import main
+
+    out = tmp_path / "grid"
+    state = train(_cfg(caches, out, steps=12), TINY_GRID)
+    rows = [h for h in state.history if h["kind"] == "train"]
+    assert all(np.isfinite(r["total"]) for r in rows)
+    assert np.mean([r["total"] for r in rows[-3:]]) < np.mean([r["total"] for r in rows[:3]])
+    result = tmp_path / "sweep.json"
+    ck = str(out / "ckpt_last.pt")
+    assert (
+        main(
+            ["sweep", "--checkpoint", ck, "--cache", str(caches[1]), "--thresholds", "0,0.5,0.9", "--out", str(result)]
+        )
+        == 0
+    )
+    (res,) = json.loads(result.read_text())
+    assert res["step"] == 12 and res["n_frames"] == 2 and list(res["rows"]) == ["0", "0.5", "0.9"]
+    n_pred = [res["rows"][t]["n_pred"] for t in ("0", "0.5", "0.9")]
+    assert n_pred[0] == TINY_GRID.n_predicted and n_pred == sorted(n_pred, reverse=True)
+    assert all(0.0 <= r["f_score"] <= 1.0 for r in res["rows"].values())
+    with pytest.raises(SystemExit, match="comma-separated numbers in"):
+        main(["sweep", "--checkpoint", ck, "--cache", str(caches[1]), "--thresholds", "0.5,high"])
