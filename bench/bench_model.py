@@ -112,17 +112,19 @@ def bench_train_step(manifest, inputs: np.ndarray, scans: list[np.ndarray], batc
     """forward + loss + backward + clip + AdamW step of an eager TerrainNet with the shipped config.
 
     The ML side's training loop has no importable one-step function, so this mirrors its loop body
-    (terrain/train/train.py) with its default LossConfig, weight decay and gradient clip."""
+    (terrain/train/train.py) with the shipped model's loss config (from its manifest), the anchor
+    targets, the per-pixel target table, weight decay and gradient clip."""
     from terrain.model.config import ModelConfig
     from terrain.model.loss import LossConfig, terrain_loss
     from terrain.model.network import TerrainNet
+    from terrain.train.dataset import nearest_target_table, target_cells
     from terrain.train.train import TrainConfig
 
     cfg_d = {k: v for k, v in manifest.model_config.items() if k != "n_parameters"}
     model = TerrainNet(ModelConfig.from_dict(cfg_d)).train()
     tcfg = TrainConfig(train_cache="", out_dir="")
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=tcfg.weight_decay)
-    loss_cfg = LossConfig()
+    loss_cfg = LossConfig.from_dict(manifest.training.get("loss_config", {}))
     reps = (batch + len(inputs) - 1) // len(inputs)
     points = torch.from_numpy(np.concatenate([inputs] * reps)[:batch])  # (B, n_points, 3)
     # targets: 2048 points per sample on the ground ahead (content does not change the cost)
@@ -132,10 +134,12 @@ def bench_train_step(manifest, inputs: np.ndarray, scans: list[np.ndarray], batc
     y_valid = torch.ones(batch, dtype=torch.bool)
     mask = torch.zeros(batch, 256, 256, dtype=torch.int32)
     mask[:, 100:250, 108:148] = 1
+    table = torch.from_numpy(np.stack([nearest_target_table(yi) for yi in y]).astype(np.float32))
+    cells = torch.from_numpy(np.stack([target_cells(yi, model.cfg.anchor_grid) for yi in y])).reshape(batch, -1)
 
     def step() -> None:
-        pred, conf = model(points)
-        terms = terrain_loss(pred, conf, y_xyz, y_valid, mask, model.n_queries, loss_cfg)
+        pred, conf, logits = model.forward_train(points)
+        terms = terrain_loss(pred, conf, y_xyz, y_valid, mask, model.n_queries, loss_cfg, table, logits, cells)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)

@@ -42,6 +42,14 @@ def _parse_overrides(pairs: list[str], cls: type) -> dict[str, Any]:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train (or resume) a TerrainNet run")
     p.add_argument("--train-cache", required=True, help="target cache of the training frames")
+    p.add_argument(
+        "--extra-train-cache",
+        action="append",
+        default=[],
+        metavar="PATH[:seq=SEQ,SEQ][:repeat=N]",
+        help="another training cache (repeatable), optionally some sequences only and oversampled N times",
+    )
+    p.add_argument("--init-from", default=None, help="start from this checkpoint's weights (fine-tuning)")
     p.add_argument("--val-cache", default=None, help="target cache of held-out frames for periodic validation")
     p.add_argument("--out", required=True, help="run folder (checkpoints, logs, loss curve); rerun to resume")
     p.add_argument("--steps", type=int, default=3000)
@@ -75,6 +83,8 @@ def _run_train(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(
         train_cache=args.train_cache,
+        extra_train_caches=tuple(args.extra_train_cache),
+        init_from=args.init_from,
         val_cache=args.val_cache,
         out_dir=args.out,
         steps=args.steps,
@@ -135,6 +145,8 @@ def _run_export(args: argparse.Namespace) -> int:
     tc = ckpt["train_config"]
     training = {
         "train_cache": tc["train_cache"],
+        "extra_train_caches": list(tc.get("extra_train_caches", [])),
+        "init_from": tc.get("init_from"),
         "val_cache": tc["val_cache"],
         "steps": ckpt["state"]["step"],
         "batch_size": tc["batch_size"],

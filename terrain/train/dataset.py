@@ -238,3 +238,50 @@ class TerrainDataset(Dataset):
             "y_cells": torch.from_numpy(cells),
             "index": torch.tensor(int(i)),
         }
+
+
+def parse_cache_spec(spec: str) -> tuple[str, list[str] | None, int]:
+    """'PATH[:seq=00,01][:repeat=N]' -> (path, sequences or None, repeat >= 1).
+
+    How an extra training cache is named on the command line: `cache/real:seq=00,01,02,03:repeat=5`
+    trains on those four real sequences, each frame counted 5 times per epoch (oversampling a small
+    set beside a large one)."""
+    path, *opts = spec.split(":")
+    sequences: list[str] | None = None
+    repeat = 1
+    for opt in opts:
+        key, sep, value = opt.partition("=")
+        if key == "seq" and sep and value:
+            sequences = [s for s in value.split(",") if s]
+        elif key == "repeat" and sep and value.isdigit() and int(value) >= 1:
+            repeat = int(value)
+        else:
+            raise ValueError(
+                f"bad training cache option {opt!r} in {spec!r}: expected PATH[:seq=SEQ,SEQ...][:repeat=N], N >= 1"
+            )
+    if not path:
+        raise ValueError(f"training cache spec {spec!r} has no path: expected PATH[:seq=SEQ,SEQ...][:repeat=N]")
+    return path, sequences, repeat
+
+
+class MixedDataset(Dataset):
+    """Several TerrainDatasets as one, each repeated `repeat` times per epoch (same item fields)."""
+
+    def __init__(self, parts: list[tuple[TerrainDataset, int]]) -> None:
+        if not parts:
+            raise ValueError("MixedDataset needs at least one dataset")
+        self.parts = parts
+        self.index: list[tuple[int, int]] = [
+            (p, i) for p, (ds, repeat) in enumerate(parts) for _ in range(repeat) for i in range(len(ds))
+        ]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def set_epoch(self, epoch: int) -> None:
+        for ds, _ in self.parts:
+            ds.set_epoch(epoch)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        p, j = self.index[i]
+        return self.parts[p][0][j]

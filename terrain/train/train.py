@@ -34,7 +34,7 @@ import torch.distributed as dist
 from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig, terrain_loss
 from terrain.model.network import TerrainNet, count_parameters
-from terrain.train.dataset import TerrainDataset
+from terrain.train.dataset import MixedDataset, TerrainDataset, parse_cache_spec
 from terrain.train.runlog import plot_curves, thr_key, write_logs
 from terrain_spec.preprocess import PreprocessSpec
 
@@ -69,12 +69,17 @@ class TrainConfig:
     device: str = "cpu"
     conf_thresholds: tuple[float, ...] = (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
     progress: bool = True
+    # more training caches beside train_cache, each 'PATH[:seq=SEQ,SEQ...][:repeat=N]'
+    # (`terrain.train.dataset.parse_cache_spec`); holdout_sequences applies to train_cache only
+    extra_train_caches: tuple[str, ...] = ()
+    init_from: str | None = None  # start a new run from these checkpoint weights (fine-tuning); not on resume
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         known = set(cls.__dataclass_fields__)
         out = cls(**{k: v for k, v in d.items() if k in known})
         out.conf_thresholds = tuple(out.conf_thresholds)
+        out.extra_train_caches = tuple(out.extra_train_caches)
         return out
 
 
@@ -286,9 +291,17 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
         if len(all_seqs) <= cfg.holdout_sequences:
             raise ValueError(f"holdout_sequences={cfg.holdout_sequences} but {cfg.train_cache} has {len(all_seqs)}")
         holdout = all_seqs[-cfg.holdout_sequences :]
-    train_ds = common(
+    main_ds = common(
         cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout
     )
+    train_ds: TerrainDataset | MixedDataset = main_ds
+    if cfg.extra_train_caches:
+        parts = [(main_ds, 1)]
+        for extra in cfg.extra_train_caches:
+            path, seqs, repeat = parse_cache_spec(extra)
+            ds = common(path, spec, augment=cfg.augment, seed=cfg.seed, progress=cfg.progress, sequences=seqs)
+            parts.append((ds, repeat))
+        train_ds = MixedDataset(parts)
     val_ds = None
     if rank == 0 and holdout:
         val_ds = common(cfg.train_cache, spec, seed=cfg.seed + 1, progress=False, sequences=holdout)
@@ -299,6 +312,14 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     # fused: one kernel for all parameters (the per-parameter loop costs ~10 % of a CPU step)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=device.type == "cpu")
     state = RunState()
+    if resumed is None and cfg.init_from:
+        init = torch.load(cfg.init_from, map_location="cpu", weights_only=False)
+        if ModelConfig.from_dict(init["model_config"]) != model_cfg:
+            raise ValueError(
+                f"--init-from {cfg.init_from}: its model config differs from this run's; "
+                f"pass the same --model overrides (checkpoint: {init['model_config']})"
+            )
+        model.load_state_dict(init["model"])
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         opt.load_state_dict(resumed["optimizer"])

@@ -171,3 +171,46 @@ def test_grid_model_trains_and_sweep_reports_every_threshold(caches: tuple[Path,
     assert all(0.0 <= r["f_score"] <= 1.0 for r in res["rows"].values())
     with pytest.raises(SystemExit, match="comma-separated numbers in"):
         main(["sweep", "--checkpoint", ck, "--cache", str(caches[1]), "--thresholds", "0.5,high"])
+
+
+def test_cache_specs_parse_or_say_what_is_expected() -> None:
+    from terrain.train.dataset import parse_cache_spec
+
+    assert parse_cache_spec("cache/real") == ("cache/real", None, 1)
+    assert parse_cache_spec("cache/real:seq=00,03:repeat=5") == ("cache/real", ["00", "03"], 5)
+    for bad in ("cache/real:repeat=0", "cache/real:seq=", "cache/real:every=2", ":repeat=2"):
+        with pytest.raises(ValueError, match=r"PATH\[:seq=SEQ,SEQ...\]\[:repeat=N\]"):
+            parse_cache_spec(bad)
+
+
+def test_extra_caches_are_mixed_in_and_init_from_starts_from_given_weights(
+    caches: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A fine-tuning run: starts from another run's weights, trains on the main cache plus some
+    sequences of a second one (oversampled), and refuses weights of a different architecture."""
+    from terrain.train.dataset import MixedDataset
+
+    base = tmp_path / "base"
+    train(_cfg(caches, base, steps=4), TINY)
+    extra = f"{caches[1]}:seq=00:repeat=3"
+    fine = train(
+        _cfg(caches, tmp_path / "fine", steps=1, extra_train_caches=(extra,), init_from=str(base / "ckpt_last.pt")),
+        TINY,
+    )
+    assert fine.step == 1
+    cfg = json.loads((tmp_path / "fine" / "config.json").read_text())
+    main_ds = TerrainDataset(caches[0], PreprocessSpec(n_points=256), preprocessed_dir=tmp_path / "pre")
+    val_ds = TerrainDataset(
+        caches[1], PreprocessSpec(n_points=256), preprocessed_dir=tmp_path / "pre", sequences=["00"]
+    )
+    assert cfg["n_train"] == len(MixedDataset([(main_ds, 1), (val_ds, 3)])) == len(main_ds) + 3 * len(val_ds)
+    # zero steps of fine-tuning = the base weights exactly
+    same = train(_cfg(caches, tmp_path / "same", steps=0, init_from=str(base / "ckpt_last.pt")), TINY)
+    assert same.step == 0
+    a, _ = load_model(base / "ckpt_last.pt")
+    b, _ = load_model(tmp_path / "same" / "ckpt_last.pt")
+    for pa, pb in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb)
+    other = ModelConfig.from_dict({**TINY.to_dict(), "dim": 48, "group_dims": [16, 16, 32, 48]})
+    with pytest.raises(ValueError, match="model config differs"):
+        train(_cfg(caches, tmp_path / "bad", steps=1, init_from=str(base / "ckpt_last.pt")), other)
