@@ -159,13 +159,18 @@ def evaluate_cache(
     n_figures: int = 0,
     fig_dir: Path | None = None,
     progress: bool = False,
+    sequences: list[str] | None = None,
 ) -> CacheResult:
-    """Run every predictor on the chosen frames of a `TargetCache`; figures for the chosen scenes."""
+    """Run every predictor on the chosen frames of a `TargetCache` (only `sequences`, if given);
+    figures for the chosen scenes."""
     from tqdm import tqdm
 
     from terrain.train.figures import bev_figure
 
-    idx = select_indices(len(cache), limit)
+    pool = [i for i in range(len(cache)) if sequences is None or str(cache.entries[i].get("sequence")) in sequences]
+    if not pool:
+        raise SystemExit(f"{getattr(cache, 'root', 'cache')}: no frame of the sequences {sequences}")
+    idx = [pool[k] for k in select_indices(len(pool), limit)]
     fig_idx = {idx[k] for k in select_indices(len(idx), n_figures)} if n_figures > 0 else set()
     per_scene: dict[str, list[dict[str, float]]] = {p.name: [] for p in predictors}
     scenes = []
@@ -206,7 +211,13 @@ def _fig_subtitle(m: dict[str, float]) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The `terrain-model eval` options (the CLI of terrain.train.cli calls this)."""
-    parser.add_argument("--cache", action="append", required=True, help="target cache folder (repeatable)")
+    parser.add_argument(
+        "--cache",
+        action="append",
+        required=True,
+        metavar="PATH[:seq=SEQ,SEQ]",
+        help="target cache folder (repeatable), optionally some sequences only",
+    )
     parser.add_argument("--out", default="eval", help="output folder for metrics.json/.md and figures/")
     parser.add_argument("--store", default=DEFAULT_STORE, help="model store root")
     parser.add_argument("--model", default=DEFAULT_MODEL, help="model name in the store")
@@ -244,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from terrain.data.cache import TargetCache
+    from terrain.train.dataset import parse_cache_spec
 
     torch.set_num_threads(max(1, int(args.threads)))
     predictors = build_predictors(args)
@@ -253,15 +265,29 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     wanted = {s.strip() for s in str(args.figure_scenes).split(",") if s.strip()}
     results, labels = [], set()
-    for root in args.cache:
+    for spec in args.cache:
+        try:
+            root, sequences, repeat = parse_cache_spec(spec)
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
+        if repeat != 1:
+            raise SystemExit(f"--cache {spec!r}: repeat= is for training; evaluation counts every frame once")
         cache = TargetCache(root)
-        label = Path(root).resolve().name
+        label = Path(root).resolve().name + ("-" + "-".join(sequences) if sequences else "")
         while label in labels:
             label += "_"
         labels.add(label)
         results.append(
             evaluate_cache(
-                cache, predictors, label, args.limit, wanted, args.figures, out / "figures", not args.no_progress
+                cache,
+                predictors,
+                label,
+                args.limit,
+                wanted,
+                args.figures,
+                out / "figures",
+                not args.no_progress,
+                sequences,
             )
         )
     paths = write_outputs(out, results, predictors)

@@ -36,15 +36,20 @@ def f_score(agg: dict[str, float]) -> float:
 def sweep_checkpoint(checkpoint: str, cache: str, thresholds: list[float], threads: int = 1) -> dict[str, Any]:
     """Metrics means per threshold of one checkpoint on one target cache -> {threshold: {metric: value}}."""
     from terrain.model.loss import LossConfig
-    from terrain.train.dataset import TerrainDataset
+    from terrain.train.dataset import TerrainDataset, parse_cache_spec
     from terrain.train.train import TrainConfig, load_model, validate
     from terrain_spec.preprocess import PreprocessSpec
 
     torch.set_num_threads(threads)
     model, ckpt = load_model(checkpoint)
 
+    root, sequences, _ = parse_cache_spec(cache)
     ds = TerrainDataset(
-        cache, PreprocessSpec(n_points=model.cfg.n_points), anchor_grid=model.cfg.anchor_grid, progress=False
+        root,
+        PreprocessSpec(n_points=model.cfg.n_points),
+        anchor_grid=model.cfg.anchor_grid,
+        progress=False,
+        sequences=sequences,
     )
     cfg = TrainConfig(val_frames=len(ds), batch_size=8, conf_thresholds=tuple(thresholds))
     out = validate(model, ds, LossConfig.from_dict(ckpt["loss_config"]), cfg, torch.device("cpu"))
@@ -58,7 +63,12 @@ def sweep_checkpoint(checkpoint: str, cache: str, thresholds: list[float], threa
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", action="append", required=True, help="training checkpoint (repeatable)")
-    p.add_argument("--cache", required=True, help="target cache to sweep on (not the final test set)")
+    p.add_argument(
+        "--cache",
+        required=True,
+        metavar="PATH[:seq=SEQ,SEQ]",
+        help="target cache to sweep on (not the final test set), optionally some sequences only",
+    )
     p.add_argument("--thresholds", default="0,0.3,0.4,0.5,0.6,0.7,0.8", help="comma-separated confidences")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="write the results as JSON here")

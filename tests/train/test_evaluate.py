@@ -213,3 +213,19 @@ def test_checkpoint_predictor_equals_preprocess_forward_filter(tmp_path: Path, c
     pred = E.checkpoint_predictor(tmp_path / "ckpt.pt", threshold=thr)
     assert pred.n_predicted == 32
     np.testing.assert_allclose(pred.predict(sample), want, rtol=0, atol=1e-5)
+
+
+def test_eval_can_take_some_sequences_of_a_cache(tmp_path: Path) -> None:
+    """`--cache PATH:seq=A,B` evaluates only those sequences (e.g. the real sequences a fine-tuned
+    model never saw); repeat= and unknown sequences are refused with a message."""
+    root = write_cache(tmp_path / "real", [straight_road_sample(s, 0) for s in ("00", "01", "04")])
+    write_store(tmp_path / "store")
+    out = tmp_path / "out"
+    base = ["--store", str(tmp_path / "store"), "--model", "fixed", "--out", str(out), "--no-progress"]
+    assert E.run(parse(["--cache", f"{root}:seq=01,04", "--figures", "0", "--baseline", "none", *base])) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert [r["scene"] for r in doc["caches"]["real-01-04"]["per_scene"]["fixed/3"]] == ["01/000000", "04/000000"]
+    with pytest.raises(SystemExit, match="repeat= is for training"):
+        E.run(parse(["--cache", f"{root}:repeat=2", *base]))
+    with pytest.raises(SystemExit, match=r"no frame of the sequences \['07'\]"):
+        E.run(parse(["--cache", f"{root}:seq=07", "--figures", "0", *base]))
