@@ -12,8 +12,11 @@ from typing import Any
 
 @dataclass
 class ModelConfig:
+    """Defaults = the shipped v2 model (`model_store/pointr-terrain/2`). The v1 model (free folding
+    patches on 1.6 m anchors) is `V1_OVERRIDES` applied to these defaults."""
+
     # input: the preprocessed scan, (n_points, 3) in the sensor frame (metres)
-    n_points: int = 2048
+    n_points: int = 4096
     # fixed normalisation inside the module: xyz_n = (xyz - norm_center_m) / norm_scale_m.
     # The default centre/scale map the SemanticKITTI scene-completion ROI to about [-1, 1].
     norm_center_m: tuple[float, float, float] = (25.6, 0.0, 0.0)
@@ -35,26 +38,26 @@ class ModelConfig:
     mlp_ratio: float = 2.0
     # query generator + transformer decoder + folding head
     query_mode: str = "anchors"  # "anchors" (BEV anchor cells, scored and top-k selected) or "global" (PoinTr)
-    anchor_grid: int = 32  # anchors per side: 32 x 32 cells of 1.6 m over the 51.2 m ROI
+    anchor_grid: int = 64  # anchors per side: 64 x 64 cells of 0.8 m over the 51.2 m ROI
     anchor_z_m: float = -1.7  # anchor height (sensor frame: the ground ~1.73 m below a KITTI lidar)
-    anchor_k: int = 4  # nearest proxies (in BEV) pooled into an anchor's feature (0: none)
+    anchor_k: int = 0  # nearest proxies (in BEV) pooled into an anchor's feature (0: none)
     anchor_dim: int = 64
     bev_dim: int = 32  # channels of the BEV pillar CNN that scores the anchors
-    bev_stride: int = 2  # BEV pillars on a grid bev_stride x finer than the anchors (1 or 2)
-    bev_dilations: tuple[int, ...] = (1, 2, 4, 8)  # one residual 3x3 conv block per dilation (receptive field)
+    bev_stride: int = 1  # BEV pillars on a grid bev_stride x finer than the anchors (1 or 2)
+    bev_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)  # one residual 3x3 conv block per dilation (receptive field)
     bev_unet_levels: int = 0  # > 0: a U-Net with this many stride-2 levels after the dilated blocks
-    n_queries: int = 160
-    dec_depth: int = 1
-    patch_size: int = 16  # points folded out of every query: M = n_queries * patch_size
+    n_queries: int = 768
+    dec_depth: int = 0  # transformer decoder blocks over the queries (v1: 1)
+    patch_size: int = 4  # points out of every query: M = n_queries * patch_size
     # "fold" (PoinTr): a patch's points are free offsets from the query centre, each bounded by
     # patch_scale_m. "grid": they sit on a fixed sqrt(S) x sqrt(S) sub-grid of the query's anchor
     # cell, each moved by at most patch_scale_m in x and y and given a height within z_range_m of
     # the centre: every point owns one sub-cell, so points cannot pile up and the per-point
     # confidence becomes a fine bird's-eye-view road classification.
-    patch_layout: str = "fold"
-    patch_scale_m: float = 1.2  # bound on a patch point's offset from its query centre (tanh-scaled)
+    patch_layout: str = "grid"
+    patch_scale_m: float = 0.2  # bound on a patch point's offset from its query centre (tanh-scaled)
     z_range_m: float = 2.0  # "grid" layout: bound on a point's height offset from the anchor height
-    refine_scale_m: float = 1.6  # bound on the decoder's move of a coarse centre (0 = no refinement)
+    refine_scale_m: float = 0.0  # bound on the decoder's move of a coarse centre (0 = no refinement)
     global_dim: int = 256
 
     def __post_init__(self) -> None:
@@ -115,4 +118,25 @@ class ModelConfig:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown ModelConfig keys {sorted(unknown)}; expected a subset of {sorted(known)}")
-        return cls(**d)
+        # a dict without the keys added with v2 was written by v1 code, which built them this way
+        return cls(**{**PRE_V2_VALUES, **d})
+
+
+# Keys added with v2 and the value v1 code had for them: a saved config that lacks them (the v1
+# checkpoints and manifests) keeps meaning the model it was written for.
+PRE_V2_VALUES: dict[str, Any] = {"bev_stride": 2, "bev_dilations": [1, 2, 4, 8], "patch_layout": "fold"}
+
+# The shipped v1 model's shape (`model_store/pointr-terrain/1`) as overrides of today's defaults.
+V1_OVERRIDES: dict[str, Any] = {
+    "n_points": 2048,
+    "anchor_grid": 32,
+    "anchor_k": 4,
+    "bev_stride": 2,
+    "bev_dilations": [1, 2, 4, 8],
+    "n_queries": 160,
+    "dec_depth": 1,
+    "patch_size": 16,
+    "patch_layout": "fold",
+    "patch_scale_m": 1.2,
+    "refine_scale_m": 1.6,
+}

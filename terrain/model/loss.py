@@ -40,13 +40,13 @@ class LossConfig:
     mask_delta: float = 3.0  # Eq. 2 multiplier for predicted points outside the target masks
     w_dcd: float = 0.0
     dcd_alpha_per_m: float = 2.0
-    w_rep: float = 1.0
+    w_rep: float = 0.0  # v1: 1 (grid patches cannot pile up, so v2 needs no repulsion)
     rep_h_m: float = 0.3  # repulsion radius: neighbours closer than this are pushed apart
     rep_k: int = 4
     rep_coarse_k: int = 3  # candidate neighbours come from a point's own and the 3 nearest patches
     w_anchor: float = 1.0  # BCE of the anchor scores (anchor cell holds hidden road), query_mode="anchors"
-    w_conf: float = 0.2
-    conf_radius_m: float = 0.5  # a point within this distance of Y is a positive for the confidence
+    w_conf: float = 1.0  # v1: 0.2
+    conf_radius_m: float = 0.25  # a point within this distance of Y is a positive for the confidence (v1: 0.5)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -5,22 +5,25 @@ from __future__ import annotations
 import pytest
 import torch
 
-from terrain.model.config import ModelConfig
+from terrain.model.config import V1_OVERRIDES, ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.export import probe_input, torchscript_warnings_silenced
 
-SMALL = ModelConfig(
-    n_points=256,
-    n_mid=64,
-    n_proxies=16,
-    k_group=8,
-    group_dims=(16, 16, 32, 32),
-    dim=32,
-    heads=2,
-    k_geo=4,
-    n_queries=8,
-    patch_size=4,
-    global_dim=32,
+SMALL = ModelConfig.from_dict(  # the v1 shape (free folding patches), shrunk
+    {
+        **V1_OVERRIDES,
+        "n_points": 256,
+        "n_mid": 64,
+        "n_proxies": 16,
+        "k_group": 8,
+        "group_dims": (16, 16, 32, 32),
+        "dim": 32,
+        "heads": 2,
+        "k_geo": 4,
+        "n_queries": 8,
+        "patch_size": 4,
+        "global_dim": 32,
+    }
 )
 
 
@@ -33,7 +36,17 @@ def test_config_roundtrip_and_validation() -> None:
     with pytest.raises(ValueError, match="divisible"):
         ModelConfig(dim=30, heads=4, group_dims=(8, 8, 8, 30))
     with pytest.raises(ValueError, match="n_points >= n_mid"):
-        ModelConfig(n_mid=4096)
+        ModelConfig(n_mid=8192)
+
+
+def test_a_config_saved_before_v2_still_means_the_v1_model() -> None:
+    """v1 checkpoints and manifests lack the keys added with v2: they must rebuild the v1 shape,
+    not today's defaults (which describe v2)."""
+    from terrain.model.config import PRE_V2_VALUES, V1_OVERRIDES
+
+    v1_saved = {k: v for k, v in ModelConfig.from_dict(V1_OVERRIDES).to_dict().items() if k not in PRE_V2_VALUES}
+    assert ModelConfig.from_dict(v1_saved) == ModelConfig.from_dict(V1_OVERRIDES)
+    assert ModelConfig.from_dict(v1_saved).patch_layout == "fold" and ModelConfig().patch_layout == "grid"
 
 
 @pytest.mark.parametrize(
@@ -92,7 +105,7 @@ def test_torchscript_matches_eager_at_several_batch_sizes() -> None:
     with torchscript_warnings_silenced():
         scripted = torch.jit.script(net)
     for b in (1, 3):
-        x = probe_input(2048, batch=b, seed=b)
+        x = probe_input(net.n_points, batch=b, seed=b)
         with torch.no_grad():
             e, s = net(x), scripted(x)
         assert torch.allclose(e[0], s[0], atol=1e-4) and torch.allclose(e[1], s[1], atol=1e-5)

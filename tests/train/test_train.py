@@ -14,23 +14,26 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from fake_cache import write_fake_cache  # noqa: E402
 
-from terrain.model.config import ModelConfig  # noqa: E402
+from terrain.model.config import V1_OVERRIDES, ModelConfig  # noqa: E402
 from terrain.train.dataset import TerrainDataset  # noqa: E402
 from terrain.train.train import TrainConfig, batch_indices, load_model, lr_at, train  # noqa: E402
 from terrain_spec.preprocess import PreprocessSpec, preprocess  # noqa: E402
 
-TINY = ModelConfig(
-    n_points=256,
-    n_mid=64,
-    n_proxies=16,
-    k_group=8,
-    group_dims=(16, 16, 32, 32),
-    dim=32,
-    heads=2,
-    k_geo=4,
-    n_queries=8,
-    patch_size=16,
-    global_dim=32,
+TINY = ModelConfig.from_dict(  # the v1 shape (free folding patches), shrunk
+    {
+        **V1_OVERRIDES,
+        "n_points": 256,
+        "n_mid": 64,
+        "n_proxies": 16,
+        "k_group": 8,
+        "group_dims": (16, 16, 32, 32),
+        "dim": 32,
+        "heads": 2,
+        "k_geo": 4,
+        "n_queries": 8,
+        "patch_size": 16,
+        "global_dim": 32,
+    }
 )
 
 
