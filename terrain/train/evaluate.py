@@ -221,7 +221,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="eval", help="output folder for metrics.json/.md and figures/")
     parser.add_argument("--store", default=DEFAULT_STORE, help="model store root")
     parser.add_argument("--model", default=DEFAULT_MODEL, help="model name in the store")
-    parser.add_argument("--version", type=int, default=None, help="model version (default: the latest)")
+    parser.add_argument(
+        "--version", type=int, action="append", default=None, help="model version (repeatable; default: the latest)"
+    )
     parser.add_argument("--no-model", action="store_true", help="skip the model store (e.g. baseline only)")
     parser.add_argument("--checkpoint", default=None, help="also evaluate this training checkpoint (eager)")
     parser.add_argument("--threshold", type=float, default=None, help="override the confidence threshold")
@@ -237,7 +239,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def build_predictors(args: argparse.Namespace) -> list[Predictor]:
     preds: list[Any] = []
     if not args.no_model:
-        preds.append(store_predictor(Path(args.store), args.model, args.version, args.threshold))
+        for version in args.version or [None]:  # None: the latest
+            preds.append(store_predictor(Path(args.store), args.model, version, args.threshold))
     if args.checkpoint:
         preds.append(checkpoint_predictor(Path(args.checkpoint), 0.5 if args.threshold is None else args.threshold))
     n_points = int(getattr(preds[0], "n_predicted", 2048)) if preds else 2048  # the baseline gets the model's M

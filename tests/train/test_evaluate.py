@@ -77,14 +77,14 @@ def fixed_points() -> tuple[np.ndarray, np.ndarray]:
     return pts, conf
 
 
-def write_store(store: Path, threshold: float = 0.5) -> Path:
+def write_store(store: Path, threshold: float = 0.5, version: int = 3) -> Path:
     pts, conf = fixed_points()
-    vdir = store / "fixed" / "3"
+    vdir = store / "fixed" / str(version)
     vdir.mkdir(parents=True)
     torch.jit.script(FixedModel(torch.from_numpy(pts), torch.from_numpy(conf))).save(str(vdir / "model.pt"))
     ModelManifest(
         name="fixed",
-        version=3,
+        version=version,
         model_file="model.pt",
         sha256=sha256_file(vdir / "model.pt"),
         inputs=[TensorSpec("points_xyz", "float32", (-1, N_POINTS, 3))],
@@ -229,3 +229,14 @@ def test_eval_can_take_some_sequences_of_a_cache(tmp_path: Path) -> None:
         E.run(parse(["--cache", f"{root}:repeat=2", *base]))
     with pytest.raises(SystemExit, match=r"no frame of the sequences \['07'\]"):
         E.run(parse(["--cache", f"{root}:seq=07", "--figures", "0", *base]))
+
+
+def test_eval_compares_store_versions_side_by_side(tmp_path: Path, cache_dir: Path) -> None:
+    write_store(tmp_path / "store", version=3)
+    write_store(tmp_path / "store", threshold=1.0, version=4)  # a version that keeps nothing
+    out = tmp_path / "out"
+    argv = ["--cache", str(cache_dir), "--store", str(tmp_path / "store"), "--model", "fixed", "--out", str(out)]
+    assert E.run(parse([*argv, "--version", "4", "--version", "3", "--baseline", "none", "--figures", "0"])) == 0
+    mean = json.loads((out / "metrics.json").read_text())["caches"]["synth-val"]["mean"]
+    assert list(mean) == ["fixed/4", "fixed/3"]
+    assert mean["fixed/3"]["n_pred"] == M // 2 and mean["fixed/4"]["n_scenes_empty_pred"] == 2
