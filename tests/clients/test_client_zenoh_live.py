@@ -43,7 +43,8 @@ def test_zenoh_predict_matches_the_http_answers_shape_model_and_version(zclient,
 
 
 def test_zenoh_extended_output_and_xyz_input(zclient, scan):
-    pred = zclient.predict(scan[:, :3], output="extended", version=1)
+    served = zclient.predict(scan).version
+    pred = zclient.predict(scan[:, :3], output="extended", version=served)
     n = scan.shape[0]
     assert pred.extended_xyz.shape == (n + pred.n_predicted, 3)
     assert not pred.is_predicted[:n].any() and pred.is_predicted[n:].all()
