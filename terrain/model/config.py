@@ -114,6 +114,8 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """A saved config (`to_dict`, checkpoints, manifests) -> ModelConfig. For overrides of the
+        defaults use `ModelConfig(**overrides)`: a dict lacking a key added with v2 is read as v1."""
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
