@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Annotated
 
 from fastapi import Depends, Request, Security
@@ -84,7 +86,7 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
     if n_declared is not None and n_declared >= 0:  # one allocation, one copy per chunk (a scan is MBs)
         return await _read_exact(request, n_declared, timeout_s)
     buf = bytearray()
-    try:
+    with _body_read_errors(lambda: len(buf), timeout_s):
         async with asyncio.timeout(timeout_s):  # a slow client must not hold its admission slot forever
             async for chunk in request.stream():
                 buf += chunk
@@ -93,13 +95,25 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
                         413, "too_large",
                         f"body exceeds the maximum of {max_bytes} bytes ({limit_text}); stopped reading",
                     )
+    return buf
+
+
+@contextmanager
+def _body_read_errors(n_received: Callable[[], int], timeout_s: float) -> Iterator[None]:
+    """A client that disconnects (400) or is too slow (408) while its body streams in, as ServiceErrors
+    that say how many bytes had arrived."""
+    try:
+        yield
     except ClientDisconnect:
-        raise ServiceError(400, "client_disconnected", f"the client went away after {len(buf)} body bytes") from None
+        raise ServiceError(
+            400, "client_disconnected", f"the client went away after {n_received()} body bytes"
+        ) from None
     except TimeoutError:
         raise ServiceError(
-            408, "request_timeout", f"received {len(buf)} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up"
+            408,
+            "request_timeout",
+            f"received {n_received()} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up",
         ) from None
-    return buf
 
 
 async def _read_exact(request: Request, n_bytes: int, timeout_s: float) -> bytearray:
@@ -108,19 +122,14 @@ async def _read_exact(request: Request, n_bytes: int, timeout_s: float) -> bytea
     view = memoryview(buf)
     pos = 0
     try:
-        async with asyncio.timeout(timeout_s):
-            async for chunk in request.stream():
-                end = pos + len(chunk)
-                if end > n_bytes:
-                    raise ServiceError(400, "bad_request", f"body is longer than its Content-Length {n_bytes}")
-                view[pos:end] = chunk
-                pos = end
-    except ClientDisconnect:
-        raise ServiceError(400, "client_disconnected", f"the client went away after {pos} body bytes") from None
-    except TimeoutError:
-        raise ServiceError(
-            408, "request_timeout", f"received {pos} body bytes in {timeout_s} s (TERRAIN_BODY_TIMEOUT_S); gave up"
-        ) from None
+        with _body_read_errors(lambda: pos, timeout_s):
+            async with asyncio.timeout(timeout_s):
+                async for chunk in request.stream():
+                    end = pos + len(chunk)
+                    if end > n_bytes:
+                        raise ServiceError(400, "bad_request", f"body is longer than its Content-Length {n_bytes}")
+                    view[pos:end] = chunk
+                    pos = end
     finally:
         view.release()
     if pos != n_bytes:

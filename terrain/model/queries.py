@@ -175,7 +175,9 @@ class AnchorQueries(nn.Module):
         self.q = nn.Linear(da, da)
         self.norm_m = nn.LayerNorm(dim)
         self.kv = nn.Linear(dim, 2 * da)
-        self.local = nn.Linear(dim, da)
+        # k = 0: no per-anchor proxy pooling, and no parameter for it (DistributedDataParallel refuses
+        # parameters that get no gradient)
+        self.local = nn.Linear(dim, da) if k > 0 else nn.Identity()
         self.glob = nn.Linear(dim, da)
         self.norm = nn.LayerNorm(da)
         self.score = nn.Sequential(nn.Linear(da, da), nn.GELU(), nn.Linear(da, 1))

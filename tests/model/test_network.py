@@ -4,27 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tiny_configs import tiny_grid, tiny_v1
 
-from terrain.model.config import V1_OVERRIDES, ModelConfig
+from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
 from terrain.train.export import probe_input, torchscript_warnings_silenced
 
-SMALL = ModelConfig.from_dict(  # the v1 shape (free folding patches), shrunk
-    {
-        **V1_OVERRIDES,
-        "n_points": 256,
-        "n_mid": 64,
-        "n_proxies": 16,
-        "k_group": 8,
-        "group_dims": (16, 16, 32, 32),
-        "dim": 32,
-        "heads": 2,
-        "k_geo": 4,
-        "n_queries": 8,
-        "patch_size": 4,
-        "global_dim": 32,
-    }
-)
+SMALL = tiny_v1(patch_size=4)
+GRID = tiny_grid(n_queries=12)
 
 
 def test_config_roundtrip_and_validation() -> None:
@@ -78,6 +65,15 @@ def test_anchor_queries_start_on_the_best_scored_cells() -> None:
     assert torch.equal(q_logit, torch.gather(logits, 1, best))
 
 
+@pytest.mark.parametrize("cfg", [SMALL, GRID, ModelConfig()], ids=["v1-shape", "grid", "v2-default"])
+def test_every_parameter_gets_a_gradient(cfg: ModelConfig) -> None:
+    """A parameter outside the graph makes DistributedDataParallel fail (the torchrun path)."""
+    net = TerrainNet(cfg).train()
+    pred, conf, logits = net.forward_train(probe_input(cfg.n_points, batch=2))
+    (pred.mean() + conf.mean() + logits.mean()).backward()
+    assert [n for n, p in net.named_parameters() if p.grad is None] == []
+
+
 def test_default_model_is_small() -> None:
     net = TerrainNet(ModelConfig())
     assert count_parameters(net) < 2_000_000  # ~1M: a step must stay cheap on 2 CPU cores
@@ -122,22 +118,6 @@ def test_normalisation_is_inside_the_module() -> None:
         pred, conf = net(probe_input(SMALL.n_points, batch=1))
     assert torch.allclose(pred, torch.tensor(SMALL.norm_center_m).expand_as(pred), atol=1e-5)
     assert torch.allclose(conf, torch.full_like(conf, 0.5))
-
-
-GRID = ModelConfig.from_dict(
-    {
-        **SMALL.to_dict(),
-        "anchor_grid": 16,
-        "n_queries": 12,
-        "patch_size": 4,
-        "patch_layout": "grid",
-        "patch_scale_m": 0.4,
-        "refine_scale_m": 0.0,
-        "bev_stride": 1,
-        "anchor_k": 0,
-        "dec_depth": 0,
-    }
-)
 
 
 def test_grid_layout_gives_every_point_its_own_sub_cell() -> None:

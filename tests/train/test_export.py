@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from tiny_configs import tiny_v1
 
-from terrain.model.config import V1_OVERRIDES, ModelConfig
+from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig
 from terrain.model.network import TerrainNet
 from terrain.train.cli import main as cli_main
@@ -16,22 +17,7 @@ from terrain.train.export import ExportError, export_model, load_torchscript, pr
 from terrain.train.train import RunState, TrainConfig, save_checkpoint  # noqa: I001
 from terrain_spec.manifest import ManifestError, ModelManifest
 
-SMALL = ModelConfig.from_dict(  # the v1 shape (free folding patches), shrunk
-    {
-        **V1_OVERRIDES,
-        "n_points": 256,
-        "n_mid": 64,
-        "n_proxies": 16,
-        "k_group": 8,
-        "group_dims": (16, 16, 32, 32),
-        "dim": 32,
-        "heads": 2,
-        "k_geo": 4,
-        "n_queries": 8,
-        "patch_size": 4,
-        "global_dim": 32,
-    }
-)
+SMALL = tiny_v1(patch_size=4)
 
 
 def test_export_writes_a_valid_version_whose_torchscript_equals_eager(tmp_path: Path) -> None:

@@ -13,28 +13,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from fake_cache import write_fake_cache  # noqa: E402
+from tiny_configs import tiny_grid, tiny_v1  # noqa: E402
 
-from terrain.model.config import V1_OVERRIDES, ModelConfig  # noqa: E402
+from terrain.model.config import ModelConfig  # noqa: E402
 from terrain.train.dataset import TerrainDataset  # noqa: E402
 from terrain.train.train import TrainConfig, batch_indices, load_model, lr_at, train  # noqa: E402
 from terrain_spec.preprocess import PreprocessSpec, preprocess  # noqa: E402
 
-TINY = ModelConfig.from_dict(  # the v1 shape (free folding patches), shrunk
-    {
-        **V1_OVERRIDES,
-        "n_points": 256,
-        "n_mid": 64,
-        "n_proxies": 16,
-        "k_group": 8,
-        "group_dims": (16, 16, 32, 32),
-        "dim": 32,
-        "heads": 2,
-        "k_geo": 4,
-        "n_queries": 8,
-        "patch_size": 16,
-        "global_dim": 32,
-    }
-)
+TINY = tiny_v1(patch_size=16)
 
 
 @pytest.fixture(scope="module")
@@ -131,22 +117,7 @@ def test_resume_continues_exactly_where_it_stopped(caches: tuple[Path, Path], tm
         assert torch.allclose(pa, pb, atol=1e-5), name
 
 
-TINY_GRID = ModelConfig.from_dict(
-    {
-        **TINY.to_dict(),
-        "anchor_grid": 16,
-        "n_queries": 24,
-        "patch_size": 4,
-        "patch_layout": "grid",
-        "patch_scale_m": 0.4,
-        "refine_scale_m": 0.0,
-        "bev_stride": 1,
-        "bev_dilations": [1],
-        "bev_unet_levels": 2,
-        "anchor_k": 0,
-        "dec_depth": 0,
-    }
-)
+TINY_GRID = tiny_grid(n_queries=24, bev_dilations=[1], bev_unet_levels=2)
 
 
 def test_grid_model_trains_and_sweep_reports_every_threshold(caches: tuple[Path, Path], tmp_path: Path) -> None:
