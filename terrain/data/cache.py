@@ -24,6 +24,8 @@ from terrain.data.targets import TargetConfig, build_targets
 
 CACHE_FORMAT_VERSION = 1
 ARRAY_KEYS: tuple[str, ...] = ("scan_xyzi", "scan_label", "x_xyz", "g_xyz", "y_xyz", "mask_bev", "g_bev")
+# Optional arrays: samples written before they existed (or by sources without them) load them as None.
+OPTIONAL_KEYS: tuple[str, ...] = ("observed_bev",)
 _DTYPES = {
     "scan_xyzi": np.float32,
     "scan_label": np.uint16,
@@ -32,6 +34,7 @@ _DTYPES = {
     "y_xyz": np.float32,
     "mask_bev": np.int32,
     "g_bev": np.bool_,
+    "observed_bev": np.bool_,
 }
 
 
@@ -41,7 +44,10 @@ class CacheFormatError(ValueError):
 
 @dataclass
 class TargetSample:
-    """One frame's training sample. Shapes: scan (N, 4), scan_label (N,), x/g/y (n, 3), BEV (256, 256)."""
+    """One frame's training sample. Shapes: scan (N, 4), scan_label (N,), x/g/y (n, 3), BEV (256, 256).
+
+    `observed_bev` (256, 256) bool, where known: the columns some frame's returns reached (real frames,
+    whose G is partial); the evaluation judges predictions there only in its observed-cell metrics."""
 
     scan_xyzi: np.ndarray
     scan_label: np.ndarray
@@ -51,6 +57,7 @@ class TargetSample:
     mask_bev: np.ndarray
     g_bev: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    observed_bev: np.ndarray | None = None
 
 
 def save_sample(path: str | Path, sample: TargetSample) -> None:
@@ -58,6 +65,9 @@ def save_sample(path: str | Path, sample: TargetSample) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, Any] = {k: np.asarray(getattr(sample, k), dtype=_DTYPES[k]) for k in ARRAY_KEYS}
+    for k in OPTIONAL_KEYS:
+        if getattr(sample, k) is not None:
+            arrays[k] = np.asarray(getattr(sample, k), dtype=_DTYPES[k])
     arrays["meta_json"] = np.array(json.dumps(sample.meta))
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
@@ -72,6 +82,7 @@ def load_sample(path: str | Path) -> TargetSample:
         if missing:
             raise CacheFormatError(f"{path} lacks keys {missing}; has {sorted(z.files)}")
         arrays = {k: z[k] for k in ARRAY_KEYS}
+        arrays.update({k: z[k] for k in OPTIONAL_KEYS if k in z.files})
         meta = json.loads(str(z["meta_json"]))
     for k, a in arrays.items():
         if a.dtype != _DTYPES[k]:
@@ -118,13 +129,13 @@ class TargetCache:
         return load_sample(self.path(i))
 
 
-def _entry(rel_path: str, meta: dict[str, Any]) -> dict[str, Any]:
+def manifest_entry(rel_path: str, meta: dict[str, Any]) -> dict[str, Any]:
     keys = ("sequence", "frame", "source", "n_points", "n_x", "n_g", "n_y", "n_masks")
     return {"path": rel_path, **{k: meta[k] for k in keys if k in meta}}
 
 
 def write_manifest(
-    out: Path, dataset_root: Path, source: str, config: TargetConfig, entries: list, complete: bool
+    out: Path, dataset_root: Path, source: str, params: dict[str, Any], entries: list, complete: bool
 ) -> dict[str, Any]:
     """Write `out/manifest.json`; an identical existing manifest is left untouched (its created_utc too),
     so readers that key derived files on the manifest do not see a change when nothing changed."""
@@ -134,7 +145,7 @@ def write_manifest(
         "complete": complete,
         "source": source,
         "dataset_root": str(dataset_root),
-        "params": config.to_dict(),
+        "params": params,
         "grid": {"shape": [256, 256, 32], "voxel_m": 0.2, "min_m": [0.0, -25.6, -2.0], "max_m": [51.2, 25.6, 4.4]},
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "n_entries": len(entries),
@@ -174,13 +185,14 @@ def make_sample(
         scan = seq.scan(frame)
         labels = seq.labels(frame, scan.shape[0])
     voxel_labels = seq.voxel_labels(frame)
+    observed = None
     if voxel_labels is not None:
         g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
     else:
-        g_grid = ground_truth.aggregate_from_sequence(
-            seq, frame, config.traversable, config.max_later_frames, _scan_cache=scan_cache
-        )
-        g_from = "aggregated_points"
+        pts, labs = ground_truth.frames_points(seq, frame, config.max_later_frames, scan_cache)
+        g_grid, g_from = ground_truth.from_points(pts, labs, config.traversable), "aggregated_points"
+        invalid = seq.voxels(frame).invalid if seq.has_voxels(frame) else None
+        observed = ground_truth.observed_columns(pts, invalid)
     t = build_targets(scan, labels, g_grid, config, segmenter)
     meta = {
         "sequence": seq.sequence,
@@ -196,7 +208,7 @@ def make_sample(
         "n_y": int(len(t.y_xyz)),
         "n_masks": int(t.mask_bev.max()),
     }
-    return TargetSample(scan, labels, t.x_xyz, t.g_xyz, t.y_xyz, t.mask_bev, t.g_bev, meta)
+    return TargetSample(scan, labels, t.x_xyz, t.g_xyz, t.y_xyz, t.mask_bev, t.g_bev, meta, observed)
 
 
 def iter_samples(
@@ -245,13 +257,13 @@ def build_cache(
         rel = f"{seq_name}/{frame:06d}.npz"
         path = out / rel
         if skip_existing and path.is_file():
-            entries.append(_entry(rel, read_meta(path)))
+            entries.append(manifest_entry(rel, read_meta(path)))
             continue
         if seq is None or seq.sequence != seq_name:
             seq, scan_cache = ds.sequence(seq_name), {}
         sample = make_sample(seq, frame, config, segmenter, source, scan_cache)
         save_sample(path, sample)
-        entries.append(_entry(rel, sample.meta))
+        entries.append(manifest_entry(rel, sample.meta))
         if n_done % 25 == 0:
-            write_manifest(out, dataset_root, source, config, entries, complete=False)
-    return write_manifest(out, dataset_root, source, config, entries, complete=not incomplete)
+            write_manifest(out, dataset_root, source, config.to_dict(), entries, complete=False)
+    return write_manifest(out, dataset_root, source, config.to_dict(), entries, complete=not incomplete)

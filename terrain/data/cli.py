@@ -1,4 +1,5 @@
-"""`terrain-data`: synth (write synthetic sequences), targets (build the training cache), show (figures)."""
+"""`terrain-data`: synth (write synthetic sequences), targets (build the training cache), real-pairs
+(training pairs from real frames with road hidden on purpose), show (figures)."""
 
 from __future__ import annotations
 
@@ -42,6 +43,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--sequences", default=None, help="comma-separated sequence names (default: all)")
     t.add_argument("--max-later-frames", type=int, default=None, help="real data: later frames aggregated into G")
     t.add_argument("--overwrite", action="store_true", help="rebuild samples that already exist")
+
+    r = sub.add_parser("real-pairs", help="training pairs from real labelled frames with road hidden on purpose")
+    r.add_argument("--root", required=True, type=Path, help="real dataset root holding sequences/XX")
+    r.add_argument("--out", required=True, type=Path, help="cache directory")
+    r.add_argument("--variants", type=int, default=6, help="pairs per real frame")
+    r.add_argument("--seed", type=int, default=0, help="pairs of (seed, sequence, frame, variant) are reproducible")
+    r.add_argument("--d-y", type=float, default=1.0, help="buffer: no target closer than this to X (m)")
+    r.add_argument("--sequences", default=None, help="comma-separated sequence names (default: all)")
+    r.add_argument("--max-later-frames", type=int, default=None, help="later frames aggregated into G")
+    r.add_argument("--overwrite", action="store_true", help="rebuild pairs that already exist")
 
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
     w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
@@ -103,6 +114,27 @@ def _targets(args: argparse.Namespace) -> int:
     return 0
 
 
+def _real_pairs(args: argparse.Namespace) -> int:
+    from terrain.data.real_pairs import PairConfig, build_pairs_cache
+    from terrain.data.targets import TargetConfig
+
+    if args.variants < 1:
+        print(f"error: --variants must be >= 1, got {args.variants}", file=sys.stderr)
+        return 2
+    seqs = [s for s in args.sequences.split(",") if s] if args.sequences else None
+    m = build_pairs_cache(
+        args.root,
+        args.out,
+        PairConfig(variants=args.variants, seed=args.seed),
+        TargetConfig(d_y_m=args.d_y, max_later_frames=args.max_later_frames),
+        sequences=seqs,
+        skip_existing=not args.overwrite,
+    )
+    n_y = [e["n_y"] for e in m["entries"]]
+    print(json.dumps({"out": str(args.out), "entries": m["n_entries"], "mean_n_y": sum(n_y) / max(len(n_y), 1)}))
+    return 0
+
+
 def _show(args: argparse.Namespace) -> int:
     from terrain.data.cache import TargetCache
     from terrain.data.figures import plot_layouts, plot_sample
@@ -129,7 +161,8 @@ def _show(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return {"synth": _synth, "targets": _targets, "show": _show}[args.command](args)
+    commands = {"synth": _synth, "targets": _targets, "real-pairs": _real_pairs, "show": _show}
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

@@ -51,19 +51,21 @@ def from_points(
     return ((trav > 0) & (trav >= other)).reshape(GRID_SHAPE)
 
 
-def aggregate_from_sequence(
+def frames_points(
     seq: SemanticKittiSequence,
     frame: int,
-    traversable: tuple[int, ...] = DEFAULT_TRAVERSABLE,
     max_later_frames: int | None = None,
     _scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
-) -> np.ndarray:
-    """G for `frame` from its own and later frames' labelled points (no voxel labels needed)."""
+    post_transform: np.ndarray | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The labelled returns of `frame` and its later frames, each moved into `frame`'s sensor frame
+    (then by the (4, 4) `post_transform`, e.g. an augmentation's rotation): (points (n, 3), labels (n,))."""
     later = [f for f in seq.frames if f >= frame]
     if max_later_frames is not None:
         later = later[: max_later_frames + 1]
-    world_from_frame = seq.pose(frame)
-    frame_from_world = np.linalg.inv(world_from_frame)
+    frame_from_world = np.linalg.inv(seq.pose(frame))
+    if post_transform is not None:
+        frame_from_world = post_transform @ frame_from_world
     pts_list, lab_list = [], []
     for f in later:
         if _scan_cache is not None and f in _scan_cache:
@@ -76,7 +78,34 @@ def aggregate_from_sequence(
         keep = lab != UNLABELED
         pts_list.append(transform_points(scan[keep], frame_from_world @ seq.pose(f)))
         lab_list.append(lab[keep])
+    return pts_list, lab_list
+
+
+def aggregate_from_sequence(
+    seq: SemanticKittiSequence,
+    frame: int,
+    traversable: tuple[int, ...] = DEFAULT_TRAVERSABLE,
+    max_later_frames: int | None = None,
+    _scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> np.ndarray:
+    """G for `frame` from its own and later frames' labelled points (no voxel labels needed)."""
+    pts_list, lab_list = frames_points(seq, frame, max_later_frames, _scan_cache)
     return from_points(pts_list, lab_list, traversable)
+
+
+def observed_columns(points_xyz: list[np.ndarray], invalid: np.ndarray | None = None) -> np.ndarray:
+    """(256, 256) bool: BEV columns that some frame's return reached (points already in the target
+    frame), or, where the `.invalid` grid (256, 256, 32) exists, columns holding a valid voxel.
+    A prediction on any other column cannot be judged: no frame saw whether road is there."""
+    from terrain.data.bev import rasterize
+
+    obs = np.zeros(GRID_SHAPE[:2], dtype=bool)
+    for pts in points_xyz:
+        keep = (pts[:, 2] >= GRID_MIN_M[2]) & (pts[:, 2] < GRID_MIN_M[2] + GRID_SHAPE[2] * VOXEL_SIZE_M)
+        obs |= rasterize(pts[keep]) > 0
+    if invalid is not None:
+        obs |= ~np.asarray(invalid, dtype=bool).all(axis=2)
+    return obs
 
 
 def grid_to_points(grid: np.ndarray) -> np.ndarray:
