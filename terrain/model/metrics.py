@@ -21,6 +21,11 @@ Y = the target, G minus the visible road X with buffer d_y (`y_xyz`).
             below), in percent: what the project's acceptance criteria use.
 - cd_m      symmetric chamfer distance between P and Y (paper Eq. 1, non-squared L2):
             mean_p min_y |p - y| + mean_y min_p |y - p|.
+- acc_obs, cd_pt_obs_m  acc and cd_pt over the predictions on *observed* columns only
+            (`observed_bev`: columns some frame's returns reached). Real G is partial (it comes from
+            ~1 s of later frames), so a prediction where no frame looked cannot be judged; these
+            skip it. NaN where the sample carries no `observed_bev` (synthetic G is complete) or no
+            prediction lies on an observed column.
 
 Empty sets (explicit, because a model may rightly predict nothing where nothing is hidden):
 - P empty: acc and cd_pt_m are NaN (a precision over zero predictions is undefined; the means
@@ -60,9 +65,16 @@ def _bin_names(edges_m: Sequence[float]) -> list[str]:
 HIST_KEYS: tuple[str, ...] = tuple(_bin_names(HIST_EDGES_M))
 WITHIN_KEYS: tuple[str, ...] = tuple(f"within_{d:.1f}_pct" for d in WITHIN_M)
 # The metric keys of `scene_metrics`, in table order, and whether larger is better.
-METRIC_KEYS: tuple[str, ...] = ("acc", "cd_pt_m", *WITHIN_KEYS, "cd_m", *HIST_KEYS)
-HIGHER_IS_BETTER: dict[str, bool] = {"acc": True, "cd_pt_m": False, "cd_m": False, **dict.fromkeys(WITHIN_KEYS, True)}
-COUNT_KEYS: tuple[str, ...] = ("n_pred", "n_target", "n_g")
+METRIC_KEYS: tuple[str, ...] = ("acc", "cd_pt_m", *WITHIN_KEYS, "cd_m", *HIST_KEYS, "acc_obs", "cd_pt_obs_m")
+HIGHER_IS_BETTER: dict[str, bool] = {
+    "acc": True,
+    "cd_pt_m": False,
+    "cd_m": False,
+    **dict.fromkeys(WITHIN_KEYS, True),
+    "acc_obs": True,
+    "cd_pt_obs_m": False,
+}
+COUNT_KEYS: tuple[str, ...] = ("n_pred", "n_target", "n_g", "n_pred_obs")
 
 
 def _as_points(name: str, points: Any) -> np.ndarray:
@@ -159,12 +171,23 @@ def chamfer(pred_xyz: np.ndarray, y_xyz: np.ndarray) -> float:
     return float(nn_distances(p, y).mean() + nn_distances(y, p).mean())
 
 
-def compute_metrics(pred_xyz: np.ndarray, g_xyz: np.ndarray, y_xyz: np.ndarray, g_bev: np.ndarray) -> dict[str, float]:
+def compute_metrics(
+    pred_xyz: np.ndarray,
+    g_xyz: np.ndarray,
+    y_xyz: np.ndarray,
+    g_bev: np.ndarray,
+    observed_bev: np.ndarray | None = None,
+) -> dict[str, float]:
     """All metrics of one scene (keys `METRIC_KEYS` + `COUNT_KEYS`), see the module docstring."""
     pred = _as_points("pred_xyz", pred_xyz)
     g = _as_points("g_xyz", g_xyz)
     y = _as_points("y_xyz", y_xyz)
     out: dict[str, float] = {"acc": accuracy(pred, g_bev), "cd_pt_m": cd_pt(pred, g)}
+    if observed_bev is None:
+        out["acc_obs"] = out["cd_pt_obs_m"] = math.nan
+    else:
+        seen = pred[on_bev_mask(pred, observed_bev)]
+        out["acc_obs"], out["cd_pt_obs_m"] = accuracy(seen, g_bev), cd_pt(seen, g)
     # One tree query serves the histogram, the within-shares and the Y -> P half of the chamfer.
     d_y_to_p = nn_distances(y, pred)
     hist = _histogram_pct(d_y_to_p, np.asarray(HIST_EDGES_M))
@@ -177,6 +200,7 @@ def compute_metrics(pred_xyz: np.ndarray, g_xyz: np.ndarray, y_xyz: np.ndarray, 
     out.update({k: float(v) for k, v in zip(WITHIN_KEYS, within, strict=True)})
     out.update({k: float(v) for k, v in zip(HIST_KEYS, hist, strict=True)})
     out.update({"n_pred": float(pred.shape[0]), "n_target": float(y.shape[0]), "n_g": float(g.shape[0])})
+    out["n_pred_obs"] = float(len(seen)) if observed_bev is not None else math.nan
     return out
 
 
@@ -190,9 +214,15 @@ def scene_metrics(pred_xyz: np.ndarray, sample: Any) -> dict[str, float]:
     """Metrics of (K, 3) predictions on one cache sample.
 
     `sample` is a `terrain.data.cache.TargetSample` or any object / mapping (e.g. an opened npz)
-    with `g_xyz` (Ng, 3), `y_xyz` (Ny, 3) and `g_bev` (256, 256) bool.
+    with `g_xyz` (Ng, 3), `y_xyz` (Ny, 3) and `g_bev` (256, 256) bool, and optionally `observed_bev`.
     """
-    return compute_metrics(pred_xyz, _field(sample, "g_xyz"), _field(sample, "y_xyz"), _field(sample, "g_bev"))
+    if isinstance(sample, Mapping):
+        observed = sample["observed_bev"] if "observed_bev" in sample else None
+    else:
+        observed = getattr(sample, "observed_bev", None)
+    return compute_metrics(
+        pred_xyz, _field(sample, "g_xyz"), _field(sample, "y_xyz"), _field(sample, "g_bev"), observed
+    )
 
 
 def aggregate(per_scene: Sequence[Mapping[str, float]]) -> dict[str, float]:

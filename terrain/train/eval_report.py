@@ -80,6 +80,14 @@ MEAN_COLUMNS = (
     ("within_1.2_pct", "Y < 1.2 m (%)", 1),
     ("cd_m", "CD P-Y (m)", 3),
 )
+# Shown (and judged) only for caches whose samples know their observed columns (real frames).
+OBSERVED_COLUMNS = (("acc_obs", "acc obs", 3), ("cd_pt_obs_m", "cd_pt obs (m)", 3))
+
+
+def columns(means: dict[str, dict[str, float]]) -> tuple[tuple[str, str, int], ...]:
+    """The table columns of one cache: the seed's five, then the observed-cell ones where defined."""
+    defined = any(not math.isnan(m.get("acc_obs", math.nan)) for m in means.values())
+    return (*MEAN_COLUMNS, *OBSERVED_COLUMNS) if defined else MEAN_COLUMNS
 
 
 def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> str:
@@ -91,12 +99,13 @@ def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> s
         lines.append(f"- **{p.name}** ({p.kind}): {p.description}")
     for r in results:
         means = r.means()
+        cols = columns(means)
         lines += ["", f"## {r.label} ({r.source or 'unknown source'}, {len(r.scenes)} scenes, `{r.path}`)", ""]
-        head = ["predictor", *[h for _, h, _ in MEAN_COLUMNS], "points/scene", "empty scenes", "ms/scene"]
+        head = ["predictor", *[h for _, h, _ in cols], "points/scene", "empty scenes", "ms/scene"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for name, m in means.items():
             t_ms = np.mean([row["time_ms"] for row in r.per_scene[name]]) if r.per_scene[name] else math.nan
-            cells = [fmt(m[k], d) for k, _, d in MEAN_COLUMNS]
+            cells = [fmt(m[k], d) for k, _, d in cols]
             extra = [fmt(m["n_pred"], 0), fmt(m["n_scenes_empty_pred"], 0), fmt(t_ms, 0)]
             lines.append("| " + " | ".join([name, *cells, *extra]) + " |")
         lines += ["", "Histogram of target Y -> nearest prediction distance (% of Y, bins [lo, hi) m):", ""]
@@ -109,11 +118,11 @@ def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> s
         for mname in models:
             for bname in bases:
                 verdicts = []
-                for k, h, _ in MEAN_COLUMNS:
+                for k, h, _ in cols:
                     b = _better(k, means[mname][k], means[bname][k])
                     verdicts.append(f"{h}: {'yes' if b else 'no' if b is False else 'n/a'}")
                 n_yes = sum(v.endswith("yes") for v in verdicts)
-                lines += ["", f"{mname} beats {bname} on {n_yes}/{len(MEAN_COLUMNS)} metrics — " + "; ".join(verdicts)]
+                lines += ["", f"{mname} beats {bname} on {n_yes}/{len(cols)} metrics — " + "; ".join(verdicts)]
             checks = [
                 f"{h} {op} {lim:g}: {'yes' if _meets(means[mname][k], op, lim) else 'no'}"
                 for k, h, op, lim in ACCEPTANCE

@@ -240,3 +240,53 @@ def test_bev_pixels_agree_with_the_data_side() -> None:
     np.testing.assert_array_equal(inside, dinside)
     np.testing.assert_array_equal(i[inside], di[inside])
     np.testing.assert_array_equal(j[inside], dj[inside])
+
+
+# ---------------------------------------------------------------- observed-cell metrics (real G is partial)
+
+
+def test_observed_cell_metrics_judge_only_columns_some_frame_saw() -> None:
+    g_bev = np.zeros((256, 256), bool)
+    g_bev[10:20, 120:130] = True  # road: x in [2, 4), y in [-1.6, 0.4)
+    observed = np.zeros((256, 256), bool)
+    observed[0:50, 100:150] = True  # what the frames' returns reached: x < 10 m, |y| < 4.4 m
+    g = np.array([[3.0, -0.5, -1.7]])
+    pred = np.array(
+        [
+            [3.1, -0.5, -1.7],  # on road, observed: right, 0.1 m from G
+            [5.1, -0.5, -1.7],  # off road, observed: wrong, 2.1 m from G
+            [30.1, -0.5, -1.7],  # off road, never observed: cannot be judged (strict acc counts it wrong)
+            [3.1, 20.1, -1.7],  # ditto, to the side
+        ]
+    )
+    m = M.compute_metrics(pred, g, np.zeros((0, 3)), g_bev, observed)
+    assert m["acc"] == pytest.approx(1 / 4)
+    assert m["acc_obs"] == pytest.approx(1 / 2)
+    assert m["cd_pt_obs_m"] == pytest.approx((0.1 + 2.1) / 2)
+    assert m["cd_pt_m"] == pytest.approx(np.mean(ref_nn(pred, g)))
+    assert m["n_pred_obs"] == 2
+    # without observed columns (synthetic G is complete) the observed metrics are undefined, not guessed
+    plain = M.compute_metrics(pred, g, np.zeros((0, 3)), g_bev)
+    assert math.isnan(plain["acc_obs"]) and math.isnan(plain["cd_pt_obs_m"])
+    # no prediction on an observed column: undefined too, and skipped by the means
+    far = M.compute_metrics(pred[2:], g, np.zeros((0, 3)), g_bev, observed)
+    assert math.isnan(far["acc_obs"])
+    agg = M.aggregate([m, far])
+    assert agg["acc_obs"] == pytest.approx(0.5)
+
+
+def test_scene_metrics_reads_observed_columns_from_a_sample() -> None:
+    from terrain.data.cache import TargetSample
+
+    g_bev = np.zeros((256, 256), bool)
+    g_bev[10:20, 120:130] = True
+    observed = np.zeros((256, 256), bool)
+    observed[0:16, :] = True
+    s = TargetSample(
+        np.zeros((1, 4), np.float32), np.zeros(1, np.uint16), np.zeros((0, 3), np.float32),
+        np.array([[3.0, -0.5, -1.7]], np.float32), np.zeros((0, 3), np.float32), np.zeros((256, 256), np.int32),
+        g_bev, {}, observed,
+    )  # fmt: skip
+    m = M.scene_metrics(np.array([[3.1, -0.5, -1.7], [3.5, -0.5, -1.7]]), s)
+    # (3.5, -0.5) is pixel row 17: road but not observed (rows 0-15), so only the first one is judged
+    assert m["acc_obs"] == 1.0 and m["n_pred_obs"] == 1
