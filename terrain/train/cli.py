@@ -1,10 +1,11 @@
-"""`terrain-model`: train | export | sweep | eval.
+"""`terrain-model`: train | export | sweep | eval | crossval.
 
     terrain-model train --train-cache cache/synth-train --val-cache cache/synth-val --out runs/pointr-terrain \
         --steps 3000 --batch-size 16 [--model dim=96 --loss w_rep=0.5 ...] [--max-minutes 80]
     terrain-model export --checkpoint runs/pointr-terrain/ckpt_best.pt --store model_store [--version 1 --overwrite]
     terrain-model sweep --checkpoint runs/pointr-terrain/ckpt_last.pt --cache cache/synth-val-balanced
     terrain-model eval ...   (see terrain.train.evaluate)
+    terrain-model crossval ...   (folds of real sequences; see terrain.train.crossval)
 
 Rerunning `train` with the same --out resumes from its last checkpoint.
 """
@@ -22,7 +23,7 @@ from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig
 
 
-def _parse_overrides(pairs: list[str], cls: type) -> dict[str, Any]:
+def parse_overrides(pairs: list[str], cls: type) -> dict[str, Any]:
     """['dim=96', 'group_dims=[16,32,32,96]'] -> {'dim': 96, ...}; values parse as JSON, else as strings."""
     known = {f.name for f in fields(cls)}
     out: dict[str, Any] = {}
@@ -105,8 +106,8 @@ def _run_train(args: argparse.Namespace) -> int:
         device=args.device,
         progress=not args.no_progress,
     )
-    model_cfg = ModelConfig(**_parse_overrides(args.model, ModelConfig))
-    loss_cfg = LossConfig(**_parse_overrides(args.loss, LossConfig))
+    model_cfg = ModelConfig(**parse_overrides(args.model, ModelConfig))
+    loss_cfg = LossConfig(**parse_overrides(args.loss, LossConfig))
     state = train(cfg, model_cfg, loss_cfg)
     print(f"stopped at step {state.step}/{cfg.steps}; best step {state.best_step} score {state.best_score:.4g}")
     return 0
@@ -184,12 +185,19 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     sweep.add_arguments(sub.add_parser("sweep", help="metrics of checkpoints at many confidence thresholds"))
 
 
+def _add_crossval(sub: argparse._SubParsersAction) -> None:
+    from terrain.train import crossval
+
+    crossval.add_arguments(sub.add_parser("crossval", help="train and score a recipe on folds of real sequences"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="terrain-model", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_export(sub)
     _add_sweep(sub)
+    _add_crossval(sub)
     try:
         _add_eval(sub)
     except ImportError:  # evaluate not written yet / optional deps missing: train and export still work
@@ -207,6 +215,10 @@ def main(argv: list[str] | None = None) -> int:
         from terrain.train import sweep
 
         return sweep.run(args)
+    if args.command == "crossval":
+        from terrain.train import crossval
+
+        return crossval.run(args)
     from terrain.train import evaluate
 
     return int(evaluate.run(args) or 0)

@@ -189,6 +189,25 @@ def load_model(path: str | Path) -> tuple[TerrainNet, dict[str, Any]]:
     return model.eval(), ckpt
 
 
+def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
+    """(config, state dict) to fine-tune from: a training checkpoint file, or a model-store version
+    folder (its manifest's model config and the TorchScript file's weights, sha256-checked), so a
+    shipped model can be fine-tuned on a fresh machine where its training run is not on disk."""
+    path = Path(path)
+    if not path.is_dir():
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        return ModelConfig.from_dict(ckpt["model_config"]), ckpt["model"]
+    from terrain.train.export import load_torchscript
+    from terrain_spec import ModelManifest
+
+    manifest = ModelManifest.read(path)
+    cfg = ModelConfig.from_dict({k: v for k, v in manifest.model_config.items() if k != "n_parameters"})
+    weights = load_torchscript(manifest.verify_file(path)).state_dict()
+    # files exported before `AnchorQueries.local` became nn.Identity (anchor_k = 0) carry its unused Linear
+    expected = set(TerrainNet(cfg).state_dict())
+    return cfg, {k: v for k, v in weights.items() if k in expected}
+
+
 def _metrics_module():
     """`terrain.model.metrics` if it is importable (written by the evaluation side), else None."""
     try:
@@ -313,13 +332,13 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=device.type == "cpu")
     state = RunState()
     if resumed is None and cfg.init_from:
-        init = torch.load(cfg.init_from, map_location="cpu", weights_only=False)
-        if ModelConfig.from_dict(init["model_config"]) != model_cfg:
+        init_cfg, init_weights = initial_weights(cfg.init_from)
+        if init_cfg != model_cfg:
             raise ValueError(
                 f"--init-from {cfg.init_from}: its model config differs from this run's; "
-                f"pass the same --model overrides (checkpoint: {init['model_config']})"
+                f"pass the same --model overrides (it has: {init_cfg.to_dict()})"
             )
-        model.load_state_dict(init["model"])
+        model.load_state_dict(init_weights)
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         opt.load_state_dict(resumed["optimizer"])

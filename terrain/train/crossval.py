@@ -1,0 +1,256 @@
+"""`terrain-model crossval`: train one recipe on folds of whole real sequences, score it only on the
+sequences each fold never trained on, beside the label-free baseline; then (`--final`) the same recipe
+on every sequence, which is what gets exported.
+
+    terrain-model crossval --folds 00,01/02,03/04,05/06,07 --train-cache cache/synth-train \
+        --extra-train-cache cache/real-pairs:repeat=2 --extra-train-cache cache/real \
+        --eval-cache cache/real --init-from model_store/pointr-terrain/2 --steps 1000 --out runs/cv --final
+
+Per fold i (run folder OUT/fold{i}, resumable like any training run; rerun the command to continue):
+1. train on --train-cache (synthetic) plus every --extra-train-cache restricted to the sequences outside
+   fold i (a cache with none of them is skipped);
+2. choose the confidence threshold on the fold's *training* sequences of --eval-cache (the highest
+   F = harmonic mean of acc and Y within 0.4 m, `sweep.f_score`); fold i's sequences play no part;
+3. evaluate the last checkpoint at that threshold on fold i's sequences of --eval-cache, beside the
+   label-free baseline (`terrain.train.evaluate`), with figures of the best and worst scenes.
+OUT/crossval.json holds every fold's per-scene metrics; OUT/crossval.md the per-fold table and the
+mean over folds (each fold weighted equally).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from terrain.model.metrics import aggregate
+
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.65, 0.7, 0.75, 0.8)
+TABLE = (
+    ("acc_obs", "acc obs", 3),
+    ("cd_pt_obs_m", "cd_pt obs (m)", 3),
+    ("acc", "acc", 3),
+    ("cd_pt_m", "cd_pt (m)", 3),
+    ("within_0.4_pct", "Y < 0.4 m (%)", 1),
+    ("within_0.8_pct", "Y < 0.8 m (%)", 1),
+    ("within_1.2_pct", "Y < 1.2 m (%)", 1),
+    ("cd_m", "CD (m)", 3),
+)
+
+
+def parse_folds(text: str) -> list[list[str]]:
+    """'00,01/02,03' -> [['00', '01'], ['02', '03']]; a sequence may be in one fold only."""
+    folds = [[s for s in part.split(",") if s] for part in text.split("/") if part.strip()]
+    seen = [s for f in folds for s in f]
+    if len(folds) < 2 or any(not f for f in folds) or len(seen) != len(set(seen)):
+        raise SystemExit(f"--folds must be >= 2 disjoint comma lists joined by '/', e.g. 00,01/02,03; got {text!r}")
+    return folds
+
+
+def restrict(spec: str, keep: list[str]) -> str | None:
+    """A training cache spec limited to the sequences `keep` (None when none of them is left)."""
+    from terrain.data.cache import TargetCache
+    from terrain.train.dataset import parse_cache_spec
+
+    path, seqs, repeat = parse_cache_spec(spec)
+    have = {str(e.get("sequence")) for e in TargetCache(path).entries}
+    chosen = [s for s in keep if s in have and (seqs is None or s in seqs)]
+    if not chosen:
+        return None
+    return f"{path}:seq={','.join(chosen)}" + (f":repeat={repeat}" if repeat != 1 else "")
+
+
+def with_within_08(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """Add `within_0.8_pct` (= the first two histogram bins) to per-scene rows: the issue's aim."""
+    for r in rows:
+        a, b = r.get("hist_0.0-0.4_pct", math.nan), r.get("hist_0.4-0.8_pct", math.nan)
+        r["within_0.8_pct"] = a + b
+    return rows
+
+
+def means(rows: list[dict[str, float]]) -> dict[str, float]:
+    out = aggregate(rows)
+    vals = [r["within_0.8_pct"] for r in rows if not math.isnan(r["within_0.8_pct"])]
+    out["within_0.8_pct"] = sum(vals) / len(vals) if vals else math.nan
+    return out
+
+
+def choose_threshold(checkpoint: Path, cache_spec: str) -> tuple[float, dict[str, Any]]:
+    from terrain.train.sweep import sweep_checkpoint
+
+    res = sweep_checkpoint(str(checkpoint), cache_spec, list(THRESHOLDS))
+    best = max(res["rows"].items(), key=lambda kv: kv[1]["f_score"])
+    return float(best[0]), res
+
+
+def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list[str]) -> dict[str, Any]:
+    from terrain.data.cache import TargetCache
+    from terrain.model.config import ModelConfig
+    from terrain.model.loss import LossConfig
+    from terrain.train.evaluate import BaselinePredictor, checkpoint_predictor, evaluate_cache
+    from terrain.train.train import TrainConfig, train
+
+    name = "final" if not test else f"fold{i}"
+    out = Path(args.out) / name
+    extras = [s for s in (restrict(e, train_seqs) for e in args.extra_train_cache) if s is not None]
+    cfg = TrainConfig(
+        train_cache=args.train_cache,
+        extra_train_caches=tuple(extras),
+        init_from=args.init_from,
+        val_cache=args.val_cache,
+        val_frames=args.val_frames,
+        val_every=args.val_every,
+        out_dir=str(out),
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_steps=args.warmup_steps,
+        seed=args.seed,
+        threads=args.threads,
+        max_minutes=args.max_minutes,
+        preprocessed_dir=args.preprocessed_dir,
+        progress=False,
+    )
+    from terrain.train.cli import parse_overrides
+
+    model_cfg = ModelConfig(**parse_overrides(args.model, ModelConfig))
+    state = train(cfg, model_cfg, LossConfig())
+    ckpt = out / "ckpt_last.pt"
+    record: dict[str, Any] = {"name": name, "test": test, "train_sequences": train_seqs, "extras": extras}
+    record["step"] = state.step
+    if state.step < args.steps:
+        record["incomplete"] = True
+        return record
+    thr, sweep = choose_threshold(ckpt, f"{args.eval_cache}:seq={','.join(train_seqs)}")
+    record["threshold"], record["threshold_sweep"] = thr, sweep["rows"]
+    if not test:
+        return record
+    model = checkpoint_predictor(ckpt, thr)
+    model.name = "model"
+    base = BaselinePredictor(privileged=False, n_points=model.n_predicted)
+    res = evaluate_cache(
+        TargetCache(args.eval_cache),
+        [model, base],
+        f"{name}",
+        n_figures=args.figures,
+        fig_dir=Path(args.out) / "figures",
+        sequences=test,
+    )
+    record["per_scene"] = {k: with_within_08(v) for k, v in res.per_scene.items()}
+    record["mean"] = {k: means(v) for k, v in record["per_scene"].items()}
+    return record
+
+
+def markdown(folds: list[dict[str, Any]]) -> str:
+    head = ["fold (test sequences)", "predictor", "threshold", *[h for _, h, _ in TABLE]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    done = [f for f in folds if "mean" in f]
+    for f in done:
+        for pred in ("model", "baseline-scan"):
+            m = f["mean"][pred]
+            thr = f"{f['threshold']:g}" if pred == "model" else "–"
+            cells = [_fmt(m.get(k, math.nan), d) for k, _, d in TABLE]
+            lines.append("| " + " | ".join([f"{f['name']} ({','.join(f['test'])})", pred, thr, *cells]) + " |")
+    if done:
+        mean = fold_mean(done)
+        for pred in ("model", "baseline-scan"):
+            cells = [_fmt(mean[pred][k], d) for k, _, d in TABLE]
+            lines.append("| " + " | ".join([f"**mean of {len(done)} folds**", pred, "", *cells]) + " |")
+        wins = [h for k, h, _ in TABLE if _better(k, mean["model"][k], mean["baseline-scan"][k])]
+        lines += ["", f"The model beats the label-free baseline on {len(wins)}/{len(TABLE)} means: {', '.join(wins)}."]
+    return "\n".join(lines) + "\n"
+
+
+def fold_mean(done: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for pred in ("model", "baseline-scan"):
+        out[pred] = {}
+        for k, _, _ in TABLE:
+            vals = [_num(f["mean"][pred].get(k)) for f in done]
+            vals = [v for v in vals if not math.isnan(v)]
+            out[pred][k] = sum(vals) / len(vals) if vals else math.nan
+    return out
+
+
+def _better(key: str, model: float, base: float) -> bool:
+    model, base = _num(model), _num(base)
+    if math.isnan(model) or math.isnan(base):
+        return False
+    lower = key.startswith("cd")
+    return model < base if lower else model > base
+
+
+def _num(v: Any) -> float:
+    """A metric read back from crossval.json (null = undefined, "inf") as a float."""
+    if v is None:
+        return math.nan
+    return float(v)
+
+
+def _fmt(v: Any, d: int) -> str:
+    v = _num(v)
+    return "n/a" if math.isnan(v) else ("inf" if math.isinf(v) else f"{v:.{d}f}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--folds", required=True, help="test sequences per fold, e.g. 00,01/02,03/04,05/06,07")
+    p.add_argument("--train-cache", required=True, help="synthetic training cache (all of it, every fold)")
+    p.add_argument("--extra-train-cache", action="append", default=[], metavar="PATH[:seq=..][:repeat=N]")
+    p.add_argument("--eval-cache", required=True, help="real target cache: threshold choice and fold tests")
+    p.add_argument("--val-cache", default=None, help="periodic validation during training (e.g. synth-val)")
+    p.add_argument("--val-frames", type=int, default=16)
+    p.add_argument("--val-every", type=int, default=500)
+    p.add_argument("--init-from", default=None, help="checkpoint or model-store version folder to start from")
+    p.add_argument("--out", required=True)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--warmup-steps", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--max-minutes", type=float, default=None, help="per training invocation (rerun to resume)")
+    p.add_argument("--figures", type=int, default=2, help="BEV figures per fold")
+    p.add_argument("--only", default=None, help="comma-separated fold numbers (or 'final') to run now")
+    p.add_argument("--final", action="store_true", help="also train the recipe on every sequence (OUT/final)")
+    p.add_argument("--model", action="append", default=[], metavar="KEY=VALUE", help="ModelConfig override")
+    p.add_argument("--preprocessed-dir", default=None, help="where the preprocessed inputs are cached")
+
+
+def run(args: argparse.Namespace) -> int:
+    from terrain.train.eval_report import json_safe
+
+    folds = parse_folds(args.folds)
+    every = [s for f in folds for s in f]
+    only = {s.strip() for s in args.only.split(",")} if args.only else None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "crossval.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    records: dict[str, Any] = dict(old.get("runs", {}))
+    jobs = [(i, f, [s for s in every if s not in f]) for i, f in enumerate(folds)]
+    if args.final:
+        jobs.append((len(folds), [], every))
+    for i, test, train_seqs in jobs:
+        name = "final" if not test else f"fold{i}"
+        if only is not None and name not in only and str(i) not in only:
+            continue
+        records[name] = run_fold(args, i, test, train_seqs)
+        doc = {"args": {k: v for k, v in vars(args).items() if k != "func"}, "runs": records}
+        path.write_text(json.dumps(json_safe(doc), indent=1))
+    fold_records = [records[f"fold{i}"] for i in range(len(folds)) if f"fold{i}" in records]
+    md = markdown(fold_records)
+    (out / "crossval.md").write_text(md)
+    print(md)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="terrain-model crossval", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
