@@ -236,6 +236,9 @@ def run(args: argparse.Namespace) -> int:
         name = "final" if not test else f"fold{i}"
         if only is not None and name not in only and str(i) not in only:
             continue
+        done = records.get(name, {})
+        if done.get("step") == args.steps and "threshold" in done and done.get("test") == test:
+            continue  # finished on an earlier invocation: rerunning only rewrites the tables
         records[name] = run_fold(args, i, test, train_seqs)
         doc = {"args": {k: v for k, v in vars(args).items() if k != "func"}, "runs": records}
         path.write_text(json.dumps(json_safe(doc), indent=1))
