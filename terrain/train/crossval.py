@@ -12,7 +12,7 @@ Per fold i (run folder OUT/fold{i}, resumable like any training run; rerun the c
 2. choose the confidence threshold on the fold's *training* sequences of --eval-cache (the highest
    F = harmonic mean of acc and Y within 0.4 m, `sweep.f_score`); fold i's sequences play no part;
 3. evaluate the last checkpoint at that threshold on fold i's sequences of --eval-cache, beside the
-   label-free baseline (`terrain.train.evaluate`), with figures of the best and worst scenes.
+   label-free baseline (`terrain.train.evaluate`), with figures of evenly spread scenes and the worst one.
 OUT/crossval.json holds every fold's per-scene metrics; OUT/crossval.md the per-fold table and the
 mean over folds (each fold weighted equally).
 """
@@ -24,6 +24,8 @@ import json
 import math
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from terrain.model.metrics import aggregate
 
@@ -89,7 +91,7 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
     from terrain.data.cache import TargetCache
     from terrain.model.config import ModelConfig
     from terrain.model.loss import LossConfig
-    from terrain.train.evaluate import BaselinePredictor, checkpoint_predictor, evaluate_cache
+    from terrain.train.evaluate import evaluate_cache
     from terrain.train.train import TrainConfig, train
 
     name = "final" if not test else f"fold{i}"
@@ -127,12 +129,9 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
     record["threshold"], record["threshold_sweep"] = thr, sweep["rows"]
     if not test:
         return record
-    model = checkpoint_predictor(ckpt, thr)
-    model.name = "model"
-    base = BaselinePredictor(privileged=False, n_points=model.n_predicted)
     res = evaluate_cache(
         TargetCache(args.eval_cache),
-        [model, base],
+        _fold_predictors(args, name, thr),
         f"{name}",
         n_figures=args.figures,
         fig_dir=Path(args.out) / "figures",
@@ -140,7 +139,50 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
     )
     record["per_scene"] = {k: with_within_08(v) for k, v in res.per_scene.items()}
     record["mean"] = {k: means(v) for k, v in record["per_scene"].items()}
+    record["worst_scene"] = fold_worst_figure(args, name, record)
     return record
+
+
+def _fold_predictors(args: argparse.Namespace, name: str, threshold: float) -> list[Any]:
+    from terrain.train.evaluate import BaselinePredictor, checkpoint_predictor
+
+    model = checkpoint_predictor(Path(args.out) / name / "ckpt_last.pt", threshold)
+    model.name = "model"
+    return [model, BaselinePredictor(privileged=False, n_points=model.n_predicted)]
+
+
+def fold_worst_figure(args: argparse.Namespace, name: str, record: dict[str, Any]) -> str:
+    from terrain.data.cache import TargetCache
+
+    preds = _fold_predictors(args, name, float(record["threshold"]))
+    fig_dir = Path(args.out) / "figures"
+    return worst_scene_figure(TargetCache(args.eval_cache), record["per_scene"], preds, fig_dir, name)
+
+
+def worst_scene_figure(cache: Any, per_scene: dict[str, list], predictors: list, fig_dir: Path, label: str) -> str:
+    """Draw the fold's worst scene for the model (lowest harmonic mean of observed acc and Y within 0.8 m)."""
+    from terrain.train.evaluate import _fig_subtitle, scene_id
+    from terrain.train.figures import bev_figure
+
+    def score(r: dict[str, float]) -> float:
+        a, c = _num(r.get("acc_obs")), _num(r.get("within_0.8_pct")) / 100.0
+        a, c = (0.0 if math.isnan(a) else a), (1.0 if math.isnan(c) else c)
+        return 2 * a * c / (a + c) if a + c > 0 else 0.0
+
+    worst = min(per_scene["model"], key=score)["scene"]
+    i = next(k for k, e in enumerate(cache.entries) if scene_id(e) == worst)
+    sample = cache.load(i)
+    preds = {p.name: np.asarray(p.predict(sample), dtype=np.float64).reshape(-1, 3) for p in predictors}
+    rows = {n: next(r for r in per_scene[n] if r["scene"] == worst) for n in preds}
+    bev_figure(
+        fig_dir / f"{label}_worst_{worst.replace('/', '_')}.png",
+        sample.scan_xyzi,
+        sample.y_xyz,
+        preds,
+        title=f"{label} worst scene {worst}: input blue, prediction green, ground truth Y teal",
+        subtitles={n: _fig_subtitle(r) for n, r in rows.items()},
+    )
+    return worst
 
 
 def markdown(folds: list[dict[str, Any]]) -> str:
@@ -238,6 +280,8 @@ def run(args: argparse.Namespace) -> int:
             continue
         done = records.get(name, {})
         if done.get("step") == args.steps and "threshold" in done and done.get("test") == test:
+            if test and "worst_scene" not in done:  # finished by an older version of this command
+                done["worst_scene"] = fold_worst_figure(args, name, done)
             continue  # finished on an earlier invocation: rerunning only rewrites the tables
         records[name] = run_fold(args, i, test, train_seqs)
         doc = {"args": {k: v for k, v in vars(args).items() if k != "func"}, "runs": records}

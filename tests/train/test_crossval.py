@@ -73,7 +73,9 @@ def test_folds_train_on_other_sequences_and_score_on_their_own(caches: dict[str,
     assert runs["final"]["train_sequences"] == ["04", "05"] and "per_scene" not in runs["final"]
     md = (out / "crossval.md").read_text()
     assert "fold0 (04)" in md and "mean of 2 folds" in md and "acc obs" in md
-    assert any(p.name.startswith("fold0_") for p in (out / "figures").iterdir())
+    figures = [p.name for p in (out / "figures").iterdir()]
+    assert any(n.startswith("fold0_0") for n in figures)
+    assert f"fold0_worst_{f0['worst_scene'].replace('/', '_')}.png" in figures
 
     # rerunning finds every run finished: the same folds, no retraining (checkpoints untouched)
     mtime = (out / "fold0" / "ckpt_last.pt").stat().st_mtime
