@@ -1,5 +1,5 @@
 """`terrain-data`: synth (write synthetic sequences), targets (build the training cache), real-pairs
-(training pairs from real frames with road hidden on purpose), show (figures)."""
+(training pairs from real frames with road hidden on purpose), stats (sim versus real), show (figures)."""
 
 from __future__ import annotations
 
@@ -53,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--sequences", default=None, help="comma-separated sequence names (default: all)")
     r.add_argument("--max-later-frames", type=int, default=None, help="later frames aggregated into G")
     r.add_argument("--overwrite", action="store_true", help="rebuild pairs that already exist")
+
+    st = sub.add_parser("stats", help="sim-versus-real statistics of target caches (JSON + figure)")
+    st.add_argument("--cache", action="append", required=True, type=Path, help="target cache (repeatable)")
+    st.add_argument("--out", type=Path, default=Path("docs/figures/sim_vs_real.png"), help="figure; JSON beside it")
+    st.add_argument("--limit", type=int, default=None, help="at most this many frames per cache (evenly spread)")
 
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
     w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
@@ -135,6 +140,16 @@ def _real_pairs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stats(args: argparse.Namespace) -> int:
+    from terrain.data.stats import write_stats
+
+    doc = write_stats([str(c) for c in args.cache], args.out, args.limit)
+    keys = ("returns_per_scan", "road_share", "sidewalk_share", "vegetation_terrain_share", "road_width_m")
+    for s in doc["caches"]:
+        print(json.dumps({"cache": s["cache"], **{k: s[k] for k in keys}}))
+    return 0
+
+
 def _show(args: argparse.Namespace) -> int:
     from terrain.data.cache import TargetCache
     from terrain.data.figures import plot_layouts, plot_sample
@@ -161,7 +176,7 @@ def _show(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    commands = {"synth": _synth, "targets": _targets, "real-pairs": _real_pairs, "show": _show}
+    commands = {"synth": _synth, "targets": _targets, "real-pairs": _real_pairs, "stats": _stats, "show": _show}
     return commands[args.command](args)
 
 
