@@ -260,6 +260,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preprocessed-dir", default=None, help="where the preprocessed inputs are cached")
 
 
+def save_record(path: Path, args: dict[str, Any], name: str, record: dict[str, Any]) -> dict[str, Any]:
+    """Merge one run's record into crossval.json under a file lock, so folds run by parallel
+    invocations (`--only 0` beside `--only 1`) never overwrite each other; returns all records."""
+    import fcntl
+    import os
+
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        doc = json.loads(path.read_text()) if path.is_file() else {"runs": {}}
+        doc["args"] = {k: v for k, v in args.items() if k != "func"}
+        doc["runs"][name] = record
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, path)
+    return dict(doc["runs"])
+
+
 def run(args: argparse.Namespace) -> int:
     from terrain.train.eval_report import json_safe
 
@@ -282,10 +299,12 @@ def run(args: argparse.Namespace) -> int:
         if done.get("step") == args.steps and "threshold" in done and done.get("test") == test:
             if test and "worst_scene" not in done:  # finished by an older version of this command
                 done["worst_scene"] = fold_worst_figure(args, name, done)
+                save_record(path, vars(args), name, done)
             continue  # finished on an earlier invocation: rerunning only rewrites the tables
         records[name] = run_fold(args, i, test, train_seqs)
-        doc = {"args": {k: v for k, v in vars(args).items() if k != "func"}, "runs": records}
-        path.write_text(json.dumps(json_safe(doc), indent=1))
+        records = save_record(path, vars(args), name, json_safe(records[name]))
+    if path.is_file():  # folds other invocations finished meanwhile count too
+        records = json.loads(path.read_text())["runs"]
     fold_records = [records[f"fold{i}"] for i in range(len(folds)) if f"fold{i}" in records]
     md = markdown(fold_records)
     (out / "crossval.md").write_text(md)
