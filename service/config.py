@@ -47,9 +47,8 @@ class Settings(BaseSettings):
     max_batch_size: int = Field(default=8, ge=1, le=256)
     max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
-    # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most). On 2 cores,
-    # bench/bench_service.py gave HTTP p50 47.4 ms and 38.0 scans/s at 4 clients with 1 inference thread
-    # (bench/results/service.json) against 52.4 ms and 30.8 scans/s with 2 (the run before this default).
+    # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most); measured by
+    # bench/bench_service.py (bench/results/service.json).
     torch_threads: int = Field(default_factory=lambda: max(1, (os.cpu_count() or 2) - 1), ge=1, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
     default_deadline_ms: float | None = Field(default=None, gt=0, le=600_000)  # None = no deadline unless asked

@@ -164,7 +164,7 @@ class Pipeline:
         self.inflight = 0
 
     @contextlib.contextmanager
-    def admission(self, transport: str = "http") -> Iterator[None]:
+    def admission(self) -> Iterator[None]:
         """Reserve a place for one request, or raise 503 queue_full; `predict` inside it does not reserve again.
 
         Transports enter it before reading a body they would otherwise buffer for nothing; `predict`
@@ -200,9 +200,6 @@ class Pipeline:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
-
-    def model_names(self) -> list[str]:
-        return self.store.names()
 
     # --- inference thread ---
     def run_batch(self, batch: list[Pending]) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
@@ -255,7 +252,7 @@ class Pipeline:
         t0 = req.received_at if req.received_at is not None else time.monotonic()
         model_label, version_label = UNKNOWN_MODEL_LABEL, ""
         try:
-            with self.admission(req.transport):
+            with self.admission():
                 return await self._predict_outputs(req, outputs, t0)
         except ServiceError as err:
             self.metrics.observe_error(req.transport, err, time.monotonic() - t0, model_label, version_label)

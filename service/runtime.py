@@ -70,13 +70,8 @@ class ServiceRuntime:
         self.started = True
 
     def _start_zenoh(self, loop: asyncio.AbstractEventLoop) -> None:
-        try:
-            from service.zenoh_transport import ZenohTransport
-        except ModuleNotFoundError as exc:
-            if exc.name != "service.zenoh_transport":
-                raise
-            log.error("TERRAIN_ZENOH_ENABLED is true but service/zenoh_transport.py does not exist; serving HTTP only")
-            return
+        from service.zenoh_transport import ZenohTransport  # imported only when enabled: zenoh is a native library
+
         transport = ZenohTransport(self.settings, self.pipeline, loop, self.metrics)
         transport.start()
         self.zenoh = transport

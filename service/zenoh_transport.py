@@ -10,8 +10,8 @@ small thread pool, never from Zenoh's threads nor the event loop.
 Every query is finalized (`with query:`) exactly once, whatever happens: a query that is never
 dropped leaves its caller waiting until its timeout.
 
-Runtime use (service/__main__.py): `t = ZenohTransport(settings, pipeline, loop, metrics); t.start()`
-... `t.stop()`. See docs/zenoh.md for the key expressions, parameters and attachments.
+The runtime (service/runtime.py) starts and stops it beside the HTTP server. See docs/zenoh.md for the
+key expressions, parameters and attachments.
 """
 
 from __future__ import annotations

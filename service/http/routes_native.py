@@ -89,7 +89,7 @@ async def _predict(
     runtime.store.get(name, version)  # 404 before reading a body we could not use
     row_bytes = 4 * SCAN_FIELDS[fields]
     max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
-    with runtime.pipeline.admission("http"):  # 503 before buffering a body we could not serve
+    with runtime.pipeline.admission():  # 503 before buffering a body we could not serve
         limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
         body = await read_body(request, max_bytes, limit, s.body_timeout_s)
         points = decode_points(body, fields, max_points=s.max_points)

@@ -243,7 +243,7 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
     s = runtime.settings
     check_identity_encoding(request)
     runtime.store.get(name, version)
-    with runtime.pipeline.admission("v2"):  # 503 before buffering a body we could not serve
+    with runtime.pipeline.admission():  # 503 before buffering a body we could not serve
         body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
                                s.body_timeout_s)
         header_length = request.headers.get(HEADER_LENGTH)
