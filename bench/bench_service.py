@@ -113,12 +113,11 @@ class InProcess:
         asyncio.run_coroutine_threadsafe(self.runtime.start(), self.loop).result()
 
     def caller(self, scan: bytes, timings: list[dict[str, float]]) -> Callable[[], None]:
-        from service.pipeline import PredictRequest, decode_points
+        from service.contract import PredictRequest
 
         def call() -> None:
-            points = decode_points(scan, "xyzi", max_points=self.settings.max_points)  # as a transport does
-            req = PredictRequest(points=points, model=self.model, transport="inprocess")
-            result = asyncio.run_coroutine_threadsafe(self.runtime.pipeline.predict(req), self.loop).result()
+            req = PredictRequest(self.model)  # as a transport does: the scan bytes beside the request
+            (result,) = asyncio.run_coroutine_threadsafe(self.runtime.pipeline.predict(req, scan), self.loop).result()
             timings.append(result.timing_ms)
 
         return call

@@ -18,10 +18,11 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from service.contract import OUTPUTS
+
 # The repository's shipped store: <repo>/model_store, next to the `service` package.
 DEFAULT_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
 DEFAULT_MODEL = "pointr-terrain"
-STREAM_OUTPUTS = ("predicted", "extended")
 _ZENOH_KEY_FORBIDDEN = set("*$?#")
 
 
@@ -67,7 +68,7 @@ class Settings(BaseSettings):
     zenoh_prefix: str = "terrain"
     zenoh_stream_key: str = "robot/*/lidar/points"  # streams: subscribe here
     zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
-    zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(STREAM_OUTPUTS))
+    zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(OUTPUTS))
     zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
 
     log_level: Literal["debug", "info", "warning", "error"] = "info"
@@ -122,9 +123,9 @@ class Settings(BaseSettings):
     @field_validator("zenoh_stream_outputs")
     @classmethod
     def _stream_outputs(cls, v: list[str]) -> list[str]:
-        bad = [x for x in v if x not in STREAM_OUTPUTS]
+        bad = [x for x in v if x not in OUTPUTS]
         if bad or not v:
-            raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(STREAM_OUTPUTS)}, got {v}")
+            raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(OUTPUTS)}, got {v}")
         return list(dict.fromkeys(v))
 
     @model_validator(mode="after")

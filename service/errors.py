@@ -24,7 +24,6 @@ class ServiceError(Exception):
         self.code = code
         self.detail = detail
         self.retry_after_s = retry_after_s
-        self.recorded = False  # set once metrics counted it, so no layer counts it twice
 
     def to_dict(self) -> dict[str, Any]:
         """The HTTP error body; the Zenoh transport adds `status`."""

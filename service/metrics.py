@@ -18,17 +18,22 @@ Names (all prefixed `terrain_`), for dashboards and for the transports:
 | model_serving_version | terrain_model_serving_version (gauge) | model |
 
 `outcome` is "ok" or the error code (e.g. "queue_full"); `reason` of a rejection is the error code.
-Transports record errors raised *before* `Pipeline.predict` (decode, 413, 415, 401) with
-`observe_error(...)`; `Pipeline.predict` records its own requests. The Zenoh stream transport counts
-dropped frames with `stream_frame_dropped(reason)` (e.g. "stale", "error").
+Each transport records every request once, where it answers: `observe_result(...)` or
+`observe_error(...)` (labels from `ModelStore.metric_labels`); the pipeline records only its stages.
+The Zenoh stream transport counts dropped frames with `stream_frame_dropped(reason)` (e.g. "stale").
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from service.errors import ServiceError
+
+if TYPE_CHECKING:
+    from service.contract import PredictResult
 
 # Latency buckets in seconds: 1 ms .. 10 s, dense around the 10-200 ms we aim for.
 _LATENCY_BUCKETS_S = (
@@ -92,17 +97,14 @@ class Metrics:
     def observe_request(self, transport: str, model: str, version: int | str, outcome: str, seconds: float) -> None:
         self.request_duration.labels(transport, model, str(version), outcome).observe(seconds)
 
+    def observe_result(self, transport: str, result: PredictResult) -> None:
+        """Record a request answered with `result` (its total counts from receipt)."""
+        self.observe_request(transport, result.model, result.version, "ok", result.timing_ms["total"] / 1000.0)
+
     def observe_error(
         self, transport: str, err: ServiceError, seconds: float, model: str = UNKNOWN_MODEL_LABEL, version: str = ""
     ) -> None:
-        """Record a request that failed with `err` (latency by outcome, and the rejection counter).
-
-        Idempotent per error object: `Pipeline.predict` records its own errors, so a transport may call
-        this on every ServiceError it catches without counting one twice.
-        """
-        if err.recorded:
-            return
-        err.recorded = True
+        """Record a request that failed with `err` (latency by outcome, and the rejection counter)."""
         self.rejections.labels(transport, err.code).inc()
         self.observe_request(transport, model, version, err.code, seconds)
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from service.errors import ServiceError
-from service.metrics import Metrics
+from service.metrics import UNKNOWN_MODEL_LABEL, Metrics
 from terrain_spec import ManifestError, ModelManifest
 
 log = logging.getLogger("service.model_store")
@@ -199,6 +199,16 @@ class ModelStore:
                 404, "unknown_version", f"model {name!r} has no loaded version {version}; loaded: {sorted(table)}"
             )
         return lm
+
+    def metric_labels(self, name: object, version: int | None = None) -> tuple[str, str]:
+        """(model, version) labels of a request: what answers it, else the model if loaded, else `_unknown`
+        with no version, so that clients sending junk cannot grow the label set."""
+        if not isinstance(name, str) or name not in self._models:
+            return UNKNOWN_MODEL_LABEL, ""
+        try:
+            return name, str(self.get(name, version).version)
+        except ServiceError:
+            return name, ""
 
     def describe(self, name: str) -> dict[str, object]:
         """The `GET /v1/models` entry of a model (contracts.md)."""

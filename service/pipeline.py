@@ -1,8 +1,10 @@
-"""The request path both transports share: decode -> validate -> preprocess -> batch -> forward -> filter.
+"""The request path every transport shares: check -> decode -> preprocess -> batch -> forward -> filter.
 
-HTTP and Zenoh only translate their wire format into a `PredictRequest` and a `PredictResult` /
-`ServiceError` back. Everything that decides an answer lives here, so both transports give the same
-answers, the same errors and the same metrics.
+Transports translate their wire format into a `PredictRequest` and the scan (service/contract.py),
+and the `PredictResult`s or the `ServiceError` back. Everything that decides an answer lives here, so
+every transport gives the same answers and the same errors; each transport records the outcome of
+its requests once, where it answers (the pipeline records only its stages: preprocess, queue,
+inference, batch size).
 
 Threads: preprocessing (crop + farthest point sampling) runs in a small thread pool, TorchScript
 forwards run on the batcher's one inference thread; the event loop only awaits.
@@ -17,95 +19,36 @@ import asyncio
 import contextlib
 import contextvars
 import logging
-import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from service.batcher import Batcher, Pending
 from service.config import Settings
+from service.contract import (
+    FIELDS,
+    OUTPUTS,
+    PredictRequest,
+    PredictResult,
+    body_limit,
+    check_fields,
+    decode_points,
+    too_large,
+)
 from service.errors import ServiceError, bad_parameter
-from service.metrics import UNKNOWN_MODEL_LABEL, Metrics
+from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
-from terrain_spec import PreprocessError, ScanFormatError, decode_scan, preprocess
+from terrain_spec import PreprocessError, preprocess
 
-__all__ = [
-    "FIELDS",
-    "OUTPUTS",
-    "Pipeline",
-    "PredictRequest",
-    "PredictResult",
-    "ServiceError",
-    "decode_points",
-]
+__all__ = ["Pipeline"]
 
 log = logging.getLogger("service.pipeline")
-OUTPUTS = ("predicted", "extended")
-FIELDS: dict[str, tuple[str, ...]] = {
-    "predicted": ("x", "y", "z", "confidence"),
-    "extended": ("x", "y", "z", "predicted"),
-}
-SCAN_FIELDS = {"xyzi": 4, "xyz": 3}
 _ADMITTED: contextvars.ContextVar[bool] = contextvars.ContextVar("terrain_admitted", default=False)
-
-
-@dataclass
-class PredictRequest:
-    points: np.ndarray  # (N, 3) or (N, 4) float32, already decoded
-    model: str
-    version: int | None = None  # None = the serving (latest) version
-    output: str = "predicted"  # "predicted" | "extended"
-    deadline: float | None = None  # absolute time.monotonic() seconds
-    transport: str = "http"  # metric label: "http" | "zenoh" | "zenoh_stream" | "v2"
-    received_at: float | None = None  # time.monotonic() when the transport got it (latency start); None = now
-
-
-@dataclass
-class PredictResult:
-    rows: np.ndarray  # (K, 4) float32: x,y,z,confidence or x,y,z,predicted
-    fields: tuple[str, ...]
-    model: str
-    version: int
-    dropped_nonfinite: int
-    timing_ms: dict[str, float] = field(default_factory=dict)  # keys: queue, preprocess, inference, total
-
-
-def decode_points(
-    buf: bytes | bytearray | memoryview, fields: str = "xyzi", *, max_points: int | None = None
-) -> np.ndarray:
-    """Scan bytes (float32 LE rows) -> (N, 4) or (N, 3) float32; raises ServiceError like the HTTP API.
-
-    A `bytearray` is taken over without a copy (the array views it: do not reuse the buffer); other
-    buffers are copied.
-
-    400 bad_length (not a whole number of rows), 413 too_large (more than `max_points` rows),
-    422 bad_parameter (fields not "xyzi"/"xyz"), 422 too_few_points (no rows at all).
-    """
-    n_fields = SCAN_FIELDS.get(fields)
-    if n_fields is None:
-        raise bad_parameter("fields", "'xyzi' (x,y,z,remission rows) or 'xyz' (x,y,z rows)", fields)
-    row_bytes = 4 * n_fields
-    if max_points is not None and len(buf) > max_points * row_bytes:
-        raise ServiceError(
-            413, "too_large",
-            f"scan of {len(buf)} bytes holds more than the maximum of {max_points} points "
-            f"({max_points * row_bytes} bytes at {row_bytes} bytes per point)",
-        )
-    try:
-        if isinstance(buf, bytearray) and len(buf) % row_bytes == 0 and sys.byteorder == "little":
-            # the transport's own buffer: a zero-copy float32 view instead of decode_scan's copy (MBs per scan)
-            points = np.frombuffer(buf, dtype=np.float32).reshape(-1, n_fields)
-        else:
-            points = decode_scan(buf, n_fields)
-    except ScanFormatError as exc:
-        raise ServiceError(400, "bad_length", f"{exc} (fields={fields})") from exc
-    if points.shape[0] == 0:
-        raise ServiceError(422, "too_few_points", "the scan holds no points")
-    return points
+Scan = bytes | bytearray | memoryview | np.ndarray  # float32 LE rows of `PredictRequest.fields`, or (N, 3|4) float32
 
 
 @dataclass
@@ -219,22 +162,38 @@ class Pipeline:
             out.append((pred[i], conf[i], queue_s, inference_s))
         return out
 
-    # --- event loop ---
-    def _validate(self, req: PredictRequest) -> None:
-        if req.output not in OUTPUTS:
-            raise bad_parameter("output", "'predicted' or 'extended'", req.output)
-        pts = req.points
-        if not isinstance(pts, np.ndarray) or pts.ndim != 2 or pts.shape[1] not in (3, 4):
-            shape = getattr(pts, "shape", type(pts).__name__)
-            raise ServiceError(400, "bad_shape", f"points must be an (N, 3) or (N, 4) float32 array, got {shape}")
-        if pts.dtype != np.float32:
-            raise ServiceError(400, "bad_dtype", f"points must be float32, got {pts.dtype}")
-        if pts.shape[0] > self.settings.max_points:
+    # --- the contract, on the event loop ---
+    def check(self, req: PredictRequest) -> LoadedModel:
+        """What can be refused before a body is read: 404 model/version, 422 outputs or fields."""
+        lm = self.store.get(req.model, req.version)
+        bad = [out for out in req.outputs if out not in OUTPUTS]
+        if bad or not req.outputs:
+            raise bad_parameter("output", "'predicted' or 'extended'", bad[0] if bad else req.outputs)
+        check_fields(req.fields)
+        return lm
+
+    def body_limit(self, fields: str) -> tuple[int, str]:
+        """The most bytes a scan body of `fields` rows may have, and its name for the 413 detail."""
+        return body_limit(fields, self.settings.max_points, self.settings.max_body_bytes)
+
+    def decode(self, req: PredictRequest, scan: Scan) -> np.ndarray:
+        """Scan bytes or array -> (N, 3|4) float32 points: 413, 400, 422 (in that order) when they do not fit."""
+        if not isinstance(scan, np.ndarray):
+            max_bytes, limit = self.body_limit(req.fields)
+            if len(scan) > max_bytes:
+                raise too_large(len(scan), max_bytes, limit)
+            return decode_points(scan, req.fields)
+        if scan.ndim != 2 or scan.shape[1] not in (3, 4):
+            raise ServiceError(400, "bad_shape", f"points must be an (N, 3) or (N, 4) float32 array, got {scan.shape}")
+        if scan.dtype != np.float32:
+            raise ServiceError(400, "bad_dtype", f"points must be float32, got {scan.dtype}")
+        if scan.shape[0] > self.settings.max_points:
             raise ServiceError(
-                413, "too_large", f"scan has {pts.shape[0]} points; the maximum is {self.settings.max_points}"
+                413, "too_large", f"scan has {scan.shape[0]} points; the maximum is {self.settings.max_points}"
             )
-        if pts.shape[0] == 0:
+        if scan.shape[0] == 0:
             raise ServiceError(422, "too_few_points", "the scan holds no points")
+        return scan
 
     @staticmethod
     def _check_deadline(deadline: float | None, stage: str, t0: float) -> None:
@@ -244,55 +203,40 @@ class Pipeline:
                 f"the request's deadline passed {stage} ({1000 * (time.monotonic() - t0):.1f} ms after receipt)",
             )
 
-    async def predict(self, req: PredictRequest) -> PredictResult:
-        return (await self.predict_outputs(req, (req.output,)))[0]
+    async def predict(self, req: PredictRequest, scan: Scan) -> list[PredictResult]:
+        """One inference, one result per `req.outputs`; raises ServiceError. Admits the request itself
+        unless the transport already did (to refuse with 503 before reading a body)."""
+        lm = self.check(req)
+        points = self.decode(req, scan)
+        with self.admission():
+            return await self._predict(req, lm, points)
 
-    async def predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...]) -> list[PredictResult]:
-        """One inference, several output formats (the v2 endpoint may ask for both)."""
-        t0 = req.received_at if req.received_at is not None else time.monotonic()
-        model_label, version_label = UNKNOWN_MODEL_LABEL, ""
-        try:
-            with self.admission():
-                return await self._predict_outputs(req, outputs, t0)
-        except ServiceError as err:
-            self.metrics.observe_error(req.transport, err, time.monotonic() - t0, model_label, version_label)
-            raise
-
-    async def _predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...], t0: float) -> list[PredictResult]:
-        model_label, version_label = UNKNOWN_MODEL_LABEL, ""
-        try:
-            lm = self.store.get(req.model, req.version)
-            model_label, version_label = lm.name, str(lm.version)
-            for out in outputs:
-                self._validate(PredictRequest(req.points, req.model, req.version, out))
-            deadline = req.deadline
-            if deadline is None and self.settings.default_deadline_ms is not None:
-                deadline = t0 + self.settings.default_deadline_ms / 1000.0
-            self._check_deadline(deadline, "before preprocessing", t0)
-            if self._pool is None:
-                raise ServiceError(503, "not_ready", "the pipeline is not started", retry_after_s=1.0)
-            loop = asyncio.get_running_loop()
-            t_pre0 = time.monotonic()
-            prep: _Prepared = await loop.run_in_executor(self._pool, _prepare, req.points, lm, "extended" in outputs)
-            t_pre = time.monotonic()
-            self.metrics.preprocess.labels(model_label, version_label).observe(t_pre - t_pre0)
-            self._check_deadline(deadline, "during preprocessing", t0)
-            fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
-            pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
-            thr = lm.manifest.confidence_threshold
-            rows = [format_rows(out, pred, conf, thr, prep.input_xyz) for out in outputs]
-        except ServiceError as err:
-            self.metrics.observe_error(req.transport, err, time.monotonic() - t0, model_label, version_label)
-            raise
-        total_s = time.monotonic() - t0
+    async def _predict(self, req: PredictRequest, lm: LoadedModel, points: np.ndarray) -> list[PredictResult]:
+        t0 = req.received_at
+        labels = (lm.name, str(lm.version))
+        deadline = req.deadline
+        if deadline is None and self.settings.default_deadline_ms is not None:
+            deadline = t0 + self.settings.default_deadline_ms / 1000.0
+        self._check_deadline(deadline, "before preprocessing", t0)
+        if self._pool is None:
+            raise ServiceError(503, "not_ready", "the pipeline is not started", retry_after_s=1.0)
+        loop = asyncio.get_running_loop()
+        t_pre0 = time.monotonic()
+        prep: _Prepared = await loop.run_in_executor(self._pool, _prepare, points, lm, "extended" in req.outputs)
+        t_pre = time.monotonic()
+        self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
+        self._check_deadline(deadline, "during preprocessing", t0)
+        fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
+        pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
+        thr = lm.manifest.confidence_threshold
+        rows = [format_rows(out, pred, conf, thr, prep.input_xyz) for out in req.outputs]
         timing_ms = {
             "queue": 1000 * queue_s,
             "preprocess": 1000 * (t_pre - t_pre0),
             "inference": 1000 * inference_s,
-            "total": 1000 * total_s,
+            "total": 1000 * (time.monotonic() - t0),  # receipt to answer: the one total every transport reports
         }
-        self.metrics.observe_request(req.transport, model_label, version_label, "ok", total_s)
         return [
             PredictResult(r, FIELDS[out], lm.name, lm.version, prep.dropped_nonfinite, dict(timing_ms))
-            for out, r in zip(outputs, rows, strict=True)
+            for out, r in zip(req.outputs, rows, strict=True)
         ]

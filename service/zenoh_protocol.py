@@ -21,13 +21,12 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from service.config import STREAM_OUTPUTS
+from service.contract import MAX_DEADLINE_MS, OUTPUTS, PredictRequest, deadline_at
 from service.errors import ServiceError, bad_parameter
 
 if TYPE_CHECKING:
-    from service.pipeline import PredictResult
+    from service.contract import PredictResult
 
-MAX_DEADLINE_MS = 3_600_000  # the HTTP limit (service/http/deps.py parse_deadline)
 # Key chunks a Zenoh key expression may use as wildcards or DSL; a model name must have none.
 _NON_CONCRETE = ("*", "$", "?", "#")
 
@@ -43,11 +42,10 @@ class QueryParams(BaseModel):
     version: int | None = None  # HTTP: the /versions/{version}/ path segment
     deadline_ms: Annotated[float | None, Field(gt=0, le=MAX_DEADLINE_MS)] = None
 
-    def deadline(self, received_monotonic_s: float) -> float | None:
-        """Absolute `time.monotonic()` deadline, counted from when the query was received."""
-        if self.deadline_ms is None:
-            return None
-        return received_monotonic_s + self.deadline_ms / 1000.0
+    def request(self, model: str, received_at: float) -> PredictRequest:
+        """The pipeline's request for a query on `<prefix>/<model>/predict` received at `received_at`."""
+        deadline = deadline_at(self.deadline_ms, received_at)
+        return PredictRequest(model, self.version, (self.output,), self.fields, deadline, received_at)
 
 
 def parse_query_params(get: Callable[[str], str | None]) -> QueryParams:
@@ -132,7 +130,7 @@ def derived_key(source_key: str, output: str) -> str:
 
 def is_own_output(key: str) -> bool:
     """True for keys this service publishes: a stream key like `robot/**` must not feed them back."""
-    return any(key == f"terrain/{o}" or key.endswith(f"/terrain/{o}") for o in STREAM_OUTPUTS)
+    return any(key == f"terrain/{o}" or key.endswith(f"/terrain/{o}") for o in OUTPUTS)
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,8 @@ from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
+from service.contract import PredictRequest, PredictResult
 from service.errors import ServiceError
-from service.pipeline import PredictRequest
 from service.zenoh_protocol import derived_key, parse_stream_meta, result_attachment
 
 log = logging.getLogger(__name__)
@@ -154,8 +152,9 @@ class LatestOnlyScheduler:
 class StreamWorker:
     """Turns one stream scan into its published predictions (`process` is the scheduler's callback).
 
-    The network runs once per scan for all configured outputs (`Pipeline.predict_outputs`), so
+    The network runs once per scan for all configured outputs (one `Pipeline.predict`), so
     publishing both `predicted` and `extended` costs one forward.
+    Each scan is recorded once: `on_result` when published, `on_error(exc, received_s)` when refused.
     Bad scans and refused requests are logged (at most once per source and second) and counted in
     `terrain_stream_frames_dropped_total{reason=<error code>}`; they never stop the stream.
     """
@@ -166,52 +165,41 @@ class StreamWorker:
         pipeline: Any,
         model: str,
         outputs: tuple[str, ...],
-        decode: Callable[[bytes, str], np.ndarray],
         publish: Callable[[str, bytes, bytes], None],
         io: Executor,
         on_drop: Callable[[str], None],
-        on_error: Callable[[ServiceError, float], None] | None = None,
+        on_result: Callable[[PredictResult], None],
+        on_error: Callable[[ServiceError, float], None],
     ) -> None:
         self._pipeline = pipeline
         self._model = model
         self._outputs = outputs
-        self._decode = decode
         self._publish = publish
         self._io = io
         self._on_drop = on_drop
+        self._on_result = on_result
         self._on_error = on_error
         self._last_log: dict[str, float] = {}
 
     async def process(self, frame: StreamFrame) -> None:
         try:
             meta = parse_stream_meta(frame.attachment)
-            points = self._decode(frame.payload, meta.fields)
-        except ServiceError as exc:
-            if self._on_error is not None:
-                self._on_error(exc, time.monotonic() - frame.received_s)
-            self._drop(frame, exc.code, exc.detail)
-            return
-        try:
-            results = await self._pipeline.predict_outputs(
-                PredictRequest(points=points, model=self._model, output=self._outputs[0], transport="zenoh_stream"),
-                self._outputs,
-            )
-        except ServiceError as exc:  # recorded as a request by the pipeline; counted here as a dropped frame
+            req = PredictRequest(self._model, outputs=self._outputs, fields=meta.fields, received_at=frame.received_s)
+            results = await self._pipeline.predict(req, frame.payload)
+        except ServiceError as exc:  # recorded as a request, counted as a dropped frame
+            self._on_error(exc, frame.received_s)
             self._drop(frame, exc.code, exc.detail)
             return
         except Exception as exc:  # noqa: BLE001 - one broken scan must not end the stream
             log.exception("stream %s: unexpected error in the pipeline", frame.key)
             self._drop(frame, "internal_error", f"{type(exc).__name__}: {exc}")
             return
+        self._on_result(results[0])
         extra = {**meta.echo(), "source_key": frame.key}
-        total_ms = round(1000.0 * (time.monotonic() - frame.received_s), 3)  # from receipt: waiting included
         messages = []
-        for output, out in zip(self._outputs, results, strict=True):
-            att_dict = result_attachment(out, extra)
-            att_dict["timing_ms"]["total"] = total_ms
-            att = json.dumps(att_dict, separators=(",", ":")).encode()
-            rows = np.ascontiguousarray(out.rows, dtype="<f4").tobytes()
-            messages.append((derived_key(frame.key, output), rows, att))
+        for output, out in zip(self._outputs, results, strict=True):  # total counts from receipt: waiting included
+            att = json.dumps(result_attachment(out, extra), separators=(",", ":")).encode()
+            messages.append((derived_key(frame.key, output), out.encode(), att))
         loop = asyncio.get_running_loop()
         try:
             await loop.run_in_executor(self._io, self._publish_all, messages)

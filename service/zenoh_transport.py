@@ -25,14 +25,12 @@ import time
 from collections import OrderedDict
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from service.config import Settings
+from service.contract import PredictRequest, PredictResult
 from service.errors import ServiceError
-from service.pipeline import SCAN_FIELDS, PredictRequest, decode_points
 from service.zenoh_protocol import (
-    QueryParams,
     error_payload,
     is_own_output,
     model_from_key,
@@ -44,6 +42,7 @@ from service.zenoh_streams import LatestOnlyScheduler, StreamFrame, StreamWorker
 
 log = logging.getLogger(__name__)
 
+_Answer = concurrent.futures.Future[tuple[PredictResult, bytes]]  # a query's result and reply attachment
 _REPLY_THREADS = 2  # per pool; replies are memcpy + socket writes: two keep one slow caller from blocking others
 
 
@@ -110,11 +109,11 @@ class ZenohTransport:
             pipeline=self._pipeline,
             model=s.zenoh_stream_model,
             outputs=tuple(s.zenoh_stream_outputs),
-            decode=self._decode,
             publish=self._publish,
             io=self._pub_io,
             on_drop=self._count_drop,
-            on_error=lambda exc, seconds: self._observe_error("zenoh_stream", exc, seconds),
+            on_result=lambda result: self._record("zenoh_stream", result),
+            on_error=lambda exc, received_s: self._record("zenoh_stream", exc, s.zenoh_stream_model, None, received_s),
         )
         streams = "off"
         if s.zenoh_stream_enabled:  # off on load-balanced replicas: one consumer per stream keeps "latest only"
@@ -196,87 +195,55 @@ class ZenohTransport:
     # ------------------------------------------------------------------ queryable
 
     def _on_query(self, query: zenoh.Query) -> None:
-        """Zenoh thread: validate, schedule on the loop, return. Never raises, never blocks long."""
+        """Zenoh thread: parse, schedule on the loop, return. Never raises, never blocks long."""
         received_s = time.monotonic()
         with self._inflight_cv:
             self._inflight += 1
+        asked: tuple[str | None, int | None] = (None, None)  # model and version, for the metric labels
         try:
             key = str(query.key_expr)
             if not self._accepting:
                 raise ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0)
             model = model_from_key(key, self._settings.zenoh_prefix)
+            asked = (model, None)
             params = parse_query_params(query.parameters.get)
+            asked = (model, params.version)
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            coro = self._predict_query(model, params, payload, received_s)
+            coro = self._predict_query(params.request(model, received_s), payload)
             try:
                 fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
             except RuntimeError:  # loop closed
                 coro.close()
                 raise ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0) from None
         except ServiceError as exc:
-            self._observe_error("zenoh", exc, time.monotonic() - received_s)
-            self._submit_reply(query, None, exc)
+            self._submit_reply(query, None, exc, asked, received_s)
             return
         except Exception as exc:  # noqa: BLE001 - a Zenoh callback must never raise
             log.exception("zenoh query %s: unexpected error", query.key_expr)
-            self._submit_reply(query, None, _internal(exc))
+            self._submit_reply(query, None, _internal(exc), asked, received_s)
             return
-        fut.add_done_callback(lambda f: self._submit_reply(query, f, None))
+        fut.add_done_callback(lambda f: self._submit_reply(query, f, None, asked, received_s))
 
-    async def _predict_query(
-        self, model: str, params: QueryParams, payload: bytes, received_s: float
-    ) -> tuple[bytes, bytes]:
-        """Loop thread: check, decode, predict, encode, in HTTP's order (404 before 413 before 400).
-        Returns (rows payload, attachment)."""
+    async def _predict_query(self, req: PredictRequest, payload: bytes) -> tuple[PredictResult, bytes]:
+        """Loop thread: the prediction and its reply attachment."""
+        (result,) = await self._pipeline.predict(req, payload)
+        return result, json.dumps(result_attachment(result), separators=(",", ":")).encode()
+
+    def _submit_reply(self, query: zenoh.Query, fut: _Answer | None, exc: ServiceError | None,
+                      asked: tuple[str | None, int | None], received_s: float) -> None:
         try:
-            self._pipeline.store.get(model, params.version)  # 404 unknown_model / unknown_version
-            self._check_size(len(payload), params.fields)
-            points = self._decode(payload, params.fields)
-        except ServiceError as exc:
-            self._observe_error("zenoh", exc, time.monotonic() - received_s)
-            raise
-        result = await self._pipeline.predict(
-            PredictRequest(
-                points=points,
-                model=model,
-                version=params.version,
-                output=params.output,
-                deadline=params.deadline(received_s),
-                transport="zenoh",
-            )
-        )
-        rows = np.ascontiguousarray(result.rows, dtype="<f4").tobytes()
-        # like HTTP's Server-Timing: total counts from receipt (decode and scheduling included)
-        att = result_attachment(result)
-        att["timing_ms"]["total"] = round(1000.0 * (time.monotonic() - received_s), 3)
-        return rows, json.dumps(att, separators=(",", ":")).encode()
-
-    def _check_size(self, n_bytes: int, fields: str) -> None:
-        """HTTP's 413 rule and message (service/http/routes_native.py): the tighter of the byte and point limits."""
-        s = self._settings
-        row_bytes = 4 * SCAN_FIELDS[fields]
-        max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
-        if n_bytes > max_bytes:
-            limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
-            raise ServiceError(413, "too_large", f"body is {n_bytes} bytes; the maximum is {max_bytes} bytes ({limit})")
-
-    def _submit_reply(
-        self, query: zenoh.Query, fut: concurrent.futures.Future[tuple[bytes, bytes]] | None, exc: ServiceError | None
-    ) -> None:
-        try:
-            self._io.submit(self._reply, query, fut, exc)
+            self._io.submit(self._reply, query, fut, exc, asked, received_s)
         except RuntimeError:  # pool shut down (stop timed out): answer inline rather than leave it hanging
-            self._reply(query, fut, exc)
+            self._reply(query, fut, exc, asked, received_s)
 
-    def _reply(
-        self, query: zenoh.Query, fut: concurrent.futures.Future[tuple[bytes, bytes]] | None, exc: ServiceError | None
-    ) -> None:
-        """IO thread: send the one reply and finalize the query."""
+    def _reply(self, query: zenoh.Query, fut: _Answer | None, exc: ServiceError | None,
+               asked: tuple[str | None, int | None], received_s: float) -> None:
+        """IO thread: record and send the one reply, and finalize the query."""
         try:
             with query:
                 if exc is None and fut is not None:
                     try:
-                        rows, attachment = fut.result()
+                        result, attachment = fut.result()
                     except ServiceError as e:
                         exc = e
                     except concurrent.futures.CancelledError:
@@ -285,9 +252,11 @@ class ZenohTransport:
                         log.exception("zenoh query %s: pipeline failed", query.key_expr)
                         exc = _internal(e)
                     else:
-                        query.reply(str(query.key_expr), rows, attachment=attachment)
+                        self._record("zenoh", result)
+                        query.reply(str(query.key_expr), result.encode(), attachment=attachment)
                         return
                 assert exc is not None
+                self._record("zenoh", exc, *asked, received_s)
                 query.reply_err(error_payload(exc))
         except zenoh.ZError as e:  # the caller went away or timed out: nothing left to tell it
             log.info("zenoh reply to %s failed: %s", query, e)
@@ -337,21 +306,23 @@ class ZenohTransport:
                 self._publishers.move_to_end(key)
         pub.put(payload, attachment=attachment)
 
-    def _decode(self, payload: bytes, fields: str) -> np.ndarray:
-        return decode_points(payload, fields, max_points=self._settings.max_points)
-
     def _count_drop(self, reason: str) -> None:
         try:
             self._metrics.stream_frame_dropped(reason)
         except Exception:  # noqa: BLE001 - metrics must never break the transport
             log.debug("could not count a dropped stream frame", exc_info=True)
 
-    def _observe_error(self, transport: str, exc: ServiceError, seconds: float) -> None:
-        """Record an error raised before `Pipeline.predict` (which records its own)."""
+    def _record(self, transport: str, outcome: PredictResult | ServiceError, model: str | None = None,
+                version: int | None = None, received_s: float = 0.0) -> None:
+        """The one record of each query and stream scan, where it is answered (or dropped)."""
         try:
-            self._metrics.observe_error(transport, exc, seconds)
-        except Exception:  # noqa: BLE001
-            log.debug("could not record a request error", exc_info=True)
+            if isinstance(outcome, PredictResult):
+                self._metrics.observe_result(transport, outcome)
+            else:
+                labels = self._pipeline.store.metric_labels(model, version)
+                self._metrics.observe_error(transport, outcome, time.monotonic() - received_s, *labels)
+        except Exception:  # noqa: BLE001 - metrics must never break the transport
+            log.debug("could not record a request", exc_info=True)
 
 
 def _internal(exc: BaseException) -> ServiceError:

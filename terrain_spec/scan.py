@@ -11,6 +11,7 @@ import numpy as np
 
 SCAN_FIELDS_XYZI: tuple[str, ...] = ("x", "y", "z", "remission")
 SCAN_FIELDS_XYZ: tuple[str, ...] = ("x", "y", "z")
+SCAN_LAYOUTS: dict[str, tuple[str, ...]] = {"xyzi": SCAN_FIELDS_XYZI, "xyz": SCAN_FIELDS_XYZ}  # by layout name
 _F32_LE = np.dtype("<f4")
 
 

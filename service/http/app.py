@@ -16,7 +16,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from service.config import Settings
 from service.errors import ServiceError
 from service.http import routes_native, routes_v2
-from service.metrics import CONTENT_TYPE, UNKNOWN_MODEL_LABEL
+from service.metrics import CONTENT_TYPE
 from service.runtime import ServiceRuntime
 
 log = logging.getLogger("service.http")
@@ -46,13 +46,12 @@ def _transport(request: Request) -> str:
 
 
 def error_response(request: Request, err: ServiceError) -> JSONResponse:
+    """The one place where HTTP (native and v2) answers, and records, a request that failed."""
     runtime: ServiceRuntime = request.app.state.runtime
     t0 = request.scope.get("terrain_t0", time.monotonic())
-    name = request.path_params.get("name")
-    model = name if isinstance(name, str) and name in runtime.store.names() else UNKNOWN_MODEL_LABEL
     version = str(request.path_params.get("version", ""))
-    if model == UNKNOWN_MODEL_LABEL or not version.isdigit() or int(version) not in runtime.store.versions(model):
-        version = ""  # label only loaded versions: clients must not grow the label set
+    model, version = runtime.store.metric_labels(request.path_params.get("name"),
+                                                 int(version) if version.isdigit() else None)
     runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":

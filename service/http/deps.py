@@ -13,6 +13,7 @@ from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBea
 from starlette.requests import ClientDisconnect
 
 from service.config import Settings
+from service.contract import deadline_at, too_large
 from service.errors import ServiceError
 from service.runtime import ServiceRuntime
 
@@ -80,9 +81,7 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
         except ValueError:
             raise ServiceError(400, "bad_request", f"Content-Length must be an integer, got {declared!r}") from None
         if n_declared > max_bytes:
-            raise ServiceError(
-                413, "too_large", f"body is {n_declared} bytes; the maximum is {max_bytes} bytes ({limit_text})"
-            )
+            raise too_large(n_declared, max_bytes, limit_text)
     if n_declared is not None and n_declared >= 0:  # one allocation, one copy per chunk (a scan is MBs)
         return await _read_exact(request, n_declared, timeout_s)
     buf = bytearray()
@@ -146,8 +145,4 @@ def parse_deadline(deadline_ms: float | None, header_ms: str | None, now: float)
         except ValueError:
             detail = f"X-Deadline-Ms must be a number of ms, got {header_ms!r}"
             raise ServiceError(422, "bad_parameter", detail) from None
-    if value is None:
-        return None
-    if not 0 < value <= 3_600_000:
-        raise ServiceError(422, "bad_parameter", f"deadline_ms must be in (0, 3600000] ms, got {value}")
-    return now + value / 1000.0
+    return deadline_at(value, now)

@@ -12,8 +12,8 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Header, Query, Request, Response
 
+from service.contract import MAX_DEADLINE_MS, PredictRequest, PredictResult
 from service.http.deps import ApiKey, RuntimeDep, check_octet_stream, parse_deadline, read_body
-from service.pipeline import SCAN_FIELDS, PredictRequest, PredictResult, decode_points
 
 ERROR_SCHEMA = {
     "type": "object",
@@ -61,19 +61,17 @@ def server_timing(timing_ms: dict[str, float]) -> str:
     return ", ".join(f"{k};dur={timing_ms[k]:.2f}" for k in keys if k in timing_ms)
 
 
-def result_response(result: PredictResult, total_ms: float) -> Response:
-    timing = dict(result.timing_ms, total=total_ms)
-    rows = result.rows.astype("<f4", copy=False)
+def result_response(result: PredictResult) -> Response:
     return Response(
-        content=rows.tobytes(),
+        content=result.encode(),
         media_type="application/octet-stream",
         headers={
-            "X-Points": str(rows.shape[0]),
+            "X-Points": str(result.rows.shape[0]),
             "X-Fields": ",".join(result.fields),
             "X-Model-Name": result.model,
             "X-Model-Version": str(result.version),
             "X-Dropped-Nonfinite": str(result.dropped_nonfinite),
-            "Server-Timing": server_timing(timing),
+            "Server-Timing": server_timing(result.timing_ms),
         },
     )
 
@@ -83,26 +81,21 @@ async def _predict(
     deadline_ms: float | None, x_deadline_ms: str | None,
 ) -> Response:
     t0 = time.monotonic()
-    s = runtime.settings
     deadline = parse_deadline(deadline_ms, x_deadline_ms, t0)
     check_octet_stream(request)
-    runtime.store.get(name, version)  # 404 before reading a body we could not use
-    row_bytes = 4 * SCAN_FIELDS[fields]
-    max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
-    with runtime.pipeline.admission():  # 503 before buffering a body we could not serve
-        limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
-        body = await read_body(request, max_bytes, limit, s.body_timeout_s)
-        points = decode_points(body, fields, max_points=s.max_points)
-        del body
-        req = PredictRequest(points, model=name, version=version, output=output, deadline=deadline, transport="http",
-                             received_at=t0)
-        result = await runtime.pipeline.predict(req)
-    return result_response(result, 1000 * (time.monotonic() - t0))
+    req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0)
+    pipeline = runtime.pipeline
+    pipeline.check(req)  # 404 before reading a body we could not use
+    with pipeline.admission():  # 503 before buffering a body we could not serve
+        body = await read_body(request, *pipeline.body_limit(fields), runtime.settings.body_timeout_s)
+        (result,) = await pipeline.predict(req, body)
+    runtime.metrics.observe_result("http", result)
+    return result_response(result)
 
 
 FieldsQ = Annotated[Literal["xyzi", "xyz"], Query(description="row layout of the body: xyzi (KITTI .bin) or xyz")]
 OutputQ = Annotated[Literal["predicted", "extended"], Query(description="predicted road points, or the extended cloud")]
-DeadlineQ = Annotated[float | None, Query(gt=0, le=3_600_000, description="relative deadline in ms (else 504)")]
+DeadlineQ = Annotated[float | None, Query(gt=0, le=MAX_DEADLINE_MS, description="relative deadline in ms (else 504)")]
 DeadlineH = Annotated[str | None, Header(description="relative deadline in ms, if not given as deadline_ms")]
 
 

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 from fastapi import APIRouter, Request, Response
 
+from service.contract import OUTPUTS, PredictRequest, PredictResult
 from service.errors import ServiceError
 from service.http.deps import ApiKey, RuntimeDep, check_identity_encoding, parse_deadline, read_body
 from service.http.routes_native import BAD_PARAMETER
-from service.pipeline import OUTPUTS, PredictRequest, PredictResult
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
 guarded = APIRouter(prefix="/v2", tags=["v2"], dependencies=ApiKey, responses=BAD_PARAMETER)
@@ -223,14 +223,13 @@ def encode_infer_response(
                           **{f"timing_{k}_ms": round(v, 3) for k, v in results[0].timing_ms.items()}}
     blobs = []
     for (out, binary), res in zip(outputs, results, strict=True):
-        rows = res.rows.astype("<f4", copy=False)
-        entry: dict[str, Any] = {"name": out, "datatype": "FP32", "shape": list(rows.shape)}
+        entry: dict[str, Any] = {"name": out, "datatype": "FP32", "shape": list(res.rows.shape)}
         if binary:
-            blob = rows.tobytes()
+            blob = res.encode()
             entry["parameters"] = {"binary_data_size": len(blob)}
             blobs.append(blob)
         else:
-            entry["data"] = rows.reshape(-1).tolist()
+            entry["data"] = res.rows.astype("<f4", copy=False).reshape(-1).tolist()
         head["outputs"].append(entry)
     head_bytes = json.dumps(head, separators=(",", ":")).encode()
     if not blobs:
@@ -242,8 +241,9 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
     t0 = time.monotonic()
     s = runtime.settings
     check_identity_encoding(request)
-    runtime.store.get(name, version)
-    with runtime.pipeline.admission():  # 503 before buffering a body we could not serve
+    pipeline = runtime.pipeline
+    pipeline.check(PredictRequest(name, version))  # 404 before reading a body we could not use
+    with pipeline.admission():  # 503 before buffering a body we could not serve
         body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
                                s.body_timeout_s)
         header_length = request.headers.get(HEADER_LENGTH)
@@ -255,9 +255,9 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
         del body
         outputs = _requested_outputs(req)
         deadline = _deadline(req, request, t0)
-        preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2",
-                              received_at=t0)
-        results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
+        preq = PredictRequest(name, version, tuple(o for o, _ in outputs), deadline=deadline, received_at=t0)
+        results = await pipeline.predict(preq, points)
+    runtime.metrics.observe_result("v2", results[0])
     json_rows = sum(r.rows.shape[0] for (_, binary), r in zip(outputs, results, strict=True) if not binary)
     if json_rows * 16 > _OFFLOAD_BYTES:
         content, n_head = await asyncio.to_thread(encode_infer_response, name, req, outputs, results)

@@ -1,4 +1,4 @@
-"""The shared core, in process: decode, validate, preprocess, batch, filter, format."""
+"""The shared core, in process: check, decode, preprocess, batch, filter, format."""
 
 import asyncio
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from svc_testlib import FIXTURE_MODEL, gate_inference, make_settings
 
+from service.contract import PredictRequest, decode_points
 from service.errors import ServiceError
-from service.pipeline import PredictRequest, decode_points
 from service.runtime import ServiceRuntime
 from terrain_spec import encode_scan
 
@@ -21,9 +21,6 @@ def test_decode_points_errors_name_expected_and_actual() -> None:
     with pytest.raises(ServiceError) as exc:
         decode_points(b"\0" * 16, "xyz")
     assert exc.value.code == "bad_length" and "point size 12" in exc.value.detail
-    with pytest.raises(ServiceError) as exc:
-        decode_points(b"\0" * 160, "xyzi", max_points=5)
-    assert (exc.value.status, exc.value.code) == (413, "too_large") and "maximum of 5 points" in exc.value.detail
     with pytest.raises(ServiceError) as exc:
         decode_points(b"", "xyzi")
     assert (exc.value.status, exc.value.code) == (422, "too_few_points")
@@ -48,10 +45,10 @@ def run(store: Path, coro_fn, **overrides):
 
 def test_predicted_and_extended_outputs(store: Path, real_scan: np.ndarray) -> None:
     async def go(rt: ServiceRuntime):
-        req = PredictRequest(real_scan, FIXTURE_MODEL)
-        pred = await rt.pipeline.predict(req)
-        ext = await rt.pipeline.predict(PredictRequest(real_scan, FIXTURE_MODEL, output="extended"))
-        return pred, ext, rt.store.get(FIXTURE_MODEL).manifest.confidence_threshold
+        (pred,) = await rt.pipeline.predict(PredictRequest(FIXTURE_MODEL), real_scan)
+        both = await rt.pipeline.predict(PredictRequest(FIXTURE_MODEL, outputs=("extended", "predicted")), real_scan)
+        assert np.array_equal(both[1].rows, pred.rows)  # one inference, both formats
+        return pred, both[0], rt.store.get(FIXTURE_MODEL).manifest.confidence_threshold
 
     pred, ext, thr = run(store, go)
     assert pred.fields == ("x", "y", "z", "confidence") and pred.model == FIXTURE_MODEL and pred.version == 1
@@ -71,7 +68,8 @@ def test_nonfinite_rows_are_dropped_and_counted(store: Path, real_scan: np.ndarr
     bad[7, 2] = np.inf
 
     async def go(rt: ServiceRuntime):
-        return await rt.pipeline.predict(PredictRequest(bad, FIXTURE_MODEL, output="extended"))
+        (res,) = await rt.pipeline.predict(PredictRequest(FIXTURE_MODEL, outputs=("extended",)), bad)
+        return res
 
     res = run(store, go)
     assert res.dropped_nonfinite == 4
@@ -87,34 +85,37 @@ def test_nonfinite_rows_are_dropped_and_counted(store: Path, real_scan: np.ndarr
         (np.zeros((10, 4), np.float64), {}, 400, "bad_dtype"),
         (np.zeros((10, 4), np.float32), {"model": "nope"}, 404, "unknown_model"),
         (np.zeros((10, 4), np.float32), {"version": 9}, 404, "unknown_version"),
-        (np.zeros((10, 4), np.float32), {"output": "both"}, 422, "bad_parameter"),
+        (np.zeros((10, 4), np.float32), {"outputs": ("both",)}, 422, "bad_parameter"),
+        (np.zeros((10, 4), np.float32), {"outputs": ()}, 422, "bad_parameter"),
         (np.zeros((10, 4), np.float32), {"deadline": 0.0}, 504, "deadline_exceeded"),
+        (b"\0" * 17, {}, 400, "bad_length"),
+        (b"\0" * 16, {"fields": "rgb"}, 422, "bad_parameter"),
+        (b"\0" * 16 * 400_001, {}, 413, "too_large"),
     ],
 )
 def test_bad_requests_raise_service_errors(store: Path, points, kwargs, status: int, code: str) -> None:
     async def go(rt: ServiceRuntime):
         with pytest.raises(ServiceError) as exc:
-            await rt.pipeline.predict(PredictRequest(points, **{"model": FIXTURE_MODEL, **kwargs}))
-        labels = {"transport": "http", "reason": code}
-        rejected = rt.metrics.registry.get_sample_value("terrain_rejections_total", labels)
+            await rt.pipeline.predict(PredictRequest(**{"model": FIXTURE_MODEL, **kwargs}), points)
+        rejected = [m for m in rt.metrics.registry.collect() if m.name == "terrain_rejections"][0].samples
         return exc.value, rejected
 
     err, rejected = run(store, go)
     assert (err.status, err.code) == (status, code) and err.detail
-    assert rejected == 1
+    assert not rejected, "the pipeline records no outcome: the transport that answers does, once"
 
 
 def test_concurrent_requests_are_batched_and_equal_single_calls(store: Path, real_scan: np.ndarray) -> None:
     scans = [real_scan[i::8].copy() for i in range(8)]  # 8 different ~15k-point scans
 
     async def go(rt: ServiceRuntime):
-        singles = [await rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL)) for s in scans]
+        singles = [(await rt.pipeline.predict(PredictRequest(FIXTURE_MODEL), s))[0] for s in scans]
         gate = gate_inference(rt)  # hold the first forward so that the other 7 meet in the queue
-        tasks = [asyncio.ensure_future(rt.pipeline.predict(PredictRequest(s, FIXTURE_MODEL))) for s in scans]
+        tasks = [asyncio.ensure_future(rt.pipeline.predict(PredictRequest(FIXTURE_MODEL), s)) for s in scans]
         while not (gate.entered.is_set() and gate.batch_sizes[0] + rt.pipeline.batcher.depth == 8):
             await asyncio.sleep(0.005)
         gate.release.set()
-        batched = await asyncio.gather(*tasks)
+        batched = [r[0] for r in await asyncio.gather(*tasks)]
         labels = {"model": FIXTURE_MODEL, "version": "1"}
         sizes = rt.metrics.registry.get_sample_value("terrain_batch_size_sum", labels)
         count = rt.metrics.registry.get_sample_value("terrain_batch_size_count", labels)
@@ -134,12 +135,12 @@ def test_admission_bounds_requests_in_flight(store: Path, real_scan: np.ndarray)
         assert p.max_inflight == 64 + 8 + 2  # max_queue + max_batch_size + preprocess_workers
         with p.admission():
             assert p.inflight == 1
-            await p.predict(PredictRequest(real_scan, FIXTURE_MODEL))  # admitted once, not twice
+            await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)  # admitted once, not twice
             assert p.inflight == 1
         assert p.inflight == 0
         p.inflight = p.max_inflight  # as if that many requests were being served
         with pytest.raises(ServiceError) as exc:
-            await p.predict(PredictRequest(real_scan, FIXTURE_MODEL))
+            await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)
         p.inflight = 0
         return exc.value
 

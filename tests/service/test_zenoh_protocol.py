@@ -8,6 +8,7 @@ import threading
 
 import pytest
 
+from service.contract import PredictRequest
 from service.errors import ServiceError
 from service.zenoh_protocol import (
     derived_key,
@@ -29,10 +30,10 @@ def _params(**kw: str):
 def test_query_params_defaults_and_values() -> None:
     p = _params()
     assert (p.output, p.fields, p.version, p.deadline_ms) == ("predicted", "xyzi", None, None)
-    assert p.deadline(10.0) is None
+    assert p.request("m", 10.0) == PredictRequest("m", None, ("predicted",), "xyzi", None, 10.0)
     p = _params(output="extended", fields="xyz", version="2", deadline_ms="500", unknown="x", _anyke="")
     assert (p.output, p.fields, p.version, p.deadline_ms) == ("extended", "xyz", 2, 500.0)
-    assert p.deadline(10.0) == pytest.approx(10.5)
+    assert p.request("m", 10.0) == PredictRequest("m", 2, ("extended",), "xyz", pytest.approx(10.5), 10.0)
     assert _params(version="0").version == 0  # like HTTP's /versions/0/: a 404 unknown_version later, not a 422
 
 

@@ -22,9 +22,9 @@ import zenoh
 from svc_testlib import free_port
 
 from service.config import Settings
+from service.contract import PredictRequest, PredictResult, decode_points
 from service.errors import ServiceError
 from service.metrics import Metrics
-from service.pipeline import PredictRequest, PredictResult
 from service.zenoh_transport import ZenohTransport, zenoh_config
 
 pytestmark = pytest.mark.timeout(60)
@@ -37,10 +37,14 @@ class _Store:
             raise ServiceError(404, "unknown_model", f"unknown model {name!r}")
         return object()
 
+    def metric_labels(self, name: object, version: int | None = None) -> tuple[str, str]:
+        return ("m", "7") if name == "m" else ("_unknown", "")
+
 
 @dataclass
 class FakePipeline:
-    """`predict` waits for `release` (when set), then answers the input's first row, or raises `fail`."""
+    """`predict` checks and decodes like the real one, waits for `release` (when set), then answers the
+    input's first row, or raises `fail`."""
 
     release: threading.Event | None = None
     fail: BaseException | None = None
@@ -49,7 +53,9 @@ class FakePipeline:
     active: int = 0
     max_active: int = 0
 
-    async def predict_outputs(self, req: PredictRequest, outputs: tuple[str, ...]) -> list[PredictResult]:
+    async def predict(self, req: PredictRequest, scan: bytes) -> list[PredictResult]:
+        self.store.get(req.model, req.version)
+        points = decode_points(scan, req.fields)
         self.active += 1
         self.max_active = max(self.max_active, self.active)
         self.started.release()
@@ -58,14 +64,11 @@ class FakePipeline:
                 await asyncio.to_thread(self.release.wait, 20)
             if self.fail is not None:
                 raise self.fail
-            rows = np.concatenate([req.points[:1, :3], [[1.0]]], axis=1).astype(np.float32)
+            rows = np.concatenate([points[:1, :3], [[1.0]]], axis=1).astype(np.float32)
             timing = {"queue": 0.0, "preprocess": 0.0, "inference": 0.0, "total": 0.0}
-            return [PredictResult(rows, ("x", "y", "z", "confidence"), req.model, 7, 0, timing) for _ in outputs]
+            return [PredictResult(rows, ("x", "y", "z", "confidence"), req.model, 7, 0, timing) for _ in req.outputs]
         finally:
             self.active -= 1
-
-    async def predict(self, req: PredictRequest) -> PredictResult:
-        return (await self.predict_outputs(req, (req.output,)))[0]
 
 
 @dataclass
@@ -137,15 +140,21 @@ def test_an_unexpected_pipeline_error_is_a_500_reply_not_a_hanging_query(make_ru
     assert err == {"status": 500, "code": "internal_error", "detail": "RuntimeError: boom"}
 
 
-def test_errors_before_the_pipeline_are_recorded_in_metrics(make_running) -> None:  # type: ignore[no-untyped-def]
+def test_refused_queries_are_recorded_once_in_metrics(make_running) -> None:  # type: ignore[no-untyped-def]
     r = make_running(FakePipeline())
     (reply,) = list(r.client.get("terrain/nope/predict", payload=SCAN.tobytes(), timeout=20))
     assert _outcome(reply) == "unknown_model"
     (reply,) = list(r.client.get("terrain/m/predict", payload=b"\x00" * 5, timeout=20))
     assert _outcome(reply) == "bad_length"
+    (reply,) = list(r.client.get("terrain/m/predict?output=both", payload=SCAN.tobytes(), timeout=20))
+    assert _outcome(reply) == "bad_parameter"
+    (reply,) = list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20))
+    assert _outcome(reply) == "ok"
     reg = r.metrics.registry
-    for code in ("unknown_model", "bad_length"):
+    for code in ("unknown_model", "bad_length", "bad_parameter"):
         assert reg.get_sample_value("terrain_rejections_total", {"transport": "zenoh", "reason": code}) == 1
+    ok = {"transport": "zenoh", "model": "m", "version": "7", "outcome": "ok"}
+    assert reg.get_sample_value("terrain_request_duration_seconds_count", ok) == 1
 
 
 def test_stop_answers_accepted_queries_then_refuses(make_running) -> None:  # type: ignore[no-untyped-def]
@@ -165,7 +174,8 @@ def test_stop_answers_accepted_queries_then_refuses(make_running) -> None:  # ty
 
 
 def test_stream_errors_are_counted_by_reason(make_running) -> None:  # type: ignore[no-untyped-def]
-    r = make_running(FakePipeline(fail=ServiceError(503, "queue_full", "queue holds 64 requests", 1.0)))
+    r = make_running(FakePipeline(fail=ServiceError(503, "queue_full", "queue holds 64 requests", 1.0)),
+                     zenoh_stream_model="m")
     r.client.put("robot/r9/lidar/points", SCAN.tobytes())
     reg = r.metrics.registry
     deadline = time.monotonic() + 10
