@@ -2,7 +2,8 @@
 
 Configuration comes from `TERRAIN_*` environment variables (docs/service.md); the flags below only
 override the most common ones. SIGTERM / Ctrl-C: uvicorn stops accepting connections, finishes the
-requests it accepted (up to TERRAIN_GRACEFUL_TIMEOUT_S), then the runtime drains the batcher.
+requests it accepted (up to TERRAIN_GRACEFUL_TIMEOUT_S), then the runtime stops Zenoh and drains the
+batcher (service/runtime.py).
 """
 
 from __future__ import annotations
@@ -11,11 +12,10 @@ import argparse
 import logging
 import sys
 
-import uvicorn
 from pydantic import ValidationError
 
 from service.config import Settings
-from service.http.app import create_app
+from service.runtime import ServiceRuntime
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -45,14 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"terrain-serve: invalid configuration:\n{exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    app = create_app(settings)
-    config = uvicorn.Config(
-        app, host=settings.http_host, port=settings.http_port, log_level=settings.log_level, lifespan="on",
-        timeout_graceful_shutdown=int(settings.graceful_timeout_s), access_log=False,
-    )
-    server = uvicorn.Server(config)
-    server.run()
-    return 0 if server.started else 1
+    return 0 if ServiceRuntime(settings).run() else 1
 
 
 if __name__ == "__main__":

@@ -210,6 +210,16 @@ class ModelStore:
         except ServiceError:
             return name, ""
 
+    def describe_all(self) -> list[dict[str, object]]:
+        """`GET /v1/models`: `describe` of every loaded model."""
+        out = []
+        for name in self.names():
+            try:
+                out.append(self.describe(name))
+            except ServiceError:  # unloaded between names() and describe(): skip it
+                continue
+        return out
+
     def describe(self, name: str) -> dict[str, object]:
         """The `GET /v1/models` entry of a model (contracts.md)."""
         lm = self.get(name)

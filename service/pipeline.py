@@ -132,6 +132,11 @@ class Pipeline:
             self.inflight -= 1
             self.metrics.inflight.set(self.inflight)
 
+    @property
+    def ready(self) -> bool:
+        """A model is loaded (verified, warmed up) and the pipeline runs."""
+        return self._pool is not None and self.store.ready
+
     def start(self) -> None:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.settings.preprocess_workers, thread_name_prefix="preprocess")

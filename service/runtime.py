@@ -1,29 +1,36 @@
-"""One running service: model store + pipeline (batcher, threads) + metrics + the Zenoh transport.
+"""One running service, the root of it all: the model store, the pipeline (batcher, threads) and the
+metrics, with the HTTP server and the Zenoh transport started beside each other as its peers.
 
-The HTTP app's lifespan calls `start()` / `stop()`, so whatever runs uvicorn (the `python -m service`
-entry point, a test) gets the whole service. `stop()` runs after uvicorn stopped accepting and
-finished the HTTP requests it had accepted; it then stops Zenoh (which finishes its own in-flight
-queries while the event loop still runs), drains the batcher and joins the threads.
+`serve()` (what `python -m service` runs): `start()` loads the store, starts the pipeline and Zenoh;
+uvicorn then serves HTTP until SIGTERM / Ctrl-C, stops accepting and finishes the requests it
+accepted (up to TERRAIN_GRACEFUL_TIMEOUT_S); `stop()` then stops Zenoh (which finishes its own
+in-flight queries while the event loop still runs), drains the batcher and joins the threads.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import signal
+import socket
+import threading
 from typing import Any
 
 import torch
+import uvicorn
 
 from service.config import Settings
+from service.http.app import create_app
 from service.metrics import Metrics
 from service.model_store import ModelStore
 from service.pipeline import Pipeline
 
 log = logging.getLogger("service.runtime")
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class ServiceRuntime:
-    """Owns everything stateful; `app.state.runtime` in the HTTP app."""
+    """Owns everything stateful and the transports that serve it."""
 
     def __init__(self, settings: Settings | None = None) -> None:
         self.settings = settings or Settings()
@@ -35,23 +42,39 @@ class ServiceRuntime:
             warmup_batch_sizes=warmup,
         )
         self.pipeline = Pipeline(self.store, s, self.metrics)
+        self.http = uvicorn.Server(uvicorn.Config(
+            create_app(self.pipeline), host=s.http_host, port=s.http_port, log_level=s.log_level, lifespan="off",
+            timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
+        ))
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
-        self.started = False
 
-    @property
-    def ready(self) -> bool:
-        """A model is loaded (verified, warmed up) and the pipeline runs."""
-        return self.started and self.store.ready
+    def run(self, sockets: list[socket.socket] | None = None) -> bool:
+        """`serve()` on a new event loop of uvicorn's choice (uvloop when installed); True when HTTP had started."""
+        with asyncio.Runner(loop_factory=self.http.config.get_loop_factory()) as runner:
+            runner.run(self.serve(sockets))
+        return bool(self.http.started)
 
-    def models(self) -> list[dict[str, object]]:
-        """`GET /v1/models` entries: name, versions, latest, n_points, n_predicted, confidence_threshold."""
-        out = []
-        for name in self.store.names():
+    async def serve(self, sockets: list[socket.socket] | None = None) -> None:
+        """Start, serve HTTP and Zenoh until told to exit (a signal, or `http.should_exit`), stop."""
+        caught: list[int] = []
+        main = threading.current_thread() is threading.main_thread()
+
+        def on_signal(sig: int, _frame: object) -> None:  # outside uvicorn's own handling: start-up, stop
+            caught.append(sig)
+            self.http.should_exit = True
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in _STOP_SIGNALS} if main else {}
+        try:
+            await self.start()
             try:
-                out.append(self.store.describe(name))
-            except Exception:  # unloaded between names() and describe(): skip it
-                continue
-        return out
+                await self.http.serve(sockets)
+            finally:
+                await self.stop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            for sig in dict.fromkeys(caught):  # exit as the signal says, as uvicorn alone would
+                signal.raise_signal(sig)
 
     async def start(self) -> None:
         s = self.settings
@@ -67,7 +90,6 @@ class ServiceRuntime:
         self.store.start_polling(s.poll_interval_s)
         if s.zenoh_enabled:
             self._start_zenoh(asyncio.get_running_loop())
-        self.started = True
 
     def _start_zenoh(self, loop: asyncio.AbstractEventLoop) -> None:
         from service.zenoh_transport import ZenohTransport  # imported only when enabled: zenoh is a native library
@@ -79,7 +101,6 @@ class ServiceRuntime:
                  self.settings.zenoh_listen, self.settings.zenoh_connect)
 
     async def stop(self) -> None:
-        self.started = False
         if self.zenoh is not None:
             try:
                 await asyncio.to_thread(self.zenoh.stop)  # a thread: it may wait for predictions on this loop

@@ -1,23 +1,20 @@
-"""Build the FastAPI app: routers, error translation, /metrics, and the runtime's lifespan."""
+"""Build the FastAPI app over a pipeline: routers, error translation, /metrics (the runtime runs it)."""
 
 from __future__ import annotations
 
 import logging
 import math
 import time
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from service.config import Settings
 from service.errors import ServiceError
 from service.http import routes_native, routes_v2
 from service.metrics import CONTENT_TYPE
-from service.runtime import ServiceRuntime
+from service.pipeline import Pipeline
 
 log = logging.getLogger("service.http")
 DESCRIPTION = """Terrain extension as a service: POST a lidar scan, get the road it cannot see yet.
@@ -47,12 +44,12 @@ def _transport(request: Request) -> str:
 
 def error_response(request: Request, err: ServiceError) -> JSONResponse:
     """The one place where HTTP (native and v2) answers, and records, a request that failed."""
-    runtime: ServiceRuntime = request.app.state.runtime
+    pipeline: Pipeline = request.app.state.pipeline
     t0 = request.scope.get("terrain_t0", time.monotonic())
     version = str(request.path_params.get("version", ""))
-    model, version = runtime.store.metric_labels(request.path_params.get("name"),
-                                                 int(version) if version.isdigit() else None)
-    runtime.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
+    model, version = pipeline.store.metric_labels(request.path_params.get("name"),
+                                                  int(version) if version.isdigit() else None)
+    pipeline.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":
         body["error"] = err.detail  # the v2 protocol's error field (tritonclient reads it)
@@ -64,21 +61,10 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     return JSONResponse(body, status_code=err.status, headers=headers)
 
 
-def create_app(settings: Settings | None = None, runtime: ServiceRuntime | None = None) -> FastAPI:
-    """The app; its lifespan starts and stops `runtime` (built from `settings` when not given)."""
-    runtime = runtime or ServiceRuntime(settings or Settings())
-
-    @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        await runtime.start()
-        try:
-            yield
-        finally:
-            await runtime.stop()
-
-    app = FastAPI(title="terrain-extension service", version=routes_v2._VERSION, description=DESCRIPTION,
-                  lifespan=lifespan)
-    app.state.runtime = runtime
+def create_app(pipeline: Pipeline) -> FastAPI:
+    """The HTTP transport of `pipeline`; starting and stopping the pipeline is the runtime's job."""
+    app = FastAPI(title="terrain-extension service", version=routes_v2._VERSION, description=DESCRIPTION)
+    app.state.pipeline = pipeline
     app.add_middleware(StartTimeMiddleware)
 
     @app.exception_handler(ServiceError)
@@ -101,7 +87,7 @@ def create_app(settings: Settings | None = None, runtime: ServiceRuntime | None 
     @app.get("/metrics", tags=["ops"], summary="Prometheus metrics", response_class=Response,
              responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}})
     async def metrics() -> Response:
-        return Response(runtime.metrics.render(), media_type=CONTENT_TYPE)
+        return Response(pipeline.metrics.render(), media_type=CONTENT_TYPE)
 
     app.include_router(routes_native.router)
     app.include_router(routes_v2.health)

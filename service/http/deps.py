@@ -1,4 +1,4 @@
-"""FastAPI dependencies: the runtime, the API key check, and the body reader with its limits."""
+"""FastAPI dependencies: the pipeline, the API key check, and the body reader with its limits."""
 
 from __future__ import annotations
 
@@ -12,23 +12,17 @@ from fastapi import Depends, Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import ClientDisconnect
 
-from service.config import Settings
 from service.contract import deadline_at, too_large
 from service.errors import ServiceError
-from service.runtime import ServiceRuntime
+from service.pipeline import Pipeline
 
 _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="the configured TERRAIN_API_KEY")
 _bearer = HTTPBearer(auto_error=False, description="the configured TERRAIN_API_KEY as a bearer token")
 
 
-def get_runtime(request: Request) -> ServiceRuntime:
-    runtime: ServiceRuntime = request.app.state.runtime
-    return runtime
-
-
-def get_settings(request: Request) -> Settings:
-    settings: Settings = request.app.state.runtime.settings
-    return settings
+def get_pipeline(request: Request) -> Pipeline:
+    pipeline: Pipeline = request.app.state.pipeline
+    return pipeline
 
 
 async def require_api_key(
@@ -37,7 +31,7 @@ async def require_api_key(
     bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
 ) -> None:
     """401 unless the configured key comes as `X-API-Key` or `Authorization: Bearer` (no key configured: open)."""
-    expected = get_settings(request).api_key
+    expected = get_pipeline(request).settings.api_key
     if expected is None:
         return
     given = api_key if api_key is not None else (bearer.credentials if bearer is not None else None)
@@ -45,8 +39,7 @@ async def require_api_key(
         raise ServiceError(401, "unauthorized", "missing or wrong API key (send X-API-Key or Authorization: Bearer)")
 
 
-RuntimeDep = Annotated[ServiceRuntime, Depends(get_runtime)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+PipelineDep = Annotated[Pipeline, Depends(get_pipeline)]
 ApiKey = [Depends(require_api_key)]
 
 

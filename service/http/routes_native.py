@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Header, Query, Request, Response
 
 from service.contract import MAX_DEADLINE_MS, PredictRequest, PredictResult
-from service.http.deps import ApiKey, RuntimeDep, check_octet_stream, parse_deadline, read_body
+from service.http.deps import ApiKey, PipelineDep, check_octet_stream, parse_deadline, read_body
 
 ERROR_SCHEMA = {
     "type": "object",
@@ -77,19 +77,18 @@ def result_response(result: PredictResult) -> Response:
 
 
 async def _predict(
-    request: Request, runtime: RuntimeDep, name: str, version: int | None, fields: str, output: str,
+    request: Request, pipeline: PipelineDep, name: str, version: int | None, fields: str, output: str,
     deadline_ms: float | None, x_deadline_ms: str | None,
 ) -> Response:
     t0 = time.monotonic()
     deadline = parse_deadline(deadline_ms, x_deadline_ms, t0)
     check_octet_stream(request)
     req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0)
-    pipeline = runtime.pipeline
     pipeline.check(req)  # 404 before reading a body we could not use
     with pipeline.admission():  # 503 before buffering a body we could not serve
-        body = await read_body(request, *pipeline.body_limit(fields), runtime.settings.body_timeout_s)
+        body = await read_body(request, *pipeline.body_limit(fields), pipeline.settings.body_timeout_s)
         (result,) = await pipeline.predict(req, body)
-    runtime.metrics.observe_result("http", result)
+    pipeline.metrics.observe_result("http", result)
     return result_response(result)
 
 
@@ -102,36 +101,36 @@ DeadlineH = Annotated[str | None, Header(description="relative deadline in ms, i
 @router.post("/models/{name}/predict", summary="Predict terrain (serving version)", openapi_extra=PREDICT_OPENAPI,
              response_class=Response)
 async def predict(
-    request: Request, runtime: RuntimeDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
+    request: Request, pipeline: PipelineDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
     deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
 ) -> Response:
-    return await _predict(request, runtime, name, None, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, None, fields, output, deadline_ms, x_deadline_ms)
 
 
 @router.post("/models/{name}/versions/{version}/predict", summary="Predict terrain (pinned version)",
              openapi_extra=PREDICT_OPENAPI, response_class=Response)
 async def predict_version(
-    request: Request, runtime: RuntimeDep, name: str, version: int, fields: FieldsQ = "xyzi",
+    request: Request, pipeline: PipelineDep, name: str, version: int, fields: FieldsQ = "xyzi",
     output: OutputQ = "predicted", deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
 ) -> Response:
-    return await _predict(request, runtime, name, version, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, version, fields, output, deadline_ms, x_deadline_ms)
 
 
 @router.get("/models", summary="List loaded models and versions")
-async def list_models(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
-    return {"models": runtime.models()}
+async def list_models(pipeline: PipelineDep) -> dict[str, list[dict[str, object]]]:
+    return {"models": pipeline.store.describe_all()}
 
 
 @router.get("/models/{name}", summary="One model: versions, sizes, threshold, metrics and description",
             responses={404: {"description": "unknown_model",
                              "content": {"application/json": {"schema": ERROR_SCHEMA}}}})
-async def get_model(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    entry = runtime.store.describe(name)
-    manifest = runtime.store.get(name).manifest
+async def get_model(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    entry = pipeline.store.describe(name)
+    manifest = pipeline.store.get(name).manifest
     return {**entry, "metrics": manifest.metrics, "description": manifest.description}
 
 
 @router.post("/admin/reload", summary="Scan the model store now (load new versions, refuse broken ones)")
-async def reload_store(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
-    report = await asyncio.to_thread(runtime.store.scan)
+async def reload_store(pipeline: PipelineDep) -> dict[str, list[dict[str, object]]]:
+    report = await asyncio.to_thread(pipeline.store.scan)
     return report.to_dict()

@@ -22,7 +22,7 @@ from fastapi import APIRouter, Request, Response
 
 from service.contract import OUTPUTS, PredictRequest, PredictResult
 from service.errors import ServiceError
-from service.http.deps import ApiKey, RuntimeDep, check_identity_encoding, parse_deadline, read_body
+from service.http.deps import ApiKey, PipelineDep, check_identity_encoding, parse_deadline, read_body
 from service.http.routes_native import BAD_PARAMETER
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
@@ -71,17 +71,17 @@ async def live() -> dict[str, bool]:
 
 @health.get("/ready", summary="Readiness: a model is loaded and warmed up (503 otherwise)",
             responses={503: {"description": "not ready"}})
-async def ready(runtime: RuntimeDep) -> Response:
-    if runtime.ready:
+async def ready(pipeline: PipelineDep) -> Response:
+    if pipeline.ready:
         return Response(content=b'{"ready":true}', media_type="application/json")
     return Response(content=b'{"ready":false}', status_code=503, media_type="application/json")
 
 
-def _metadata(runtime: RuntimeDep, name: str, version: int | None) -> dict[str, object]:
-    lm = runtime.store.get(name, version)
+def _metadata(pipeline: PipelineDep, name: str, version: int | None) -> dict[str, object]:
+    lm = pipeline.store.get(name, version)
     return {
         "name": name,
-        "versions": [str(v) for v in runtime.store.versions(name)],
+        "versions": [str(v) for v in pipeline.store.versions(name)],
         "platform": "pytorch_libtorch",
         "inputs": [{"name": INPUT_NAME, "datatype": "FP32", "shape": [-1, -1]}],
         "outputs": [{"name": out, "datatype": "FP32", "shape": [-1, 4]} for out in OUTPUTS],
@@ -91,24 +91,24 @@ def _metadata(runtime: RuntimeDep, name: str, version: int | None) -> dict[str, 
 
 
 @guarded.get("/models/{name}", summary="Model metadata (serving version)", responses={404: _ERR})
-async def model_metadata(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    return _metadata(runtime, name, None)
+async def model_metadata(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    return _metadata(pipeline, name, None)
 
 
 @guarded.get("/models/{name}/versions/{version}", summary="Model metadata (pinned version)", responses={404: _ERR})
-async def model_version_metadata(runtime: RuntimeDep, name: str, version: int) -> dict[str, object]:
-    return _metadata(runtime, name, version)
+async def model_version_metadata(pipeline: PipelineDep, name: str, version: int) -> dict[str, object]:
+    return _metadata(pipeline, name, version)
 
 
 @guarded.get("/models/{name}/ready", summary="Model readiness (200 ready, 404 not loaded)", responses={404: _ERR})
-async def model_ready(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    runtime.store.get(name)
+async def model_ready(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    pipeline.store.get(name)
     return {"name": name, "ready": True}
 
 
 @guarded.get("/models/{name}/versions/{version}/ready", summary="Model version readiness", responses={404: _ERR})
-async def model_version_ready(runtime: RuntimeDep, name: str, version: int) -> dict[str, object]:
-    runtime.store.get(name, version)
+async def model_version_ready(pipeline: PipelineDep, name: str, version: int) -> dict[str, object]:
+    pipeline.store.get(name, version)
     return {"name": name, "version": str(version), "ready": True}
 
 
@@ -237,11 +237,10 @@ def encode_infer_response(
     return b"".join([head_bytes, *blobs]), len(head_bytes)
 
 
-async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int | None) -> Response:
+async def _infer(request: Request, pipeline: PipelineDep, name: str, version: int | None) -> Response:
     t0 = time.monotonic()
-    s = runtime.settings
+    s = pipeline.settings
     check_identity_encoding(request)
-    pipeline = runtime.pipeline
     pipeline.check(PredictRequest(name, version))  # 404 before reading a body we could not use
     with pipeline.admission():  # 503 before buffering a body we could not serve
         body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
@@ -257,7 +256,7 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
         deadline = _deadline(req, request, t0)
         preq = PredictRequest(name, version, tuple(o for o, _ in outputs), deadline=deadline, received_at=t0)
         results = await pipeline.predict(preq, points)
-    runtime.metrics.observe_result("v2", results[0])
+    pipeline.metrics.observe_result("v2", results[0])
     json_rows = sum(r.rows.shape[0] for (_, binary), r in zip(outputs, results, strict=True) if not binary)
     if json_rows * 16 > _OFFLOAD_BYTES:
         content, n_head = await asyncio.to_thread(encode_infer_response, name, req, outputs, results)
@@ -272,11 +271,11 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
 
 @guarded.post("/models/{name}/infer", summary="Infer (serving version)", openapi_extra=INFER_OPENAPI,
               response_class=Response)
-async def infer(request: Request, runtime: RuntimeDep, name: str) -> Response:
-    return await _infer(request, runtime, name, None)
+async def infer(request: Request, pipeline: PipelineDep, name: str) -> Response:
+    return await _infer(request, pipeline, name, None)
 
 
 @guarded.post("/models/{name}/versions/{version}/infer", summary="Infer (pinned version)",
               openapi_extra=INFER_OPENAPI, response_class=Response)
-async def infer_version(request: Request, runtime: RuntimeDep, name: str, version: int) -> Response:
-    return await _infer(request, runtime, name, version)
+async def infer_version(request: Request, pipeline: PipelineDep, name: str, version: int) -> Response:
+    return await _infer(request, pipeline, name, version)

@@ -4,7 +4,7 @@
   interface (forward(points_xyz [B, N, 3]) -> (pred_xyz [B, M, 3], confidence [B, M])); its output depends on
   the input (a PointNet-like max pool), so batched and single calls can be compared meaningfully.
 - `make_settings(store, **overrides)`: Settings for tests (Zenoh off, no polling, no warm-up, small delays)
-- `serve(settings)`: context manager running the real app under uvicorn on 127.0.0.1:<free port> in a thread
+- `serve(settings)`: context manager running the whole runtime (HTTP on 127.0.0.1:<free port>) in a thread
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ import torch
 import uvicorn
 
 from service.config import Settings
-from service.http.app import create_app
 from service.runtime import ServiceRuntime
 from terrain_spec import ModelManifest, PreprocessSpec, TensorSpec, sha256_file
 
@@ -134,15 +133,13 @@ def free_port() -> int:
 
 @contextlib.contextmanager
 def serve(settings: Settings) -> Iterator[Server]:
-    """Run the app under a real uvicorn on a free loopback port, in a thread; stop it on exit."""
-    runtime = ServiceRuntime(settings)
-    app = create_app(runtime=runtime)
+    """Run the whole runtime (HTTP on a free loopback port, Zenoh if enabled) in a thread; stop it on exit."""
+    runtime = ServiceRuntime(settings.model_copy(update={"log_level": "warning", "graceful_timeout_s": 10}))
+    server = runtime.http
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    config = uvicorn.Config(app, log_level="warning", lifespan="on", timeout_graceful_shutdown=10)
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread = threading.Thread(target=runtime.run, args=([sock],), daemon=True)
     thread.start()
     while not server.started:
         if not thread.is_alive():
