@@ -28,8 +28,6 @@ import functools
 import json
 import os
 import platform
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -41,8 +39,12 @@ from typing import Any
 import httpx
 import numpy as np
 import zenoh
+from terrain_client.loadtest import percentiles
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the one launcher of `python -m service`, shared with the tests
+from service_proc import ServiceProcess  # noqa: E402
+
 DEFAULT_SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
 AIMS = {
     "http_p50_ms": 50.0,
@@ -53,23 +55,11 @@ AIMS = {
 }
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def pct(values_s: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values_s) * 1000.0, q)) if values_s else float("nan")
-
-
-def summarize(latencies_s: list[float]) -> dict[str, float]:
-    return {
-        "n": len(latencies_s),
-        "p50_ms": pct(latencies_s, 50),
-        "p99_ms": pct(latencies_s, 99),
-        "mean_ms": float(np.mean(latencies_s) * 1000.0) if latencies_s else float("nan"),
-    }
+def summarize(latencies_s: list[float]) -> dict[str, Any]:
+    """n, p50/p99/mean in ms, by the load tester's statistics (nearest-rank percentiles)."""
+    p = percentiles([1000.0 * x for x in latencies_s])
+    nan = float("nan")
+    return {"n": len(latencies_s), "p50_ms": p["p50"] or nan, "p99_ms": p["p99"] or nan, "mean_ms": p["mean"] or nan}
 
 
 def median_of_runs(runs: list[dict[str, float]]) -> dict[str, Any]:
@@ -142,64 +132,31 @@ def sequential(call: Callable[[], None], n: int, warmup: int) -> dict[str, float
 # ---------------------------------------------------------------- the service subprocess
 
 
-class ServiceProcess:
-    def __init__(self, store: Path, max_batch_size: int, log_path: Path) -> None:
-        self.http = f"http://127.0.0.1:{free_port()}"
-        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        env = {
-            **os.environ,
-            "TERRAIN_MODEL_STORE": str(store),
-            "TERRAIN_HTTP_PORT": self.http.rsplit(":", 1)[1],
-            "TERRAIN_ZENOH_LISTEN": json.dumps([self.zenoh_endpoint]),
-            "TERRAIN_POLL_INTERVAL_S": "0",
-            "TERRAIN_MAX_BATCH_SIZE": str(max_batch_size),
-            "TERRAIN_LOG_LEVEL": "warning",
-        }
-        self.log_path = log_path
-        with open(log_path, "wb") as f:
-            self.proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=f, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 120
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"service exited with {self.proc.returncode}: {log_path.read_text()[-2000:]}")
-            try:
-                if httpx.get(f"{self.http}/v2/health/ready", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                self.close()
-                raise RuntimeError(f"service not ready after 120 s: {log_path.read_text()[-2000:]}")
-            time.sleep(0.2)
+def start_service(store: Path, max_batch_size: int, log_path: Path) -> ServiceProcess:
+    return ServiceProcess(store, log_path, timeout_s=120, TERRAIN_MAX_BATCH_SIZE=str(max_batch_size),
+                          TERRAIN_LOG_LEVEL="warning")
 
-    def zenoh_session(self) -> zenoh.Session:
-        conf = {
-            "mode": "peer",
-            "connect": {"endpoints": [self.zenoh_endpoint]},
-            "listen": {"endpoints": []},
-            "scouting": {"multicast": {"enabled": False}},
-        }
-        session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        deadline = time.monotonic() + 10
-        while not list(session.info.peers_zid()) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.2)
-        return session
 
-    def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+def zenoh_session(svc: ServiceProcess) -> zenoh.Session:
+    conf = {
+        "mode": "peer",
+        "connect": {"endpoints": [svc.zenoh_endpoint]},
+        "listen": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    deadline = time.monotonic() + 10
+    while not list(session.info.peers_zid()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)
+    return session
 
 
 def http_caller(
     svc: ServiceProcess, model: str, scan: bytes, timings: list[dict[str, float]] | None
 ) -> tuple[Callable[[], None], Callable[[], None]]:
     client = httpx.Client(timeout=60)
-    url = f"{svc.http}/v1/models/{model}/predict"
+    url = f"{svc.url}/v1/models/{model}/predict"
     headers = {"Content-Type": "application/octet-stream"}
 
     def call() -> None:
@@ -394,8 +351,8 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         for mbs in batch_sizes:
-            svc = ServiceProcess(args.store, mbs, Path(tmp) / f"service-b{mbs}.log")
-            session = svc.zenoh_session()
+            svc = start_service(args.store, mbs, Path(tmp) / f"service-b{mbs}.log")
+            session = zenoh_session(svc)
             try:
                 if mbs == batch_sizes[0]:
                     lat.update(latency_interleaved(svc, session, args, scan))
@@ -427,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
                         )
             finally:
                 session.close()
-                svc.close()
+                svc.stop(timeout_s=60)
 
     results["load_average_end"] = os.getloadavg()
     ratio = {q: lat["http"][q] / lat["inprocess"][q] for q in ("p50_ms", "p99_ms")}

@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 import uvicorn
+from service_proc import free_port as free_port  # re-exported: the service tests' one free_port
 
 from service.config import Settings
 from service.runtime import ServiceRuntime
@@ -123,12 +124,6 @@ class Server:
     url: str
     runtime: ServiceRuntime
     server: uvicorn.Server
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager

@@ -1,3 +1,5 @@
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -58,3 +60,10 @@ def test_specific_policy_needs_versions_and_queue_must_hold_a_batch() -> None:
     assert Settings(version_policy="specific", versions=[3, 1, 3]).versions == [1, 3]
     with pytest.raises(ValidationError, match="max_queue"):
         Settings(max_batch_size=16, max_queue=8)
+
+
+def test_invalid_configuration_exits_2_naming_the_setting() -> None:
+    env = {"PATH": "/usr/bin:/bin", "TERRAIN_API_KEY": "short", "TERRAIN_ZENOH_ENABLED": "false"}
+    out = subprocess.run([sys.executable, "-m", "service"], cwd=Path(__file__).resolve().parents[2], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "api_key must be at least 16 characters" in out.stderr

@@ -9,9 +9,6 @@ transports must give the same rows and the same errors.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -21,7 +18,8 @@ import httpx
 import numpy as np
 import pytest
 import zenoh
-from svc_testlib import FIXTURE_MODEL, N_PREDICTED, free_port, write_version
+from service_proc import ServiceProcess
+from svc_testlib import FIXTURE_MODEL, N_PREDICTED, write_version
 
 REPO = Path(__file__).resolve().parents[2]
 SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
@@ -29,49 +27,18 @@ MODEL = FIXTURE_MODEL
 pytestmark = pytest.mark.timeout(120)
 
 
-class Service:
-    """`python -m service` in a subprocess: HTTP and Zenoh on free loopback ports, logs in a file."""
+class Service(ServiceProcess):
+    """`python -m service` in a subprocess (service_proc), failing the test when it does not start."""
 
     def __init__(self, store: Path, log_path: Path, **env: str) -> None:
-        self.http = f"http://127.0.0.1:{free_port()}"
-        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.log_path = log_path
-        full_env = {
-            **os.environ,
-            "TERRAIN_MODEL_STORE": str(store),
-            "TERRAIN_HTTP_PORT": self.http.rsplit(":", 1)[1],
-            "TERRAIN_ZENOH_LISTEN": json.dumps([self.zenoh_endpoint]),
-            "TERRAIN_POLL_INTERVAL_S": "0",
-            **env,
-        }
-        with open(log_path, "wb") as log_file:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "service"], env=full_env, stdout=log_file, stderr=subprocess.STDOUT
-            )
-        deadline = time.monotonic() + 60
-        while True:
-            if self.proc.poll() is not None:
-                pytest.fail(f"service exited with {self.proc.returncode}:\n{self.log()}")
-            try:
-                if httpx.get(f"{self.http}/v2/health/ready", timeout=1).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                self.stop()
-                pytest.fail(f"service not ready after 60 s:\n{self.log()}")
-            time.sleep(0.2)
+        try:
+            super().__init__(store, log_path, timeout_s=60, **env)
+        except RuntimeError as exc:
+            pytest.fail(str(exc))
+        self.http = self.url
 
     def log(self) -> str:
         return self.log_path.read_text()[-3000:]
-
-    def stop(self) -> int:
-        self.proc.terminate()
-        try:
-            return self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return self.proc.wait()
 
     def metric(self, name: str, **labels: str) -> float:
         """Sum of the samples of `name` whose labels include `labels` (0 when none)."""
