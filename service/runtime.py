@@ -73,8 +73,8 @@ class ServiceRuntime:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-            for sig in dict.fromkeys(caught):  # exit as the signal says, as uvicorn alone would
-                signal.raise_signal(sig)
+            for caught_sig in dict.fromkeys(caught):  # exit as the signal says, as uvicorn alone would
+                signal.raise_signal(caught_sig)
 
     async def start(self) -> None:
         s = self.settings
