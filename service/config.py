@@ -18,10 +18,11 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from service.contract import OUTPUTS
+
 # The repository's shipped store: <repo>/model_store, next to the `service` package.
 DEFAULT_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
 DEFAULT_MODEL = "pointr-terrain"
-STREAM_OUTPUTS = ("predicted", "extended")
 _ZENOH_KEY_FORBIDDEN = set("*$?#")
 
 
@@ -47,9 +48,8 @@ class Settings(BaseSettings):
     max_batch_size: int = Field(default=8, ge=1, le=256)
     max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
-    # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most). On 2 cores,
-    # bench/bench_service.py gave HTTP p50 47.4 ms and 38.0 scans/s at 4 clients with 1 inference thread
-    # (bench/results/service.json) against 52.4 ms and 30.8 scans/s with 2 (the run before this default).
+    # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most); measured by
+    # bench/bench_service.py (bench/results/service.json).
     torch_threads: int = Field(default_factory=lambda: max(1, (os.cpu_count() or 2) - 1), ge=1, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
     default_deadline_ms: float | None = Field(default=None, gt=0, le=600_000)  # None = no deadline unless asked
@@ -68,7 +68,7 @@ class Settings(BaseSettings):
     zenoh_prefix: str = "terrain"
     zenoh_stream_key: str = "robot/*/lidar/points"  # streams: subscribe here
     zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
-    zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(STREAM_OUTPUTS))
+    zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(OUTPUTS))
     zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
 
     log_level: Literal["debug", "info", "warning", "error"] = "info"
@@ -123,9 +123,9 @@ class Settings(BaseSettings):
     @field_validator("zenoh_stream_outputs")
     @classmethod
     def _stream_outputs(cls, v: list[str]) -> list[str]:
-        bad = [x for x in v if x not in STREAM_OUTPUTS]
+        bad = [x for x in v if x not in OUTPUTS]
         if bad or not v:
-            raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(STREAM_OUTPUTS)}, got {v}")
+            raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(OUTPUTS)}, got {v}")
         return list(dict.fromkeys(v))
 
     @model_validator(mode="after")

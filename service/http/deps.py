@@ -1,4 +1,4 @@
-"""FastAPI dependencies: the runtime, the API key check, and the body reader with its limits."""
+"""FastAPI dependencies: the pipeline, the API key check, and the body reader with its limits."""
 
 from __future__ import annotations
 
@@ -12,22 +12,17 @@ from fastapi import Depends, Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import ClientDisconnect
 
-from service.config import Settings
+from service.contract import deadline_at, too_large
 from service.errors import ServiceError
-from service.runtime import ServiceRuntime
+from service.pipeline import Pipeline
 
 _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="the configured TERRAIN_API_KEY")
 _bearer = HTTPBearer(auto_error=False, description="the configured TERRAIN_API_KEY as a bearer token")
 
 
-def get_runtime(request: Request) -> ServiceRuntime:
-    runtime: ServiceRuntime = request.app.state.runtime
-    return runtime
-
-
-def get_settings(request: Request) -> Settings:
-    settings: Settings = request.app.state.runtime.settings
-    return settings
+def get_pipeline(request: Request) -> Pipeline:
+    pipeline: Pipeline = request.app.state.pipeline
+    return pipeline
 
 
 async def require_api_key(
@@ -36,7 +31,7 @@ async def require_api_key(
     bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
 ) -> None:
     """401 unless the configured key comes as `X-API-Key` or `Authorization: Bearer` (no key configured: open)."""
-    expected = get_settings(request).api_key
+    expected = get_pipeline(request).settings.api_key
     if expected is None:
         return
     given = api_key if api_key is not None else (bearer.credentials if bearer is not None else None)
@@ -44,8 +39,7 @@ async def require_api_key(
         raise ServiceError(401, "unauthorized", "missing or wrong API key (send X-API-Key or Authorization: Bearer)")
 
 
-RuntimeDep = Annotated[ServiceRuntime, Depends(get_runtime)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+PipelineDep = Annotated[Pipeline, Depends(get_pipeline)]
 ApiKey = [Depends(require_api_key)]
 
 
@@ -80,9 +74,7 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, timeout_s
         except ValueError:
             raise ServiceError(400, "bad_request", f"Content-Length must be an integer, got {declared!r}") from None
         if n_declared > max_bytes:
-            raise ServiceError(
-                413, "too_large", f"body is {n_declared} bytes; the maximum is {max_bytes} bytes ({limit_text})"
-            )
+            raise too_large(n_declared, max_bytes, limit_text)
     if n_declared is not None and n_declared >= 0:  # one allocation, one copy per chunk (a scan is MBs)
         return await _read_exact(request, n_declared, timeout_s)
     buf = bytearray()
@@ -146,8 +138,4 @@ def parse_deadline(deadline_ms: float | None, header_ms: str | None, now: float)
         except ValueError:
             detail = f"X-Deadline-Ms must be a number of ms, got {header_ms!r}"
             raise ServiceError(422, "bad_parameter", detail) from None
-    if value is None:
-        return None
-    if not 0 < value <= 3_600_000:
-        raise ServiceError(422, "bad_parameter", f"deadline_ms must be in (0, 3600000] ms, got {value}")
-    return now + value / 1000.0
+    return deadline_at(value, now)

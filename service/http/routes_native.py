@@ -12,8 +12,8 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Header, Query, Request, Response
 
-from service.http.deps import ApiKey, RuntimeDep, check_octet_stream, parse_deadline, read_body
-from service.pipeline import SCAN_FIELDS, PredictRequest, PredictResult, decode_points
+from service.contract import MAX_DEADLINE_MS, PredictRequest, PredictResult
+from service.http.deps import ApiKey, PipelineDep, check_octet_stream, parse_deadline, read_body
 
 ERROR_SCHEMA = {
     "type": "object",
@@ -61,84 +61,76 @@ def server_timing(timing_ms: dict[str, float]) -> str:
     return ", ".join(f"{k};dur={timing_ms[k]:.2f}" for k in keys if k in timing_ms)
 
 
-def result_response(result: PredictResult, total_ms: float) -> Response:
-    timing = dict(result.timing_ms, total=total_ms)
-    rows = result.rows.astype("<f4", copy=False)
+def result_response(result: PredictResult) -> Response:
     return Response(
-        content=rows.tobytes(),
+        content=result.encode(),
         media_type="application/octet-stream",
         headers={
-            "X-Points": str(rows.shape[0]),
+            "X-Points": str(result.rows.shape[0]),
             "X-Fields": ",".join(result.fields),
             "X-Model-Name": result.model,
             "X-Model-Version": str(result.version),
             "X-Dropped-Nonfinite": str(result.dropped_nonfinite),
-            "Server-Timing": server_timing(timing),
+            "Server-Timing": server_timing(result.timing_ms),
         },
     )
 
 
 async def _predict(
-    request: Request, runtime: RuntimeDep, name: str, version: int | None, fields: str, output: str,
+    request: Request, pipeline: PipelineDep, name: str, version: int | None, fields: str, output: str,
     deadline_ms: float | None, x_deadline_ms: str | None,
 ) -> Response:
     t0 = time.monotonic()
-    s = runtime.settings
     deadline = parse_deadline(deadline_ms, x_deadline_ms, t0)
     check_octet_stream(request)
-    runtime.store.get(name, version)  # 404 before reading a body we could not use
-    row_bytes = 4 * SCAN_FIELDS[fields]
-    max_bytes = min(s.max_body_bytes, s.max_points * row_bytes)
-    with runtime.pipeline.admission("http"):  # 503 before buffering a body we could not serve
-        limit = f"{s.max_points} points of {row_bytes} bytes, {s.max_body_bytes} bytes"
-        body = await read_body(request, max_bytes, limit, s.body_timeout_s)
-        points = decode_points(body, fields, max_points=s.max_points)
-        del body
-        req = PredictRequest(points, model=name, version=version, output=output, deadline=deadline, transport="http",
-                             received_at=t0)
-        result = await runtime.pipeline.predict(req)
-    return result_response(result, 1000 * (time.monotonic() - t0))
+    req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0)
+    pipeline.check(req)  # 404 before reading a body we could not use
+    with pipeline.admission():  # 503 before buffering a body we could not serve
+        body = await read_body(request, *pipeline.body_limit(fields), pipeline.settings.body_timeout_s)
+        (result,) = await pipeline.predict(req, body)
+    pipeline.metrics.observe_result("http", result)
+    return result_response(result)
 
 
 FieldsQ = Annotated[Literal["xyzi", "xyz"], Query(description="row layout of the body: xyzi (KITTI .bin) or xyz")]
 OutputQ = Annotated[Literal["predicted", "extended"], Query(description="predicted road points, or the extended cloud")]
-DeadlineQ = Annotated[float | None, Query(gt=0, le=3_600_000, description="relative deadline in ms (else 504)")]
+DeadlineQ = Annotated[float | None, Query(gt=0, le=MAX_DEADLINE_MS, description="relative deadline in ms (else 504)")]
 DeadlineH = Annotated[str | None, Header(description="relative deadline in ms, if not given as deadline_ms")]
 
 
 @router.post("/models/{name}/predict", summary="Predict terrain (serving version)", openapi_extra=PREDICT_OPENAPI,
              response_class=Response)
 async def predict(
-    request: Request, runtime: RuntimeDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
+    request: Request, pipeline: PipelineDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
     deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
 ) -> Response:
-    return await _predict(request, runtime, name, None, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, None, fields, output, deadline_ms, x_deadline_ms)
 
 
 @router.post("/models/{name}/versions/{version}/predict", summary="Predict terrain (pinned version)",
              openapi_extra=PREDICT_OPENAPI, response_class=Response)
 async def predict_version(
-    request: Request, runtime: RuntimeDep, name: str, version: int, fields: FieldsQ = "xyzi",
+    request: Request, pipeline: PipelineDep, name: str, version: int, fields: FieldsQ = "xyzi",
     output: OutputQ = "predicted", deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
 ) -> Response:
-    return await _predict(request, runtime, name, version, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, version, fields, output, deadline_ms, x_deadline_ms)
 
 
 @router.get("/models", summary="List loaded models and versions")
-async def list_models(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
-    return {"models": runtime.models()}
+async def list_models(pipeline: PipelineDep) -> dict[str, list[dict[str, object]]]:
+    return {"models": pipeline.store.describe_all()}
 
 
 @router.get("/models/{name}", summary="One model: versions, sizes, threshold, metrics and description",
             responses={404: {"description": "unknown_model",
                              "content": {"application/json": {"schema": ERROR_SCHEMA}}}})
-async def get_model(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    entry = runtime.store.describe(name)
-    manifest = runtime.store.get(name).manifest
+async def get_model(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    entry = pipeline.store.describe(name)
+    manifest = pipeline.store.get(name).manifest
     return {**entry, "metrics": manifest.metrics, "description": manifest.description}
 
 
 @router.post("/admin/reload", summary="Scan the model store now (load new versions, refuse broken ones)")
-async def reload_store(runtime: RuntimeDep) -> dict[str, list[dict[str, object]]]:
-    report = await asyncio.to_thread(runtime.store.scan)
+async def reload_store(pipeline: PipelineDep) -> dict[str, list[dict[str, object]]]:
+    report = await asyncio.to_thread(pipeline.store.scan)
     return report.to_dict()

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 from fastapi import APIRouter, Request, Response
 
+from service.contract import OUTPUTS, PredictRequest, PredictResult
 from service.errors import ServiceError
-from service.http.deps import ApiKey, RuntimeDep, check_identity_encoding, parse_deadline, read_body
+from service.http.deps import ApiKey, PipelineDep, check_identity_encoding, parse_deadline, read_body
 from service.http.routes_native import BAD_PARAMETER
-from service.pipeline import OUTPUTS, PredictRequest, PredictResult
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
 guarded = APIRouter(prefix="/v2", tags=["v2"], dependencies=ApiKey, responses=BAD_PARAMETER)
@@ -71,17 +71,17 @@ async def live() -> dict[str, bool]:
 
 @health.get("/ready", summary="Readiness: a model is loaded and warmed up (503 otherwise)",
             responses={503: {"description": "not ready"}})
-async def ready(runtime: RuntimeDep) -> Response:
-    if runtime.ready:
+async def ready(pipeline: PipelineDep) -> Response:
+    if pipeline.ready:
         return Response(content=b'{"ready":true}', media_type="application/json")
     return Response(content=b'{"ready":false}', status_code=503, media_type="application/json")
 
 
-def _metadata(runtime: RuntimeDep, name: str, version: int | None) -> dict[str, object]:
-    lm = runtime.store.get(name, version)
+def _metadata(pipeline: PipelineDep, name: str, version: int | None) -> dict[str, object]:
+    lm = pipeline.store.get(name, version)
     return {
         "name": name,
-        "versions": [str(v) for v in runtime.store.versions(name)],
+        "versions": [str(v) for v in pipeline.store.versions(name)],
         "platform": "pytorch_libtorch",
         "inputs": [{"name": INPUT_NAME, "datatype": "FP32", "shape": [-1, -1]}],
         "outputs": [{"name": out, "datatype": "FP32", "shape": [-1, 4]} for out in OUTPUTS],
@@ -91,24 +91,24 @@ def _metadata(runtime: RuntimeDep, name: str, version: int | None) -> dict[str, 
 
 
 @guarded.get("/models/{name}", summary="Model metadata (serving version)", responses={404: _ERR})
-async def model_metadata(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    return _metadata(runtime, name, None)
+async def model_metadata(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    return _metadata(pipeline, name, None)
 
 
 @guarded.get("/models/{name}/versions/{version}", summary="Model metadata (pinned version)", responses={404: _ERR})
-async def model_version_metadata(runtime: RuntimeDep, name: str, version: int) -> dict[str, object]:
-    return _metadata(runtime, name, version)
+async def model_version_metadata(pipeline: PipelineDep, name: str, version: int) -> dict[str, object]:
+    return _metadata(pipeline, name, version)
 
 
 @guarded.get("/models/{name}/ready", summary="Model readiness (200 ready, 404 not loaded)", responses={404: _ERR})
-async def model_ready(runtime: RuntimeDep, name: str) -> dict[str, object]:
-    runtime.store.get(name)
+async def model_ready(pipeline: PipelineDep, name: str) -> dict[str, object]:
+    pipeline.store.get(name)
     return {"name": name, "ready": True}
 
 
 @guarded.get("/models/{name}/versions/{version}/ready", summary="Model version readiness", responses={404: _ERR})
-async def model_version_ready(runtime: RuntimeDep, name: str, version: int) -> dict[str, object]:
-    runtime.store.get(name, version)
+async def model_version_ready(pipeline: PipelineDep, name: str, version: int) -> dict[str, object]:
+    pipeline.store.get(name, version)
     return {"name": name, "version": str(version), "ready": True}
 
 
@@ -223,14 +223,13 @@ def encode_infer_response(
                           **{f"timing_{k}_ms": round(v, 3) for k, v in results[0].timing_ms.items()}}
     blobs = []
     for (out, binary), res in zip(outputs, results, strict=True):
-        rows = res.rows.astype("<f4", copy=False)
-        entry: dict[str, Any] = {"name": out, "datatype": "FP32", "shape": list(rows.shape)}
+        entry: dict[str, Any] = {"name": out, "datatype": "FP32", "shape": list(res.rows.shape)}
         if binary:
-            blob = rows.tobytes()
+            blob = res.encode()
             entry["parameters"] = {"binary_data_size": len(blob)}
             blobs.append(blob)
         else:
-            entry["data"] = rows.reshape(-1).tolist()
+            entry["data"] = res.rows.astype("<f4", copy=False).reshape(-1).tolist()
         head["outputs"].append(entry)
     head_bytes = json.dumps(head, separators=(",", ":")).encode()
     if not blobs:
@@ -238,12 +237,12 @@ def encode_infer_response(
     return b"".join([head_bytes, *blobs]), len(head_bytes)
 
 
-async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int | None) -> Response:
+async def _infer(request: Request, pipeline: PipelineDep, name: str, version: int | None) -> Response:
     t0 = time.monotonic()
-    s = runtime.settings
+    s = pipeline.settings
     check_identity_encoding(request)
-    runtime.store.get(name, version)
-    with runtime.pipeline.admission("v2"):  # 503 before buffering a body we could not serve
+    pipeline.check(PredictRequest(name, version))  # 404 before reading a body we could not use
+    with pipeline.admission():  # 503 before buffering a body we could not serve
         body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
                                s.body_timeout_s)
         header_length = request.headers.get(HEADER_LENGTH)
@@ -255,9 +254,9 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
         del body
         outputs = _requested_outputs(req)
         deadline = _deadline(req, request, t0)
-        preq = PredictRequest(points=points, model=name, version=version, deadline=deadline, transport="v2",
-                              received_at=t0)
-        results = await runtime.pipeline.predict_outputs(preq, tuple(o for o, _ in outputs))
+        preq = PredictRequest(name, version, tuple(o for o, _ in outputs), deadline=deadline, received_at=t0)
+        results = await pipeline.predict(preq, points)
+    pipeline.metrics.observe_result("v2", results[0])
     json_rows = sum(r.rows.shape[0] for (_, binary), r in zip(outputs, results, strict=True) if not binary)
     if json_rows * 16 > _OFFLOAD_BYTES:
         content, n_head = await asyncio.to_thread(encode_infer_response, name, req, outputs, results)
@@ -272,11 +271,11 @@ async def _infer(request: Request, runtime: RuntimeDep, name: str, version: int 
 
 @guarded.post("/models/{name}/infer", summary="Infer (serving version)", openapi_extra=INFER_OPENAPI,
               response_class=Response)
-async def infer(request: Request, runtime: RuntimeDep, name: str) -> Response:
-    return await _infer(request, runtime, name, None)
+async def infer(request: Request, pipeline: PipelineDep, name: str) -> Response:
+    return await _infer(request, pipeline, name, None)
 
 
 @guarded.post("/models/{name}/versions/{version}/infer", summary="Infer (pinned version)",
               openapi_extra=INFER_OPENAPI, response_class=Response)
-async def infer_version(request: Request, runtime: RuntimeDep, name: str, version: int) -> Response:
-    return await _infer(request, runtime, name, version)
+async def infer_version(request: Request, pipeline: PipelineDep, name: str, version: int) -> Response:
+    return await _infer(request, pipeline, name, version)
