@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from terrain_spec.grid import VOLUME_MAX_M, VOLUME_MIN_M
+
 SAMPLERS = ("bucket_fps_kdline", "naive_fps")
 
 
@@ -27,8 +29,8 @@ class PreprocessSpec:
     (x forward, y left, z up; metres): the volume where the ground truth exists and predictions live.
     """
 
-    roi_min_m: tuple[float, float, float] = (0.0, -25.6, -2.0)
-    roi_max_m: tuple[float, float, float] = (51.2, 25.6, 4.4)
+    roi_min_m: tuple[float, float, float] = VOLUME_MIN_M
+    roi_max_m: tuple[float, float, float] = VOLUME_MAX_M
     n_points: int = 2048  # N_in: the network's fixed input size
     min_points: int = 256  # fewer points than this in the ROI -> PreprocessError (HTTP 422)
     sampler: str = "bucket_fps_kdline"  # fpsample's bucket FPS; "naive_fps" is the slow reference

@@ -21,6 +21,7 @@ from terrain.data import ground_truth
 from terrain.data.kitti import SemanticKittiDataset, SemanticKittiSequence
 from terrain.data.masks import Segmenter
 from terrain.data.targets import TargetConfig, build_targets
+from terrain_spec import grid
 
 CACHE_FORMAT_VERSION = 1
 ARRAY_KEYS: tuple[str, ...] = ("scan_xyzi", "scan_label", "x_xyz", "g_xyz", "y_xyz", "mask_bev", "g_bev")
@@ -146,7 +147,7 @@ def write_manifest(
         "source": source,
         "dataset_root": str(dataset_root),
         "params": params,
-        "grid": {"shape": [256, 256, 32], "voxel_m": 0.2, "min_m": [0.0, -25.6, -2.0], "max_m": [51.2, 25.6, 4.4]},
+        "grid": grid.describe(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "n_entries": len(entries),
         "entries": entries,

@@ -17,7 +17,8 @@ from terrain.data.bev import rasterize
 from terrain.data.ground_truth import grid_to_points
 from terrain.data.labels import DEFAULT_TRAVERSABLE, is_traversable
 from terrain.data.masks import Segmenter, make_segmenter
-from terrain.data.voxels import GRID_MAX_M, GRID_MIN_M, GRID_SHAPE
+from terrain.data.voxels import GRID_SHAPE
+from terrain_spec.grid import inside_volume
 
 
 @dataclass(frozen=True)
@@ -46,12 +47,6 @@ class Targets:
     y_xyz: np.ndarray  # (Ny, 3) float32
     mask_bev: np.ndarray  # (256, 256) int32 cluster ids, 0 = none
     g_bev: np.ndarray  # (256, 256) bool
-
-
-def inside_volume(points_xyz: np.ndarray) -> np.ndarray:
-    """(N,) bool: point inside the half-open voxel volume [GRID_MIN_M, GRID_MAX_M)."""
-    p = points_xyz[:, :3]
-    return np.all((p >= np.asarray(GRID_MIN_M, np.float32)) & (p < np.asarray(GRID_MAX_M, np.float32)), axis=1)
 
 
 def remove_covered(g_xyz: np.ndarray, x_xyz: np.ndarray, d_y_m: float) -> np.ndarray:

@@ -15,10 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-GRID_SHAPE: tuple[int, int, int] = (256, 256, 32)
-VOXEL_SIZE_M = 0.2
-GRID_MIN_M: tuple[float, float, float] = (0.0, -25.6, -2.0)
-GRID_MAX_M: tuple[float, float, float] = (51.2, 25.6, 4.4)
+from terrain_spec.grid import GRID_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, VOXEL_M
+
+# the names the data code uses for the grid of terrain_spec.grid (defined there only)
+VOXEL_SIZE_M = VOXEL_M
+GRID_MIN_M = VOLUME_MIN_M
+GRID_MAX_M = VOLUME_MAX_M
 N_VOXELS = GRID_SHAPE[0] * GRID_SHAPE[1] * GRID_SHAPE[2]
 PACKED_BYTES = N_VOXELS // 8
 LABEL_BYTES = N_VOXELS * 2

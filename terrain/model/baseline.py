@@ -30,9 +30,8 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from terrain.model.metrics import BEV_ORIGIN_XY_M, BEV_PIXEL_M, BEV_SHAPE, bev_pixels
-
-VOLUME_Z_M = (-2.0, 4.4)
+from terrain.model.metrics import BEV_ORIGIN_XY_M, bev_pixels
+from terrain_spec.grid import BEV_PIXEL_M, inside_volume, rasterize
 
 
 @dataclass(frozen=True)
@@ -92,21 +91,11 @@ def _closing(mask: np.ndarray, r: int) -> np.ndarray:
 
 
 def _rasterize(points_xyz: np.ndarray) -> np.ndarray:
-    img = np.zeros(BEV_SHAPE, dtype=bool)
-    if len(points_xyz):
-        i, j, inside = bev_pixels(points_xyz)
-        img[i[inside], j[inside]] = True
-    return img
+    return rasterize(np.asarray(points_xyz).reshape(-1, 3))
 
 
 def _in_volume(points_xyz: np.ndarray) -> np.ndarray:
-    x, y, z = points_xyz[:, 0], points_xyz[:, 1], points_xyz[:, 2]
-    x_max = BEV_ORIGIN_XY_M[0] + BEV_PIXEL_M * BEV_SHAPE[0]
-    y_max = BEV_ORIGIN_XY_M[1] + BEV_PIXEL_M * BEV_SHAPE[1]
-    return (
-        (x >= BEV_ORIGIN_XY_M[0]) & (x < x_max) & (y >= BEV_ORIGIN_XY_M[1]) & (y < y_max)
-        & (z >= VOLUME_Z_M[0]) & (z < VOLUME_Z_M[1])
-    )  # fmt: skip
+    return inside_volume(np.asarray(points_xyz, dtype=np.float64))  # bounds compared in float64, as always
 
 
 def fit_plane_lstsq(points_xyz: np.ndarray) -> Plane:

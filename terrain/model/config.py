@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from terrain_spec.grid import BEV_SHAPE
+
 
 @dataclass
 class ModelConfig:
@@ -77,7 +79,7 @@ class ModelConfig:
             raise ValueError(f"group_dims must be 4 widths ending in dim={self.dim}, got {self.group_dims}")
         if self.query_mode not in ("anchors", "global"):
             raise ValueError(f"query_mode must be 'anchors' or 'global', got {self.query_mode!r}")
-        if self.query_mode == "anchors" and (256 % self.anchor_grid or self.n_queries > self.anchor_grid**2):
+        if self.query_mode == "anchors" and (BEV_SHAPE[0] % self.anchor_grid or self.n_queries > self.anchor_grid**2):
             raise ValueError(
                 f"anchor_grid must divide 256 and hold >= n_queries anchors, got {self.anchor_grid}, {self.n_queries}"
             )

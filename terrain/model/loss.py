@@ -25,12 +25,12 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from terrain.model.ops import index_points, knn, square_distance
+from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MIN_M
 
-# BEV grid of the target cache (docs/contracts.md): 0.2 m pixels, pixel (i, j) covers
-# x in [0.2 i, 0.2 i + 0.2), y in [-25.6 + 0.2 j, ...).
-BEV_PIXEL_M = 0.2
-BEV_Y0_M = -25.6
-BEV_SIZE = 256
+# BEV grid of the target cache (terrain_spec.grid): pixel (i, j) covers x in [x0 + 0.2 i, ...),
+# y in [y0 + 0.2 j, ...); the formulas below are its torch form.
+BEV_X0_M, BEV_Y0_M = VOLUME_MIN_M[0], VOLUME_MIN_M[1]
+BEV_SIZE = BEV_SHAPE[0]
 
 
 @dataclass
@@ -65,7 +65,7 @@ def bev_mask_lookup(points_xyz: Tensor, mask_bev: Tensor) -> Tensor:
 
     Points outside the BEV grid are outside every mask.
     """
-    i = torch.floor(points_xyz[..., 0] / BEV_PIXEL_M).long()
+    i = torch.floor((points_xyz[..., 0] - BEV_X0_M) / BEV_PIXEL_M).long()
     j = torch.floor((points_xyz[..., 1] - BEV_Y0_M) / BEV_PIXEL_M).long()
     inside = (i >= 0) & (i < BEV_SIZE) & (j >= 0) & (j < BEV_SIZE)
     flat = i.clamp(0, BEV_SIZE - 1) * BEV_SIZE + j.clamp(0, BEV_SIZE - 1)  # (B, M)
@@ -103,7 +103,7 @@ def nearest_one_way(a_xyz: Tensor, b_xyz: Tensor) -> tuple[Tensor, Tensor]:
 
 def bev_pixel_ids(points_xyz: Tensor) -> Tensor:
     """(B, M) flat BEV pixel id i * 256 + j of each point, clamped onto the grid."""
-    i = torch.floor(points_xyz[..., 0] / BEV_PIXEL_M).long().clamp(0, BEV_SIZE - 1)
+    i = torch.floor((points_xyz[..., 0] - BEV_X0_M) / BEV_PIXEL_M).long().clamp(0, BEV_SIZE - 1)
     j = torch.floor((points_xyz[..., 1] - BEV_Y0_M) / BEV_PIXEL_M).long().clamp(0, BEV_SIZE - 1)
     return i * BEV_SIZE + j
 

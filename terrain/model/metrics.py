@@ -47,10 +47,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-# BEV grid of the SemanticKITTI scene-completion volume (docs/contracts.md).
-BEV_SHAPE: tuple[int, int] = (256, 256)
-BEV_PIXEL_M = 0.2
-BEV_ORIGIN_XY_M: tuple[float, float] = (0.0, -25.6)
+from terrain_spec import grid
+from terrain_spec.grid import BEV_SHAPE, VOLUME_MIN_M
+
+BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
 HIST_EDGES_M: tuple[float, ...] = (0.4, 0.8, 1.2, 1.6, 2.0)  # upper edges of the paper's bins
 WITHIN_M: tuple[float, ...] = (0.4, 1.2)  # cumulative shares used by the acceptance criteria
@@ -107,11 +107,7 @@ def bev_pixels(points_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     Pixel (i, j) covers x in [0.2 i, 0.2 i + 0.2), y in [-25.6 + 0.2 j, -25.6 + 0.2 j + 0.2)
     (docs/contracts.md); i, j are only meaningful where `inside`.
     """
-    pts = _as_points("points_xyz", points_xyz)
-    i = np.floor((pts[:, 0] - BEV_ORIGIN_XY_M[0]) / BEV_PIXEL_M).astype(np.int64)
-    j = np.floor((pts[:, 1] - BEV_ORIGIN_XY_M[1]) / BEV_PIXEL_M).astype(np.int64)
-    inside = (i >= 0) & (i < BEV_SHAPE[0]) & (j >= 0) & (j < BEV_SHAPE[1])
-    return i, j, inside
+    return grid.bev_pixels(_as_points("points_xyz", points_xyz))
 
 
 def on_bev_mask(points_xyz: np.ndarray, mask_bev: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ from terrain.model.config import ModelConfig
 from terrain.model.dgcnn import DGCNNGrouper
 from terrain.model.queries import AnchorQueries, BevEncoder, GlobalQueries, anchor_grid
 from terrain.model.transformer import DecoderBlock, EncoderBlock
+from terrain_spec.grid import BEV_EXTENT_M
 
 
 def _seed_grid(n: int) -> Tensor:
@@ -59,7 +60,7 @@ class TerrainNet(nn.Module):
         offset_scale = torch.full((3,), self.patch_scale)
         if cfg.patch_layout == "grid":
             side = int(round(math.sqrt(cfg.patch_size)))
-            cell_n = 51.2 / cfg.anchor_grid / cfg.norm_scale_m
+            cell_n = BEV_EXTENT_M / cfg.anchor_grid / cfg.norm_scale_m
             seed_xyz[:, :2] = self.seeds * (0.5 * cell_n * (side - 1) / side)  # the sub-cell centres
             offset_scale[2] = cfg.z_range_m / cfg.norm_scale_m
         self.register_buffer("seed_xyz", seed_xyz, persistent=False)

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from terrain.model.ops import group_points, index_points, knn
+from terrain_spec.grid import BEV_EXTENT_M, VOLUME_MIN_M
 
 
 class GlobalQueries(nn.Module):
@@ -39,13 +40,14 @@ class GlobalQueries(nn.Module):
 
 
 def anchor_grid(grid: int, z_m: float, center_m: tuple[float, float, float], scale_m: float) -> Tensor:
-    """(grid * grid, 3) anchor centres, normalised: cell (a, c) covers x in [51.2 a / grid, ...),
-    y in [-25.6 + 51.2 c / grid, ...) (the BEV grid of docs/contracts.md, coarsened), index a * grid + c."""
-    cell = 51.2 / grid
+    """(grid * grid, 3) anchor centres, normalised: cell (a, c) covers x in [x0 + 51.2 a / grid, ...),
+    y in [y0 + 51.2 c / grid, ...) (the BEV grid of terrain_spec.grid, coarsened), index a * grid + c."""
+    cell = BEV_EXTENT_M / grid
     a, c = torch.meshgrid(
         torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32), indexing="ij"
     )
-    xyz = torch.stack([(a + 0.5) * cell, -25.6 + (c + 0.5) * cell, torch.full_like(a, z_m)], dim=-1).reshape(-1, 3)
+    x0, y0 = VOLUME_MIN_M[0], VOLUME_MIN_M[1]
+    xyz = torch.stack([x0 + (a + 0.5) * cell, y0 + (c + 0.5) * cell, torch.full_like(a, z_m)], dim=-1).reshape(-1, 3)
     return (xyz - torch.tensor(center_m)) / scale_m
 
 
@@ -114,9 +116,9 @@ class BevEncoder(nn.Module):
         self.fine = stride * grid
         self.with_offset = stride == 1
         self.channels = c
-        self.cell_n = 51.2 / self.fine / norm_scale_m  # fine cell size in normalised units
-        self.x0_n = (0.0 - norm_center_m[0]) / norm_scale_m
-        self.y0_n = (-25.6 - norm_center_m[1]) / norm_scale_m
+        self.cell_n = BEV_EXTENT_M / self.fine / norm_scale_m  # fine cell size in normalised units
+        self.x0_n = (VOLUME_MIN_M[0] - norm_center_m[0]) / norm_scale_m
+        self.y0_n = (VOLUME_MIN_M[1] - norm_center_m[1]) / norm_scale_m
         # stride 2: pool on a grid twice as fine, then a strided conv; stride 1 (cheaper for fine
         # anchor grids): pool on the anchor grid itself, each point also given its offset in the cell
         self.point = nn.Sequential(nn.Linear(5 if self.with_offset else 3, c), nn.GELU(), nn.Linear(c, c))

@@ -32,11 +32,10 @@ import torch
 from torch.utils.data import Dataset
 
 from terrain.data.cache import TargetCache
+from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MIN_M, bev_pixels
 from terrain_spec.preprocess import PreprocessError, PreprocessSpec, preprocess
 
-BEV = 256
-BEV_PIXEL_M = 0.2
-BEV_Y0_M = -25.6
+BEV = BEV_SHAPE[0]
 PREPROCESSED_FORMAT = 1
 
 
@@ -44,9 +43,7 @@ def target_cells(y_xyz: np.ndarray, grid: int = 32) -> np.ndarray:
     """(grid, grid) bool: coarse BEV cells (256 / grid pixels a side) holding at least one target."""
     occ = np.zeros((BEV, BEV), dtype=bool)
     if len(y_xyz):
-        i = np.floor(y_xyz[:, 0] / BEV_PIXEL_M).astype(np.int64)
-        j = np.floor((y_xyz[:, 1] - BEV_Y0_M) / BEV_PIXEL_M).astype(np.int64)
-        ok = (i >= 0) & (i < BEV) & (j >= 0) & (j < BEV)
+        i, j, ok = bev_pixels(y_xyz)
         occ[i[ok], j[ok]] = True
     f = BEV // grid
     return np.asarray(occ.reshape(grid, f, grid, f).any(axis=(1, 3)), dtype=bool)
@@ -63,9 +60,7 @@ def nearest_target_table(y_xyz: np.ndarray) -> np.ndarray:
     table = np.zeros((BEV, BEV, 3), dtype=np.float32)
     if len(y_xyz) == 0:
         return table
-    i = np.floor(y_xyz[:, 0] / BEV_PIXEL_M).astype(np.int64)
-    j = np.floor((y_xyz[:, 1] - BEV_Y0_M) / BEV_PIXEL_M).astype(np.int64)
-    ok = (i >= 0) & (i < BEV) & (j >= 0) & (j < BEV)
+    i, j, ok = bev_pixels(y_xyz)
     if not ok.any():
         return table
     flat = i[ok] * BEV + j[ok]
@@ -73,8 +68,8 @@ def nearest_target_table(y_xyz: np.ndarray) -> np.ndarray:
     z_mean = np.bincount(flat, weights=y_xyz[ok, 2], minlength=BEV * BEV) / np.maximum(count, 1)
     occupied = (count > 0).reshape(BEV, BEV)
     ii, jj = ndimage.distance_transform_edt(~occupied, return_distances=False, return_indices=True)
-    table[..., 0] = (ii + 0.5) * BEV_PIXEL_M
-    table[..., 1] = BEV_Y0_M + (jj + 0.5) * BEV_PIXEL_M
+    table[..., 0] = VOLUME_MIN_M[0] + (ii + 0.5) * BEV_PIXEL_M
+    table[..., 1] = VOLUME_MIN_M[1] + (jj + 0.5) * BEV_PIXEL_M
     table[..., 2] = z_mean.reshape(BEV, BEV)[ii, jj]
     return table
 

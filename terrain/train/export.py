@@ -22,6 +22,7 @@ import torch
 
 from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
+from terrain_spec.grid import VOLUME_MAX_M, VOLUME_MIN_M
 from terrain_spec.manifest import ModelManifest, TensorSpec, sha256_file
 from terrain_spec.preprocess import PreprocessSpec
 
@@ -57,8 +58,8 @@ def next_version(model_dir: Path) -> int:
 def probe_input(n_points: int, batch: int = 2, seed: int = 0) -> torch.Tensor:
     """A deterministic (batch, n_points, 3) input spread over the default ROI, for equality checks."""
     g = torch.Generator().manual_seed(seed)
-    lo = torch.tensor([0.0, -25.6, -2.0])
-    hi = torch.tensor([51.2, 25.6, 2.0])
+    lo = torch.tensor(VOLUME_MIN_M)
+    hi = torch.tensor(VOLUME_MAX_M)
     return lo + (hi - lo) * torch.rand(batch, n_points, 3, generator=g)
 
 

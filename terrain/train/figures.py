@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_spec.grid import VOLUME_MAX_M, VOLUME_MIN_M
+
 INPUT_COLOR = "#1f4fd8"  # blue
 PREDICTION_COLOR = "#2ecc40"  # green
 TARGET_COLOR = "#008080"  # teal
-VOLUME_X_M = (0.0, 51.2)
-VOLUME_Y_M = (-25.6, 25.6)
+VOLUME_X_M = (VOLUME_MIN_M[0], VOLUME_MAX_M[0])
+VOLUME_Y_M = (VOLUME_MIN_M[1], VOLUME_MAX_M[1])
 
 
 def _in_volume_xy(points_xyz: np.ndarray) -> np.ndarray:

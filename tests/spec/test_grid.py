@@ -1,0 +1,50 @@
+"""The one scene-completion grid: hand-written boundary cases, and every module reading the same numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from terrain_spec import grid
+
+
+def test_bev_pixels_at_the_volume_edges() -> None:
+    pts = np.array(
+        [
+            [0.0, -25.6, 0.0],  # the first pixel's corner: inside, (0, 0)
+            [51.19, 25.59, 0.0],  # just inside the far corner: (255, 255)
+            [51.2, 0.0, 0.0],  # x = 51.2 is outside (half-open)
+            [10.0, 25.6, 0.0],  # y = +25.6 is outside
+            [-0.01, 0.0, 0.0],  # behind the sensor
+            [0.2, -25.4, 0.0],  # exactly on pixel edges: (1, 1)
+        ]
+    )
+    i, j, inside = grid.bev_pixels(pts)
+    assert inside.tolist() == [True, True, False, False, False, True]
+    assert (i[0], j[0]) == (0, 0) and (i[1], j[1]) == (255, 255) and (i[5], j[5]) == (1, 1)
+    assert ((i >= 0) & (i < 256) & (j >= 0) & (j < 256)).all()  # clipped: safe to index an image
+    img = grid.rasterize(pts)
+    assert img.sum() == 3 and img[0, 0] and img[255, 255] and img[1, 1]
+
+
+def test_inside_volume_is_half_open_in_z_too() -> None:
+    pts = np.array([[1.0, 0.0, -2.0], [1.0, 0.0, 4.39], [1.0, 0.0, 4.4], [1.0, 0.0, -2.01]], np.float32)
+    assert grid.inside_volume(pts).tolist() == [True, True, False, False]
+
+
+def test_every_module_reads_the_one_grid() -> None:
+    from terrain.data import bev, voxels
+    from terrain.model import loss, metrics
+    from terrain.train import dataset
+    from terrain_spec import PreprocessSpec
+
+    assert voxels.GRID_SHAPE == grid.GRID_SHAPE and voxels.VOXEL_SIZE_M == grid.VOXEL_M
+    assert voxels.GRID_MIN_M == grid.VOLUME_MIN_M and voxels.GRID_MAX_M == grid.VOLUME_MAX_M
+    assert PreprocessSpec().roi_min_m == grid.VOLUME_MIN_M and PreprocessSpec().roi_max_m == grid.VOLUME_MAX_M
+    assert bev.bev_pixels is grid.bev_pixels and bev.rasterize is grid.rasterize
+    assert metrics.BEV_SHAPE == loss.BEV_SHAPE == (dataset.BEV, dataset.BEV) == grid.BEV_SHAPE
+    assert grid.describe() == {
+        "shape": [256, 256, 32],
+        "voxel_m": 0.2,
+        "min_m": [0.0, -25.6, -2.0],
+        "max_m": [51.2, 25.6, 4.4],
+    }
