@@ -186,14 +186,17 @@ def make_sample(
         scan = seq.scan(frame)
         labels = seq.labels(frame, scan.shape[0])
     voxel_labels = seq.voxel_labels(frame)
-    observed = None
     if voxel_labels is not None:
         g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
+        # G from the full sequence's voxels: observed = the columns holding a valid voxel, from the same source
+        observed = ground_truth.observed_columns([], seq.voxels(frame).invalid) if seq.has_voxels(frame) else None
     else:
+        # G from these frames' returns only: observed = the columns their returns reached. Never the
+        # `.invalid` bits here: they come from SemanticKITTI's whole-sequence aggregation, which sees
+        # (valid, non-road in our G) much more than the few frames G is built from
         pts, labs = ground_truth.frames_points(seq, frame, config.max_later_frames, scan_cache)
         g_grid, g_from = ground_truth.from_points(pts, labs, config.traversable), "aggregated_points"
-        invalid = seq.voxels(frame).invalid if seq.has_voxels(frame) else None
-        observed = ground_truth.observed_columns(pts, invalid)
+        observed = ground_truth.observed_columns(pts)
     t = build_targets(scan, labels, g_grid, config, segmenter)
     meta = {
         "sequence": seq.sequence,

@@ -95,8 +95,9 @@ def aggregate_from_sequence(
 
 def observed_columns(points_xyz: list[np.ndarray], invalid: np.ndarray | None = None) -> np.ndarray:
     """(256, 256) bool: BEV columns that some frame's return reached (points already in the target
-    frame), or, where the `.invalid` grid (256, 256, 32) exists, columns holding a valid voxel.
-    A prediction on any other column cannot be judged: no frame saw whether road is there."""
+    frame), united with the columns holding a valid voxel of an `.invalid` grid (256, 256, 32), for
+    G taken from voxel labels. A prediction on any other column cannot be judged: no frame saw
+    whether road is there."""
     from terrain.data.bev import rasterize
 
     obs = np.zeros(GRID_SHAPE[:2], dtype=bool)

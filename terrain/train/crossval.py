@@ -6,7 +6,8 @@ on every sequence, which is what gets exported.
         --extra-train-cache cache/real-pairs:repeat=2 --extra-train-cache cache/real \
         --eval-cache cache/real --init-from model_store/pointr-terrain/2 --steps 1000 --out runs/cv --final
 
-Per fold i (run folder OUT/fold{i}, resumable like any training run; rerun the command to continue):
+Per fold i (run folder OUT/fold{i}, resumable like any training run; rerun the command to continue;
+a finished fold is only scored again, when the thresholds or the evaluation cache changed):
 1. train on --train-cache (synthetic) plus every --extra-train-cache restricted to the sequences outside
    fold i (a cache with none of them is skipped);
 2. choose the confidence threshold on the fold's *training* sequences of --eval-cache (the highest
@@ -29,7 +30,7 @@ import numpy as np
 
 from terrain.model.metrics import aggregate
 
-THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.65, 0.7, 0.75, 0.8)
+THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 TABLE = (
     ("acc_obs", "acc obs", 3),
     ("cd_pt_obs_m", "cd_pt obs (m)", 3),
@@ -79,6 +80,15 @@ def means(rows: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
+def scoring(args: argparse.Namespace) -> dict[str, Any]:
+    """What a fold's scores depend on besides its checkpoint: a finished fold is scored again (not
+    retrained) when the thresholds or the evaluation cache changed since."""
+    from terrain.data.cache import TargetCache
+
+    created = TargetCache(args.eval_cache).manifest.get("created_utc")
+    return {"thresholds": list(THRESHOLDS), "eval_cache_created": created}
+
+
 def choose_threshold(checkpoint: Path, cache_spec: str) -> tuple[float, dict[str, Any]]:
     from terrain.train.sweep import sweep_checkpoint
 
@@ -125,6 +135,7 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
     if state.step < args.steps:
         record["incomplete"] = True
         return record
+    record["scored_with"] = scoring(args)
     thr, sweep = choose_threshold(ckpt, f"{args.eval_cache}:seq={','.join(train_seqs)}")
     record["threshold"], record["threshold_sweep"] = thr, sweep["rows"]
     if not test:
@@ -296,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
         if only is not None and name not in only and str(i) not in only:
             continue
         done = records.get(name, {})
-        if done.get("step") == args.steps and "threshold" in done and done.get("test") == test:
+        if done.get("step") == args.steps and done.get("scored_with") == scoring(args) and done.get("test") == test:
             if test and "worst_scene" not in done:  # finished by an older version of this command
                 done["worst_scene"] = fold_worst_figure(args, name, done)
                 save_record(path, vars(args), name, done)

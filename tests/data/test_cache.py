@@ -61,3 +61,24 @@ def test_build_cache_writes_manifest_and_resumes(real_root, tmp_path):
     before = (tmp_path / "manifest.json").read_bytes()
     build_cache(real_root, tmp_path, sequences=["03"], progress=False)  # nothing to do: manifest untouched
     assert (tmp_path / "manifest.json").read_bytes() == before
+
+
+def test_real_observed_columns_come_from_the_frames_that_built_g(real_root, tmp_path):
+    from terrain.data import ground_truth
+    from terrain.data.cache import make_sample
+    from terrain.data.kitti import SemanticKittiDataset
+    from terrain.data.targets import TargetConfig
+
+    seq = SemanticKittiDataset(real_root).sequence("03")
+    config = TargetConfig(max_later_frames=3)
+    assert seq.has_voxels(0)  # frame 0 has an .invalid file, whose whole-sequence view must not count
+    s = make_sample(seq, 0, config, config.make_segmenter(), "real")
+    pts, _ = ground_truth.frames_points(seq, 0, 3)
+    np.testing.assert_array_equal(s.observed_bev, ground_truth.observed_columns(pts))
+    assert s.g_bev[s.observed_bev].any() and not s.g_bev[~s.observed_bev].any()  # all of G was observed
+    # the sample round-trips with its optional array; a sample without one loads it as None
+    save_sample(tmp_path / "a.npz", s)
+    np.testing.assert_array_equal(load_sample(tmp_path / "a.npz").observed_bev, s.observed_bev)
+    s.observed_bev = None
+    save_sample(tmp_path / "b.npz", s)
+    assert load_sample(tmp_path / "b.npz").observed_bev is None
