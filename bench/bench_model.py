@@ -42,10 +42,12 @@ def timed(fn: Callable[[], object], repeats: int, warmup: int = 2) -> dict[str, 
 
 
 def latest_model_dir(store: Path, name: str) -> Path:
-    versions = sorted(int(p.name) for p in (store / name).glob("*") if p.is_dir() and p.name.isdigit())
-    if not versions:
-        raise SystemExit(f"no version folder under {store / name}")
-    return store / name / str(versions[-1])
+    from terrain_spec.store import latest_version
+
+    try:
+        return store / name / str(latest_version(store / name))
+    except FileNotFoundError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def real_scans(n: int) -> list[np.ndarray]:

@@ -325,11 +325,10 @@ def main(argv: list[str] | None = None) -> int:
     batch_sizes = [int(b) for b in args.batch_sizes.split(",")]
     transports = [t for t in args.throughput_transports.split(",") if t]
     streams = [float(r) for r in args.stream_rates.split(",") if r]
-    manifest = json.loads(
-        max((args.store / args.model).iterdir(), key=lambda d: int(d.name) if d.name.isdigit() else -1)
-        .joinpath("manifest.json")
-        .read_text()
-    )
+    from terrain_spec.store import latest_version
+
+    latest = args.store / args.model / str(latest_version(args.store / args.model))
+    manifest = json.loads((latest / "manifest.json").read_text())
     results: dict[str, Any] = {
         "scan": {"path": str(args.scan), "points": len(scan) // 16, "bytes": len(scan)},
         "model": {

@@ -20,7 +20,6 @@ import logging
 import re
 import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import torch
 from service.errors import ServiceError
 from service.metrics import UNKNOWN_MODEL_LABEL, Metrics
 from terrain_spec import ManifestError, ModelManifest
+from terrain_spec.store import load_torchscript, probe_batch, version_numbers
 
 log = logging.getLogger("service.model_store")
 MODEL_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
@@ -89,10 +89,7 @@ def fingerprint(version_dir: Path) -> Fingerprint:
 
 def synthetic_batch(manifest: ModelManifest, batch: int, seed: int = 0) -> np.ndarray:
     """(batch, n_points, 3) float32 points spread over the model's region of interest."""
-    spec = manifest.preprocess
-    rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(spec.roi_min_m, np.float32), np.asarray(spec.roi_max_m, np.float32)
-    return (lo + rng.random((batch, spec.n_points, 3), dtype=np.float32) * (hi - lo)).astype(np.float32)
+    return probe_batch(manifest.preprocess, batch, seed)
 
 
 def check_outputs(out: object, batch: int, manifest: ModelManifest) -> None:
@@ -132,10 +129,7 @@ def load_version(name: str, version_dir: Path, warmup_batch_sizes: tuple[int, ..
         reason = "bad_hash" if "sha256" in str(exc) else "missing_file"
         raise VersionRefused(reason, str(exc)) from exc
     try:
-        with warnings.catch_warnings():  # the store's contract is TorchScript, deprecated or not
-            warnings.filterwarnings("ignore", message=r".*torch\.jit\.load. is deprecated", category=DeprecationWarning)
-            module = torch.jit.load(str(model_path), map_location="cpu")
-        module.eval()
+        module = load_torchscript(model_path)
     except Exception as exc:  # torch raises RuntimeError, ValueError, zipfile errors, ...
         raise VersionRefused("unloadable", f"{model_path}: torch.jit.load failed: {type(exc).__name__}: {exc}") from exc
     for batch in (2, *warmup_batch_sizes):
@@ -235,11 +229,10 @@ class ModelStore:
 
     # --- syncing with the folder ---
     def _candidates(self, model_dir: Path) -> list[Path]:
-        dirs = [p for p in model_dir.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0]
-        dirs.sort(key=lambda p: int(p.name), reverse=True)
+        versions = sorted(version_numbers(model_dir), reverse=True)  # ASCII-digit folders only (not "²")
         if self.policy == "specific":
-            dirs = [p for p in dirs if int(p.name) in self.specific_versions]
-        return dirs
+            versions = [v for v in versions if v in self.specific_versions]
+        return [model_dir / str(v) for v in versions]
 
     def _try(self, name: str, vdir: Path, current: dict[int, LoadedModel], report: ScanReport) -> LoadedModel | None:
         version = int(vdir.name)

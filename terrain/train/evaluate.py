@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import time
-import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,7 @@ import numpy as np
 from terrain.model.baseline import BaselineConfig, GeometricBaseline
 from terrain.model.metrics import scene_metrics
 from terrain.train.eval_report import CacheResult, Predictor, fmt, write_outputs
-from terrain_spec import ModelManifest, PreprocessError, PreprocessSpec, preprocess
+from terrain_spec import PreprocessError, PreprocessSpec, preprocess
 
 DEFAULT_STORE = "model_store"
 DEFAULT_MODEL = "pointr-terrain"
@@ -61,23 +60,15 @@ class _TorchPredictor:
         return self.predict_scan(sample.scan_xyzi)
 
 
-def latest_version(store: Path, model: str) -> int:
-    versions = [int(p.name) for p in (Path(store) / model).glob("*") if p.is_dir() and p.name.isdigit()]
-    if not versions:
-        raise FileNotFoundError(f"{Path(store) / model}: no numeric version folder (expected e.g. {model}/1/)")
-    return max(versions)
-
-
 def store_predictor(store: Path, model: str, version: int | None = None, threshold: float | None = None):
     """The model store version (latest when `version` is None) as the service would load it."""
-    import torch
+    from terrain_spec.store import latest_version, load_torchscript, open_version
 
-    ver = latest_version(store, model) if version is None else int(version)
-    vdir = Path(store) / model / str(ver)
-    manifest = ModelManifest.read(vdir)
-    with warnings.catch_warnings():  # torch 2.13 deprecates TorchScript, which the store's contract is
-        warnings.filterwarnings("ignore", message=r"`torch\.jit\.load` is deprecated", category=DeprecationWarning)
-        module = torch.jit.load(str(manifest.verify_file(vdir)), map_location="cpu").eval()
+    model_dir = Path(store) / model
+    ver = latest_version(model_dir) if version is None else int(version)
+    vdir = model_dir / str(ver)
+    manifest, model_file = open_version(vdir)
+    module = load_torchscript(model_file)
     thr = manifest.confidence_threshold if threshold is None else float(threshold)
     desc = f"TorchScript {vdir}, confidence >= {thr:g}. {manifest.description}".strip()
     pred = _TorchPredictor(f"{model}/{ver}", module, manifest.preprocess, thr, desc)

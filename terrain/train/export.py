@@ -12,9 +12,6 @@ from __future__ import annotations
 import datetime as _dt
 import shutil
 import tempfile
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +19,12 @@ import torch
 
 from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
-from terrain_spec.grid import VOLUME_MAX_M, VOLUME_MIN_M
 from terrain_spec.manifest import ModelManifest, TensorSpec, sha256_file
 from terrain_spec.preprocess import PreprocessSpec
+from terrain_spec.store import load_torchscript, next_version, probe_batch, torchscript_warnings_silenced
+
+__all__ = ["ExportError", "export_model", "load_torchscript", "probe_input", "script_model"]
+__all__ += ["torchscript_warnings_silenced"]  # the store's, re-exported for the model tests
 
 MODEL_FILENAME = "model.pt"
 
@@ -33,34 +33,9 @@ class ExportError(RuntimeError):
     """The model could not be exported (scripting failed, or TorchScript and eager outputs differ)."""
 
 
-@contextmanager
-def torchscript_warnings_silenced() -> Iterator[None]:
-    """torch >= 2.10 marks `torch.jit.script/load/save` deprecated (DeprecationWarning). The model store's
-    contract is TorchScript (the service loads it without Python model code), so we silence exactly
-    that notice here and nothing else."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
-        yield
-
-
-def load_torchscript(path: str | Path) -> torch.jit.ScriptModule:
-    """`torch.jit.load` on CPU without the deprecation notice (see `torchscript_warnings_silenced`)."""
-    with torchscript_warnings_silenced():
-        return torch.jit.load(str(path), map_location="cpu")
-
-
-def next_version(model_dir: Path) -> int:
-    """1 + the largest numeric version folder under `model_dir` (1 when there is none)."""
-    versions = [int(p.name) for p in Path(model_dir).glob("*") if p.is_dir() and p.name.isdigit()]
-    return max(versions, default=0) + 1
-
-
 def probe_input(n_points: int, batch: int = 2, seed: int = 0) -> torch.Tensor:
     """A deterministic (batch, n_points, 3) input spread over the default ROI, for equality checks."""
-    g = torch.Generator().manual_seed(seed)
-    lo = torch.tensor(VOLUME_MIN_M)
-    hi = torch.tensor(VOLUME_MAX_M)
-    return lo + (hi - lo) * torch.rand(batch, n_points, 3, generator=g)
+    return torch.from_numpy(probe_batch(PreprocessSpec(n_points=n_points), batch, seed))
 
 
 def script_model(model: TerrainNet, atol: float = 1e-4) -> torch.jit.ScriptModule:

@@ -197,12 +197,11 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
     if not path.is_dir():
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         return ModelConfig.from_dict(ckpt["model_config"]), ckpt["model"]
-    from terrain.train.export import load_torchscript
-    from terrain_spec import ModelManifest
+    from terrain_spec.store import load_torchscript, open_version
 
-    manifest = ModelManifest.read(path)
+    manifest, model_file = open_version(path)
     cfg = ModelConfig.from_dict({k: v for k, v in manifest.model_config.items() if k != "n_parameters"})
-    weights = load_torchscript(manifest.verify_file(path)).state_dict()
+    weights = load_torchscript(model_file).state_dict()
     # files exported before `AnchorQueries.local` became nn.Identity (anchor_k = 0) carry its unused Linear
     expected = set(TerrainNet(cfg).state_dict())
     return cfg, {k: v for k, v in weights.items() if k in expected}

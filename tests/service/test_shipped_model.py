@@ -12,6 +12,7 @@ from svc_testlib import make_settings, serve
 
 from service.config import DEFAULT_MODEL, DEFAULT_MODEL_STORE
 from terrain_spec import ModelManifest
+from terrain_spec.store import latest_version
 
 OCTET = {"Content-Type": "application/octet-stream"}
 pytestmark = pytest.mark.skipif(not (DEFAULT_MODEL_STORE / DEFAULT_MODEL).is_dir(), reason="no shipped model yet")
@@ -25,7 +26,7 @@ def shipped_store(tmp_path: Path) -> Path:
 
 
 def latest(store: Path) -> int:
-    return max(int(p.name) for p in (store / DEFAULT_MODEL).iterdir() if p.name.isdigit())
+    return latest_version(store / DEFAULT_MODEL)
 
 
 def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path, real_scan: np.ndarray) -> None:
