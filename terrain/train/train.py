@@ -31,6 +31,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from terrain.model import metrics
 from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig, terrain_loss
 from terrain.model.network import TerrainNet, count_parameters
@@ -207,24 +208,15 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
     return cfg, {k: v for k, v in weights.items() if k in expected}
 
 
-def _metrics_module():
-    """`terrain.model.metrics` if it is importable (written by the evaluation side), else None."""
-    try:
-        from terrain.model import metrics
-    except ImportError:
-        return None
-    return metrics if hasattr(metrics, "compute_metrics") else None
-
-
 @torch.no_grad()
 def validate(
     model: TerrainNet, ds: TerrainDataset, loss_cfg: LossConfig, cfg: TrainConfig, device: torch.device
 ) -> dict[str, float]:
-    """Mean loss terms and (when metrics exist) the seed's metrics per confidence threshold.
+    """Mean loss terms and the seed's metrics per confidence threshold.
 
     Targets are subsampled with a fixed seed, no augmentation, so numbers are comparable across
     validations. `score` (higher is better) picks the best checkpoint: within_0.4 + within_1.2 + 100 acc
-    - 100 cd_pt at the best threshold, or -loss without metrics.
+    - 100 cd_pt at the best threshold.
     """
     model.eval()
     n = min(len(ds), cfg.val_frames)
@@ -240,26 +232,22 @@ def validate(
         preds.append(pred.cpu().numpy())
         confs.append(conf.cpu().numpy())
     out = {f"val_{k}": v / n for k, v in sums.items()}
-    out["score"] = -out["val_total"]
-    metrics = _metrics_module()
-    if metrics is not None:
-        pred_all, conf_all = np.concatenate(preds), np.concatenate(confs)
-        best = -math.inf
-        for thr in cfg.conf_thresholds:
-            per_scene = []
-            for i in range(n):
-                keep = conf_all[i] >= thr
-                per_scene.append(
-                    metrics.compute_metrics(pred_all[i][keep], ds.ground_truth(i), ds.targets(i), ds.g_bev(i))
-                )
-            agg = metrics.aggregate(per_scene)
-            for k in ("acc", "cd_pt_m", "within_0.4_pct", "within_1.2_pct", "cd_m", "n_pred"):
-                out[f"{thr_key(thr)}_{k}"] = float(agg[k])
-            s = _score(agg)
-            if s > best:
-                best = s
-                out["best_threshold"] = float(thr)
-        out["score"] = best
+    # the metrics at every threshold, from one forward pass
+    pred_all, conf_all = np.concatenate(preds), np.concatenate(confs)
+    best = -math.inf
+    for thr in cfg.conf_thresholds:
+        per_scene = []
+        for i in range(n):
+            keep = conf_all[i] >= thr
+            per_scene.append(metrics.compute_metrics(pred_all[i][keep], ds.ground_truth(i), ds.targets(i), ds.g_bev(i)))
+        agg = metrics.aggregate(per_scene)
+        for k in ("acc", "cd_pt_m", "within_0.4_pct", "within_1.2_pct", "cd_m", "n_pred"):
+            out[f"{thr_key(thr)}_{k}"] = float(agg[k])
+        s = _score(agg)
+        if s > best:
+            best = s
+            out["best_threshold"] = float(thr)
+    out["score"] = best
     model.train()
     return out
 
