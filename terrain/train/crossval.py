@@ -11,7 +11,7 @@ a finished fold is only scored again, when the thresholds or the evaluation cach
 1. train on --train-cache (synthetic) plus every --extra-train-cache restricted to the sequences outside
    fold i (a cache with none of them is skipped);
 2. choose the confidence threshold on the fold's *training* sequences of --eval-cache (the highest
-   F = harmonic mean of acc and Y within 0.4 m, `sweep.f_score`); fold i's sequences play no part;
+   F = harmonic mean of the observed-cell acc and Y within 0.4 m, `f_obs`); fold i's sequences play no part;
 3. evaluate the last checkpoint at that threshold on fold i's sequences of --eval-cache, beside the
    label-free baseline (`terrain.train.evaluate`), with figures of evenly spread scenes and the worst one.
 OUT/crossval.json holds every fold's per-scene metrics; OUT/crossval.md the per-fold table and the
@@ -86,15 +86,53 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
     from terrain.data.cache import TargetCache
 
     created = TargetCache(args.eval_cache).manifest.get("created_utc")
-    return {"thresholds": list(THRESHOLDS), "eval_cache_created": created}
+    return {"thresholds": list(THRESHOLDS), "selection": "f_obs", "eval_cache_created": created}
 
 
-def choose_threshold(checkpoint: Path, cache_spec: str) -> tuple[float, dict[str, Any]]:
-    from terrain.train.sweep import sweep_checkpoint
+def threshold_sweep(checkpoint: Path, cache_root: str, sequences: list[str]) -> dict[str, dict[str, float]]:
+    """Mean metrics of a checkpoint at every threshold of `THRESHOLDS` on some sequences of a real
+    cache: one forward pass per frame (run as the service runs it), then the confidence cut."""
+    import torch
 
-    res = sweep_checkpoint(str(checkpoint), cache_spec, list(THRESHOLDS))
-    best = max(res["rows"].items(), key=lambda kv: kv[1]["f_score"])
-    return float(best[0]), res
+    from terrain.data.cache import TargetCache
+    from terrain.model.metrics import scene_metrics
+    from terrain.train.train import load_model
+    from terrain_spec import PreprocessError, PreprocessSpec, preprocess
+
+    model, _ = load_model(checkpoint)
+    spec = PreprocessSpec(n_points=model.cfg.n_points)
+    cache = TargetCache(cache_root)
+    rows: dict[float, list[dict[str, float]]] = {t: [] for t in THRESHOLDS}
+    for i, entry in enumerate(cache.entries):
+        if str(entry.get("sequence")) not in sequences:
+            continue
+        sample = cache.load(i)
+        try:
+            points = preprocess(sample.scan_xyzi, spec).points_xyz
+        except PreprocessError:
+            pred, conf = np.zeros((0, 3)), np.zeros(0)
+        else:
+            with torch.inference_mode():
+                p, c = model(torch.from_numpy(points).unsqueeze(0))
+            pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
+        for t in THRESHOLDS:
+            rows[t].append(scene_metrics(pred[conf >= t], sample))
+    return {f"{t:g}": {**(m := means(with_within_08(r))), "f_score": f_obs(m)} for t, r in rows.items()}
+
+
+def f_obs(agg: dict[str, float]) -> float:
+    """Harmonic mean of observed-cell precision (acc_obs) and coverage (Y within 0.4 m), both in [0, 1]."""
+    acc, cov = _num(agg.get("acc_obs")), _num(agg.get("within_0.4_pct")) / 100.0
+    if not (math.isfinite(acc) and math.isfinite(cov)) or acc + cov <= 0:
+        return 0.0
+    return 2.0 * acc * cov / (acc + cov)
+
+
+def choose_threshold(checkpoint: Path, cache_root: str, sequences: list[str]) -> tuple[float, dict[str, Any]]:
+    """The threshold of the best `f_obs` on these (training) sequences, and the whole sweep."""
+    rows = threshold_sweep(checkpoint, cache_root, sequences)
+    best = max(rows.items(), key=lambda kv: kv[1]["f_score"])
+    return float(best[0]), rows
 
 
 def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list[str]) -> dict[str, Any]:
@@ -136,13 +174,12 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
         record["incomplete"] = True
         return record
     record["scored_with"] = scoring(args)
-    thr, sweep = choose_threshold(ckpt, f"{args.eval_cache}:seq={','.join(train_seqs)}")
-    record["threshold"], record["threshold_sweep"] = thr, sweep["rows"]
+    record["threshold"], record["threshold_sweep"] = choose_threshold(ckpt, args.eval_cache, train_seqs)
     if not test:
         return record
     res = evaluate_cache(
         TargetCache(args.eval_cache),
-        _fold_predictors(args, name, thr),
+        _fold_predictors(args, name, record["threshold"]),
         f"{name}",
         n_figures=args.figures,
         fig_dir=Path(args.out) / "figures",
