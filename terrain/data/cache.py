@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -238,8 +238,6 @@ def build_cache(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Build (or resume) the cache of every frame under `dataset_root`; returns the manifest."""
-    from tqdm import tqdm
-
     config = config or TargetConfig()
     dataset_root, out = Path(dataset_root).resolve(), Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -253,21 +251,44 @@ def build_cache(
         if sequences is None and len(ds.sequences) < planned:
             incomplete.append(f"{planned - len(ds.sequences)} not yet generated")
     segmenter = config.make_segmenter()
+    jobs = [(f"{s}/{f:06d}.npz", s, f) for s, f in ds.frames()]
+
+    def make(seq: SemanticKittiSequence, frame: int, scan_cache: dict) -> TargetSample:
+        return make_sample(seq, frame, config, segmenter, source, scan_cache)
+
+    bar = f"targets {dataset_root.name}" if progress else None
+    return write_samples(out, ds, jobs, make, source, config.to_dict(), skip_existing, bar, complete=not incomplete)
+
+
+def write_samples(
+    out: Path,
+    ds: SemanticKittiDataset,
+    jobs: list[tuple[str, str, Any]],
+    make: Callable[[SemanticKittiSequence, Any, dict], TargetSample],
+    source: str,
+    params: dict[str, Any],
+    skip_existing: bool = True,
+    progress: str | None = None,
+    complete: bool = True,
+) -> dict[str, Any]:
+    """The resumable loop of every cache builder: for each job (relative path, sequence, key), reuse the
+    sample on disk or `make(sequence, key, scan_cache)` it and save it; the manifest is rewritten as it
+    goes (a killed build resumes) and at the end. `progress`: the progress bar's label, None for none."""
+    from tqdm import tqdm
+
     entries: list[dict[str, Any]] = []
-    bar = tqdm(ds.frames(), desc=f"targets {dataset_root.name}", unit="frame", disable=not progress)
     scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     seq: SemanticKittiSequence | None = None
-    for n_done, (seq_name, frame) in enumerate(bar):
-        rel = f"{seq_name}/{frame:06d}.npz"
+    for n_done, (rel, seq_name, key) in enumerate(tqdm(jobs, desc=progress, disable=progress is None)):
         path = out / rel
         if skip_existing and path.is_file():
             entries.append(manifest_entry(rel, read_meta(path)))
             continue
         if seq is None or seq.sequence != seq_name:
             seq, scan_cache = ds.sequence(seq_name), {}
-        sample = make_sample(seq, frame, config, segmenter, source, scan_cache)
+        sample = make(seq, key, scan_cache)
         save_sample(path, sample)
         entries.append(manifest_entry(rel, sample.meta))
         if n_done % 25 == 0:
-            write_manifest(out, dataset_root, source, config.to_dict(), entries, complete=False)
-    return write_manifest(out, dataset_root, source, config.to_dict(), entries, complete=not incomplete)
+            write_manifest(out, ds.root.resolve(), source, params, entries, complete=False)
+    return write_manifest(out, ds.root.resolve(), source, params, entries, complete=complete)

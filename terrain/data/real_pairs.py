@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from terrain.data import ground_truth, occlusion
-from terrain.data.cache import TargetSample, manifest_entry, read_meta, save_sample, write_manifest
+from terrain.data.cache import TargetSample, write_samples
 from terrain.data.kitti import SemanticKittiDataset, SemanticKittiSequence
 from terrain.data.labels import is_traversable
 from terrain.data.masks import Segmenter
@@ -144,8 +144,6 @@ def build_pairs_cache(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Build (or resume) the pairs cache of every frame under a real `dataset_root`; returns the manifest."""
-    from tqdm import tqdm
-
     config = config or PairConfig()
     target_config = target_config or TargetConfig()
     dataset_root, out = Path(dataset_root).resolve(), Path(out)
@@ -153,21 +151,10 @@ def build_pairs_cache(
     ds = SemanticKittiDataset(dataset_root, sequences)
     segmenter = target_config.make_segmenter()
     params = {"targets": target_config.to_dict(), "pairs": config.to_dict()}
-    entries: list[dict[str, Any]] = []
-    todo = [(s, f, k) for s, f in ds.frames() for k in range(config.variants)]
-    seq: SemanticKittiSequence | None = None
-    scan_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for n_done, (seq_name, frame, k) in enumerate(tqdm(todo, desc=f"pairs {dataset_root.name}", disable=not progress)):
-        rel = f"{seq_name}/{frame:06d}_{k}.npz"
-        path = out / rel
-        if skip_existing and path.is_file():
-            entries.append(manifest_entry(rel, read_meta(path)))
-            continue
-        if seq is None or seq.sequence != seq_name:
-            seq, scan_cache = ds.sequence(seq_name), {}
-        sample = make_pair(seq, frame, k, config, target_config, segmenter, scan_cache)
-        save_sample(path, sample)
-        entries.append(manifest_entry(rel, sample.meta))
-        if n_done % 50 == 0:
-            write_manifest(out, dataset_root, "real-pairs", params, entries, complete=False)
-    return write_manifest(out, dataset_root, "real-pairs", params, entries, complete=True)
+    jobs = [(f"{s}/{f:06d}_{k}.npz", s, (f, k)) for s, f in ds.frames() for k in range(config.variants)]
+
+    def make(seq: SemanticKittiSequence, key: tuple[int, int], scan_cache: dict) -> TargetSample:
+        return make_pair(seq, key[0], key[1], config, target_config, segmenter, scan_cache)
+
+    bar = f"pairs {dataset_root.name}" if progress else None
+    return write_samples(out, ds, jobs, make, "real-pairs", params, skip_existing, bar)

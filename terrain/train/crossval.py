@@ -15,7 +15,7 @@ a finished fold is only scored again, when the thresholds or the evaluation cach
 3. evaluate the last checkpoint at that threshold on fold i's sequences of --eval-cache, beside the
    label-free baseline (`terrain.train.evaluate`), with figures of evenly spread scenes and the worst one.
 OUT/crossval.json holds every fold's per-scene metrics; OUT/crossval.md the per-fold table and the
-mean over folds (each fold weighted equally).
+mean over folds (each fold weighted equally); OUT/summary.json the mean and thresholds, for the manifest.
 """
 
 from __future__ import annotations
@@ -356,6 +356,15 @@ def run(args: argparse.Namespace) -> int:
     fold_records = [records[f"fold{i}"] for i in range(len(folds)) if f"fold{i}" in records]
     md = markdown(fold_records)
     (out / "crossval.md").write_text(md)
+    done = [f for f in fold_records if "mean" in f]
+    if done:  # the numbers an export puts into its manifest (`terrain-model export --metrics`)
+        summary = {
+            "crossval_real_folds": {f["name"]: {"test": f["test"], "threshold": f["threshold"]} for f in done},
+            "crossval_real_mean": fold_mean(done),
+        }
+        if "final" in records and "threshold" in records["final"]:
+            summary["final_threshold"] = records["final"]["threshold"]
+        (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
     print(md)
     return 0
 

@@ -64,6 +64,9 @@ def test_folds_train_on_other_sequences_and_score_on_their_own(caches: dict[str,
     # every real cache is cut to the fold's training sequences; the synthetic one is used whole
     assert f0["extras"] == [f"{caches['pairs']}:seq=05:repeat=2", f"{caches['real']}:seq=05"]
     assert f0["threshold"] in crossval.THRESHOLDS and f0["step"] == 3
+    # the threshold is the best observed-cell F on the training sequence, over the whole sweep
+    best = max(f0["threshold_sweep"].values(), key=lambda r: r["f_score"])
+    assert f0["threshold_sweep"][f"{f0['threshold']:g}"] == best
     for name, seq in (("fold0", "04"), ("fold1", "05")):
         scenes = runs[name]["per_scene"]
         assert set(scenes) == {"model", "baseline-scan"}
@@ -71,6 +74,9 @@ def test_folds_train_on_other_sequences_and_score_on_their_own(caches: dict[str,
         # real samples know their observed columns, so the observed-cell metric is defined for the baseline
         assert runs[name]["mean"]["baseline-scan"]["acc_obs"] is not None
     assert runs["final"]["train_sequences"] == ["04", "05"] and "per_scene" not in runs["final"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["crossval_real_folds"]) == {"fold0", "fold1"} and "final_threshold" in summary
+    assert summary["crossval_real_mean"]["model"]["within_0.4_pct"] is not None
     md = (out / "crossval.md").read_text()
     assert "fold0 (04)" in md and "mean of 2 folds" in md and "acc obs" in md
     figures = [p.name for p in (out / "figures").iterdir()]
