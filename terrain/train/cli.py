@@ -15,29 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig
-
-
-def parse_overrides(pairs: list[str], cls: type) -> dict[str, Any]:
-    """['dim=96', 'group_dims=[16,32,32,96]'] -> {'dim': 96, ...}; values parse as JSON, else as strings."""
-    known = {f.name for f in fields(cls)}
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or key not in known:
-            raise SystemExit(
-                f"bad override {pair!r} for {cls.__name__}: expected KEY=VALUE with KEY in {sorted(known)}"
-            )
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
+from terrain.train.overrides import parse_overrides
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:

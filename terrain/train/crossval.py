@@ -163,7 +163,7 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
         preprocessed_dir=args.preprocessed_dir,
         progress=False,
     )
-    from terrain.train.cli import parse_overrides
+    from terrain.train.overrides import parse_overrides
 
     model_cfg = ModelConfig(**parse_overrides(args.model, ModelConfig))
     state = train(cfg, model_cfg, LossConfig())
