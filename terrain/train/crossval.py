@@ -208,7 +208,8 @@ def fold_worst_figure(args: argparse.Namespace, name: str, record: dict[str, Any
 
 
 def worst_scene_figure(cache: Any, per_scene: dict[str, list], predictors: list, fig_dir: Path, label: str) -> str:
-    """Draw the fold's worst scene for the model (lowest harmonic mean of observed acc and Y within 0.8 m)."""
+    """Draw the fold's worst scene for the model: of the scenes with targets, the lowest harmonic mean of
+    observed acc and Y within 0.8 m."""
     from terrain.train.evaluate import _fig_subtitle, scene_id
     from terrain.train.figures import bev_figure
 
@@ -217,7 +218,8 @@ def worst_scene_figure(cache: Any, per_scene: dict[str, list], predictors: list,
         a, c = (0.0 if math.isnan(a) else a), (1.0 if math.isnan(c) else c)
         return 2 * a * c / (a + c) if a + c > 0 else 0.0
 
-    worst = min(per_scene["model"], key=score)["scene"]
+    judged = [r for r in per_scene["model"] if _num(r.get("n_target")) > 0] or per_scene["model"]
+    worst = min(judged, key=score)["scene"]  # among scenes with hidden road: an empty Y judges little
     i = next(k for k, e in enumerate(cache.entries) if scene_id(e) == worst)
     sample = cache.load(i)
     preds = {p.name: np.asarray(p.predict(sample), dtype=np.float64).reshape(-1, 3) for p in predictors}
