@@ -9,6 +9,7 @@ import time
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi_offline import FastAPIOffline
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import ServiceError
@@ -63,7 +64,14 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
 
 def create_app(pipeline: Pipeline) -> FastAPI:
     """The HTTP transport of `pipeline`; starting and stopping the pipeline is the runtime's job."""
-    app = FastAPI(title="terrain-extension service", version=routes_v2._VERSION, description=DESCRIPTION)
+    # /docs and /redoc with Swagger UI / ReDoc from the installed package (/static-offline-docs), not a
+    # CDN: robots in the field have no internet. No validator badge either (it calls validator.swagger.io).
+    app = FastAPIOffline(
+        title="terrain-extension service",
+        version=routes_v2._VERSION,
+        description=DESCRIPTION,
+        swagger_ui_parameters={"validatorUrl": None},
+    )
     app.state.pipeline = pipeline
     app.add_middleware(StartTimeMiddleware)
 
