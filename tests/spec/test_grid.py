@@ -48,3 +48,26 @@ def test_every_module_reads_the_one_grid() -> None:
         "min_m": [0.0, -25.6, -2.0],
         "max_m": [51.2, 25.6, 4.4],
     }
+
+
+def test_preprocess_keeps_exactly_the_points_inside_the_hand_written_roi() -> None:
+    from terrain_spec import PreprocessSpec, preprocess
+
+    rng = np.random.default_rng(0)
+    inner = np.column_stack([rng.uniform(1, 50, 400), rng.uniform(-25, 25, 400), rng.uniform(-1.9, 4.3, 400)])
+    edges = np.array(
+        [
+            [51.19, 0.0, 0.0],  # in
+            [51.2, 0.0, 0.0],  # out: x is half-open at 51.2 m
+            [10.0, -25.6, 0.0],  # in: y's lower bound is closed
+            [10.0, 25.6, 0.0],  # out
+            [10.0, 0.0, -2.0],  # in
+            [10.0, 0.0, 4.39],  # in
+            [10.0, 0.0, 4.4],  # out: the top of the volume is 4.4 m, not more
+            [10.0, 0.0, 6.0],  # out (a crop to 6.4 m would keep it)
+            [-0.01, 0.0, 0.0],  # out: behind the sensor
+        ]
+    )
+    scan = np.concatenate([inner, edges]).astype(np.float32)
+    out = preprocess(scan, PreprocessSpec(n_points=256))
+    assert out.n_in_roi == 400 + 4
