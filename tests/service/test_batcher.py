@@ -154,3 +154,19 @@ def test_stop_runs_what_was_queued_then_refuses() -> None:
     with pytest.raises(ServiceError) as exc:
         b.submit("k", 3)
     assert exc.value.code == "shutting_down"
+
+
+def test_batch_boundaries_exactly_at_the_size_and_the_delay() -> None:
+    # exactly max_batch_size requests run at once, long before the window closes; one fewer waits
+    four = [p("a", 10.0 + i * 0.001) for i in range(4)]
+    col = collect_batch(four, now=10.004, max_batch_size=4, max_delay_s=1.0)
+    assert col.batch == four and col.remaining == [] and col.wait_s is None
+    col = collect_batch(four[:3], now=10.004, max_batch_size=4, max_delay_s=1.0)
+    assert col.batch == [] and col.wait_s == pytest.approx(0.996)
+    # the oldest request exactly max_delay old runs now (the window is half-open: age < delay waits)
+    col = collect_batch(four[:3], now=11.0, max_batch_size=4, max_delay_s=1.0)
+    assert col.batch == four[:3]
+    # a deadline exactly now has expired; one a hair later has not
+    late, ok = p("a", 10.0, deadline=10.5), p("a", 10.0, deadline=10.5001)
+    col = collect_batch([late, ok], now=10.5, max_batch_size=8, max_delay_s=0.001)
+    assert col.expired == [late] and col.batch == [ok]

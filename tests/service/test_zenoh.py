@@ -225,12 +225,21 @@ class _Collector:
             return self.cv.wait_for(lambda: pred(self.samples), timeout=timeout_s)
 
 
+def wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
+    """Wait until the service's stream subscription matches `pub`. Our own subscriber needs no wait: its
+    declaration travels on the same link before the put, so the service knows it when the scan arrives."""
+    deadline = time.monotonic() + timeout_s
+    while not pub.matching_status.matching:
+        assert time.monotonic() < deadline, f"no subscriber of the service matches {pub.key_expr}"
+        time.sleep(0.01)
+
+
 def test_stream_publishes_predicted_and_extended(service: Service, client: zenoh.Session, scan_bytes: bytes) -> None:
     got = _Collector()
     sub = client.declare_subscriber("robot/r1/terrain/*", got)
     pub = client.declare_publisher("robot/r1/lidar/points", congestion_control=zenoh.CongestionControl.BLOCK)
     try:
-        time.sleep(0.3)  # let the subscription reach the service
+        wait_matching(pub)
         pub.put(scan_bytes, attachment=json.dumps({"seq": 41, "stamp": 1234.5}).encode())
         assert got.wait_for(lambda s: len(s) >= 2), f"got {[k for k, _, _ in got.samples]}"
     finally:
@@ -260,7 +269,7 @@ def test_stream_drops_stale_scans_and_survives_bad_frames(
     pub = client.declare_publisher("robot/r2/lidar/points", congestion_control=zenoh.CongestionControl.BLOCK)
     n = 30
     try:
-        time.sleep(0.3)
+        wait_matching(pub)
         pub.put(b"\x00" * 10)  # a bad frame: counted, logged, and the stream goes on
         deadline = time.monotonic() + 10
         while service.metric("terrain_stream_frames_dropped_total", reason="bad_length") == bad_before:

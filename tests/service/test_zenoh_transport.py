@@ -163,7 +163,7 @@ def test_stop_answers_accepted_queries_then_refuses(make_running) -> None:  # ty
     assert r.pipeline.started.acquire(timeout=10)
     stopper = threading.Thread(target=r.transport.stop)
     stopper.start()
-    time.sleep(0.2)
+    stopper.join(timeout=0.2)
     assert stopper.is_alive(), "stop() waits for the query in flight"
     r.pipeline.release.set()  # type: ignore[union-attr]
     replies = list(handler)
@@ -185,7 +185,7 @@ def test_stream_errors_are_counted_by_reason(make_running) -> None:  # type: ign
     r.pipeline.fail = None  # the stream goes on once the service has room again
     got: list[str] = []
     sub = r.client.declare_subscriber("robot/r9/terrain/predicted", lambda s: got.append(str(s.key_expr)))
-    time.sleep(0.2)
+    # no sleep: the subscriber's declaration goes out on the same link before the put
     r.client.put("robot/r9/lidar/points", SCAN.tobytes(), attachment=b'{"seq": 2}')
     deadline = time.monotonic() + 10
     while not got:
