@@ -3,8 +3,9 @@ sequences each fold never trained on, beside the label-free baseline; then (`--f
 on every sequence, which is what gets exported.
 
     terrain-model crossval --folds 00,01/02,03/04,05/06,07 --train-cache cache/synth-train \
-        --extra-train-cache cache/real-pairs:repeat=2 --extra-train-cache cache/real \
-        --eval-cache cache/real --init-from model_store/pointr-terrain/2 --steps 1000 --out runs/cv --final
+        --extra-train-cache cache/real-pairs --extra-train-cache cache/real:repeat=2 \
+        --eval-cache cache/real --init-from model_store/pointr-terrain/2 --steps 600 --out runs/cv --final
+    (the full v3 recipe, with its two folds at a time: scripts/train_v3.sh)
 
 Per fold i (run folder OUT/fold{i}, resumable like any training run; rerun the command to continue;
 a finished fold is only scored again, when the thresholds or the evaluation cache changed):
@@ -296,7 +297,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--init-from", default=None, help="checkpoint or model-store version folder to start from")
     p.add_argument("--out", required=True)
-    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=600)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--warmup-steps", type=int, default=50)
