@@ -135,8 +135,16 @@ class ModelManifest:
             raise ManifestError(f"confidence_threshold must be in [0, 1], got {self.confidence_threshold}")
 
     def verify_file(self, version_dir: Path) -> Path:
-        """Return the model file's path after checking it exists and matches the manifest's sha256."""
+        """Return the model file's path after checking it lies inside `version_dir`, exists and matches
+        the manifest's sha256. A manifest cannot point at another version's file (`../1/model.pt`) or
+        anywhere else on the disk (`/etc/hostname`), symlinks included."""
+        root = Path(version_dir).resolve()
         path = Path(version_dir) / self.model_file
+        if not path.resolve().is_relative_to(root) or path.resolve() == root:
+            raise ManifestError(
+                f"{version_dir}: model_file {self.model_file!r} is outside the version folder; "
+                "expected a file name inside it such as 'model.pt'"
+            )
         if not path.is_file():
             raise ManifestError(f"{path}: model file named in the manifest does not exist")
         digest = sha256_file(path)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 
 from fastapi import FastAPI, Request
@@ -18,6 +19,7 @@ from service.metrics import CONTENT_TYPE
 from service.pipeline import Pipeline
 
 log = logging.getLogger("service.http")
+_VERSION_TEXT = re.compile(r"[0-9]{1,9}")  # a version in a path, as the store names its folders
 DESCRIPTION = """Terrain extension as a service: POST a lidar scan, get the road it cannot see yet.
 
 Native binary API under `/v1` (float32 LE rows in and out), Open Inference Protocol v2 under `/v2`
@@ -48,8 +50,8 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     pipeline: Pipeline = request.app.state.pipeline
     t0 = request.scope.get("terrain_t0", time.monotonic())
     version = str(request.path_params.get("version", ""))
-    model, version = pipeline.store.metric_labels(request.path_params.get("name"),
-                                                  int(version) if version.isdigit() else None)
+    number = int(version) if _VERSION_TEXT.fullmatch(version) else None  # not int("²") or 5,000 digits
+    model, version = pipeline.store.metric_labels(request.path_params.get("name"), number)
     pipeline.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":
@@ -90,7 +92,8 @@ def create_app(pipeline: Pipeline) -> FastAPI:
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unexpected error on %s %s", request.method, request.url.path)
-        return error_response(request, ServiceError(500, "internal_error", f"{type(exc).__name__}: {exc}"))
+        # the details stay in the log: an error body must not hand internals to whoever caused it
+        return error_response(request, ServiceError(500, "internal_error", "unexpected server error (logged)"))
 
     @app.get("/metrics", tags=["ops"], summary="Prometheus metrics", response_class=Response,
              responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}})

@@ -132,8 +132,9 @@ def parse_infer_request(
         head, binary = body, b""
     try:
         req = json.loads(head)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _bad(f"inference request header is not valid JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # bad UTF-8 or JSON, an int over 4300 digits, nesting too deep
+        reason = "nests too deep" if isinstance(exc, RecursionError) else str(exc)
+        raise _bad(f"inference request header is not valid JSON: {reason}") from None
     if not isinstance(req, dict) or not isinstance(req.get("inputs"), list) or len(req["inputs"]) != 1:
         raise _bad(f"expected a JSON object with exactly one input named {INPUT_NAME!r}")
     inp = req["inputs"][0]
@@ -246,7 +247,9 @@ async def _infer(request: Request, pipeline: PipelineDep, name: str, version: in
         body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
                                s.body_timeout_s)
         header_length = request.headers.get(HEADER_LENGTH)
-        json_bytes = len(body) if header_length is None else int(header_length) if header_length.isdigit() else 0
+        # only sizes the offload decision; parse_infer_request refuses a malformed header with a 400
+        plain_int = header_length is not None and header_length.isascii() and header_length.isdigit()
+        json_bytes = len(body) if header_length is None else int(header_length[:18]) if plain_int else 0
         if json_bytes > _OFFLOAD_BYTES:  # a big JSON tensor: parse it off the event loop
             req, points = await asyncio.to_thread(parse_infer_request, body, header_length, s.max_points)
         else:
