@@ -16,6 +16,7 @@ The result is an ordinary target cache (`terrain.data.cache`): `<seq>/<frame>_<k
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,11 @@ def _rotation_z(yaw_rad: float) -> np.ndarray:
     t = np.eye(4)
     t[:2, :2] = [[c, -s], [s, c]]
     return t
+
+
+def _sequence_seed(name: str) -> int:
+    """'07' -> 7 (KITTI's numeric names); any other name -> its CRC-32, so every name seeds its pairs."""
+    return int(name) if name.isascii() and name.isdigit() else zlib.crc32(name.encode())
 
 
 def hide_road(
@@ -103,7 +109,7 @@ def make_pair(
 ) -> TargetSample:
     """Training pair `variant` of one real frame (see the module docstring)."""
     scan_cache = {} if scan_cache is None else scan_cache
-    rng = np.random.default_rng([config.seed, int(seq.sequence), frame, variant])
+    rng = np.random.default_rng([config.seed, _sequence_seed(seq.sequence), frame, variant])
     yaw = float(np.deg2rad(rng.uniform(-config.max_yaw_deg, config.max_yaw_deg)))
     rot = _rotation_z(yaw)
     pts, labs = ground_truth.frames_points(seq, frame, target_config.max_later_frames, scan_cache, rot)
