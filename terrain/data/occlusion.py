@@ -79,9 +79,9 @@ def apply_occluders(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The scan as the lidar would see it with `boxes` in the scene.
 
-    Returns (scan (N', 4), labels (N',), hidden (N,) bool = returns of the input that are now blocked).
-    Blocked returns become the box surface point on their ray (label of the box, `surface_intensity`),
-    so N' = N: a ray that hit something still hits something, only nearer."""
+    Returns (scan (N, 4), labels (N,), hidden (N,) bool = returns of the input that are now blocked).
+    A blocked return becomes the box surface point on its ray (the box's label, `surface_intensity`):
+    a ray that hit something still hits something, only nearer, so the row count is unchanged."""
     xyz = np.asarray(scan_xyzi[:, :3], dtype=np.float64)
     t = np.full(len(xyz), np.inf)
     lab_new = np.asarray(labels).copy()
