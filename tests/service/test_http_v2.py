@@ -64,7 +64,9 @@ def test_infer_binary_and_json_equal_the_native_api(server, client, real_scan: n
     assert np.allclose(ext[:3000, :3], xyz) and (ext[:3000, 3] == 0).all() and (ext[3000:, 3] == 1).all()
 
     res = client.infer(FIXTURE_MODEL, [_input(small)])  # no outputs requested: all of them, binary
-    assert res.as_numpy("predicted") is not None and res.as_numpy("extended").shape[0] >= 3000
+    pred_all, ext_all = res.as_numpy("predicted"), res.as_numpy("extended")
+    assert pred_all.ndim == 2 and pred_all.shape[1] == 4 and ext_all.shape == (3000 + pred_all.shape[0], 4)
+    np.testing.assert_array_equal(ext_all[3000:, :3], pred_all[:, :3])  # extended = the scan, then predictions
 
 
 @pytest.mark.parametrize(
@@ -104,15 +106,19 @@ SHORT_BINARY = json.dumps(
 
 def test_raw_protocol_errors_are_4xx_json(server) -> None:
     url = f"{server.url}/v2/models/{FIXTURE_MODEL}/infer"
-    for body, headers in [
-        (b"not json", {}),
-        (b'{"inputs": []}', {}),
-        (SHORT_BINARY + b"\0" * 8, {"Inference-Header-Content-Length": str(len(SHORT_BINARY))}),
-        (b'{"inputs": [{"name": "points", "datatype": "FP32", "shape": [1, 4], "data": [1, 2]}]}', {}),
-        (b"{}", {"Inference-Header-Content-Length": "999"}),
-    ]:
+    for body, headers, code, text in [
+        (b"not json", {}, "bad_request", "not valid JSON"),
+        (b'{"inputs": []}', {}, "bad_request", "exactly one input named 'points'"),
+        (SHORT_BINARY + b"\0" * 8, {"Inference-Header-Content-Length": str(len(SHORT_BINARY))}, "bad_length",
+         "32 bytes"),
+        (b'{"inputs": [{"name": "points", "datatype": "FP32", "shape": [1, 4], "data": [1, 2]}]}', {}, "bad_length",
+         "needs 4 values, got 2"),
+        (b"{}", {"Inference-Header-Content-Length": "999"}, "bad_request", "is 999 but the body has 2 bytes"),
+    ]:  # fmt: skip
         r = httpx.post(url, content=body, headers=headers)
-        assert 400 <= r.status_code < 500 and r.json()["error"], (body, r.text)
+        assert r.status_code == 400, (body, r.text)
+        err = r.json()
+        assert err["code"] == code and text in err["error"] and err["error"] == err["detail"], r.text
 
 
 def test_large_json_tensors_in_and_out(client, real_scan: np.ndarray) -> None:
