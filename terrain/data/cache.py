@@ -185,11 +185,11 @@ def make_sample(
     else:
         scan = seq.scan(frame)
         labels = seq.labels(frame, scan.shape[0])
-    voxel_labels = seq.voxel_labels(frame)
-    if voxel_labels is not None:
-        g_grid, g_from = ground_truth.from_voxel_labels(voxel_labels, config.traversable), "voxel_labels"
+    voxels = seq.voxels(frame) if seq.has_voxel_labels(frame) else None  # every voxel file, read once
+    if voxels is not None and voxels.label is not None:
+        g_grid, g_from = ground_truth.from_voxel_labels(voxels.label, config.traversable), "voxel_labels"
         # G from the full sequence's voxels: observed = the columns holding a valid voxel, from the same source
-        observed = ground_truth.observed_columns([], seq.voxels(frame).invalid) if seq.has_voxels(frame) else None
+        observed = ground_truth.observed_columns([], voxels.invalid)
     else:
         # G from these frames' returns only: observed = the columns their returns reached. Never the
         # `.invalid` bits here: they come from SemanticKITTI's whole-sequence aggregation, which sees

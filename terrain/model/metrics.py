@@ -17,7 +17,7 @@ Y = the target, G minus the visible road X with buffer d_y (`y_xyz`).
             [1.2, 1.6), [1.6, 2.0) and a closing bin [2.0, inf] so that a row sums to 100.
             The paper's Table 2 rows sum to ~100 over its five bins, so its bins are the same
             non-cumulative half-open ones (without the closing bin, which was empty there).
-- within_*  cumulative share of Y closer than 0.4 m / 1.2 m to a prediction (= sum of the bins
+- within_*  cumulative share of Y closer than 0.4 m / 0.8 m / 1.2 m to a prediction (= sum of the bins
             below), in percent: what the project's acceptance criteria use.
 - cd_m      symmetric chamfer distance between P and Y (paper Eq. 1, non-squared L2):
             mean_p min_y |p - y| + mean_y min_p |y - p|.
@@ -53,7 +53,7 @@ from terrain_spec.grid import BEV_SHAPE, VOLUME_MIN_M
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
 HIST_EDGES_M: tuple[float, ...] = (0.4, 0.8, 1.2, 1.6, 2.0)  # upper edges of the paper's bins
-WITHIN_M: tuple[float, ...] = (0.4, 1.2)  # cumulative shares used by the acceptance criteria
+WITHIN_M: tuple[float, ...] = (0.4, 0.8, 1.2)  # cumulative shares used by the acceptance criteria
 
 
 def _bin_names(edges_m: Sequence[float]) -> list[str]:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from terrain.model.metrics import aggregate
+from terrain.train.eval_report import better, fmt
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 TABLE = (
@@ -64,21 +65,6 @@ def restrict(spec: str, keep: list[str]) -> str | None:
     if not chosen:
         return None
     return f"{path}:seq={','.join(chosen)}" + (f":repeat={repeat}" if repeat != 1 else "")
-
-
-def with_within_08(rows: list[dict[str, float]]) -> list[dict[str, float]]:
-    """Add `within_0.8_pct` (= the first two histogram bins) to per-scene rows: the issue's aim."""
-    for r in rows:
-        a, b = r.get("hist_0.0-0.4_pct", math.nan), r.get("hist_0.4-0.8_pct", math.nan)
-        r["within_0.8_pct"] = a + b
-    return rows
-
-
-def means(rows: list[dict[str, float]]) -> dict[str, float]:
-    out = aggregate(rows)
-    vals = [r["within_0.8_pct"] for r in rows if not math.isnan(r["within_0.8_pct"])]
-    out["within_0.8_pct"] = sum(vals) / len(vals) if vals else math.nan
-    return out
 
 
 def scoring(args: argparse.Namespace) -> dict[str, Any]:
@@ -118,7 +104,7 @@ def threshold_sweep(checkpoint: Path, cache_root: str, sequences: list[str]) -> 
             pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
         for t in THRESHOLDS:
             rows[t].append(scene_metrics(pred[conf >= t], sample))
-    return {f"{t:g}": {**(m := means(with_within_08(r))), "f_score": f_obs(m)} for t, r in rows.items()}
+    return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
 
 
 def f_obs(agg: dict[str, float]) -> float:
@@ -186,8 +172,8 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
         fig_dir=Path(args.out) / "figures",
         sequences=test,
     )
-    record["per_scene"] = {k: with_within_08(v) for k, v in res.per_scene.items()}
-    record["mean"] = {k: means(v) for k, v in record["per_scene"].items()}
+    record["per_scene"] = res.per_scene
+    record["mean"] = {k: aggregate(v) for k, v in res.per_scene.items()}
     record["worst_scene"] = fold_worst_figure(args, name, record)
     return record
 
@@ -251,7 +237,7 @@ def markdown(folds: list[dict[str, Any]]) -> str:
         for pred in ("model", "baseline-scan"):
             cells = [_fmt(mean[pred][k], d) for k, _, d in TABLE]
             lines.append("| " + " | ".join([f"**mean of {len(done)} folds**", pred, "", *cells]) + " |")
-        wins = [h for k, h, _ in TABLE if _better(k, mean["model"][k], mean["baseline-scan"][k])]
+        wins = [h for k, h, _ in TABLE if better(k, mean["model"][k], mean["baseline-scan"][k])]
         lines += ["", f"The model beats the label-free baseline on {len(wins)}/{len(TABLE)} means: {', '.join(wins)}."]
     return "\n".join(lines) + "\n"
 
@@ -267,14 +253,6 @@ def fold_mean(done: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     return out
 
 
-def _better(key: str, model: float, base: float) -> bool:
-    model, base = _num(model), _num(base)
-    if math.isnan(model) or math.isnan(base):
-        return False
-    lower = key.startswith("cd")
-    return model < base if lower else model > base
-
-
 def _num(v: Any) -> float:
     """A metric read back from crossval.json (null = undefined, "inf") as a float."""
     if v is None:
@@ -283,8 +261,7 @@ def _num(v: Any) -> float:
 
 
 def _fmt(v: Any, d: int) -> str:
-    v = _num(v)
-    return "n/a" if math.isnan(v) else ("inf" if math.isinf(v) else f"{v:.{d}f}")
+    return fmt(_num(v), d)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -67,7 +67,8 @@ def json_safe(v: Any) -> Any:
     return v
 
 
-def _better(key: str, model: float, base: float) -> bool | None:
+def better(key: str, model: float, base: float) -> bool | None:
+    """Whether the model's mean beats the baseline's on `key`; None when either is undefined."""
     if math.isnan(model) or math.isnan(base):
         return None
     return model > base if HIGHER_IS_BETTER[key] else model < base
@@ -119,7 +120,7 @@ def markdown_means(results: list[CacheResult], predictors: list[Predictor]) -> s
             for bname in bases:
                 verdicts = []
                 for k, h, _ in cols:
-                    b = _better(k, means[mname][k], means[bname][k])
+                    b = better(k, means[mname][k], means[bname][k])
                     verdicts.append(f"{h}: {'yes' if b else 'no' if b is False else 'n/a'}")
                 n_yes = sum(v.endswith("yes") for v in verdicts)
                 lines += ["", f"{mname} beats {bname} on {n_yes}/{len(cols)} metrics — " + "; ".join(verdicts)]

@@ -26,8 +26,8 @@ BIN = "application/vnd.terrain+bin"  # any type: the JSON header length decides
 )
 def test_odd_versions_are_client_errors(store: Path, path: str) -> None:
     with serve(make_settings(store)) as srv:
-        r = httpx.post(srv.url + path, content=b"\0" * 16) if "predict" in path or "infer" in path else None
-        r = r if r is not None else httpx.get(srv.url + path)
+        posts = path.endswith(("/predict", "/infer"))
+        r = httpx.post(srv.url + path, content=b"\0" * 16) if posts else httpx.get(srv.url + path)
         assert 400 <= r.status_code < 500, (r.status_code, r.text)
         assert r.json()["code"] in ("bad_parameter", "unknown_version"), r.text
         assert httpx.get(srv.url + "/v2/health/live").status_code == 200
@@ -47,7 +47,8 @@ def test_v2_json_nested_too_deep_or_with_a_huge_int_is_a_400(store: Path) -> Non
             r = c.post(url, content=body, headers=headers)
             assert r.status_code == 400, (r.status_code, r.text[:300])
             assert "not valid JSON" in r.json()["detail"] and "Traceback" not in r.text
-        r = c.post(url, content=huge, headers={"Content-Type": BIN, "Inference-Header-Content-Length": "²".encode("latin-1")})
+        odd_length = {"Content-Type": BIN, "Inference-Header-Content-Length": "²".encode("latin-1")}
+        r = c.post(url, content=huge, headers=odd_length)
         assert r.status_code == 400, r.text
 
 
