@@ -36,6 +36,12 @@ class Settings(BaseSettings):
     http_port: int = Field(default=8000, ge=0, le=65535)  # 0 = any free port (tests)
     api_key: str | None = None  # set => required (X-API-Key or Authorization: Bearer) except health/metrics
     graceful_timeout_s: float = Field(default=30.0, gt=0, le=600)  # SIGTERM: how long to finish accepted requests
+    # SIGTERM: for this long the listener is closed but open connections are still served, each answer
+    # with `Connection: close`, so a request already on its way over a kept-alive connection is answered
+    drain_s: float = Field(default=1.0, ge=0, le=60)
+    # a connection must complete its request headers this soon after it opens (or after its first byte
+    # of a later request); else 408 and closed. uvicorn has no such timeout of its own (service/http/server.py)
+    header_timeout_s: float = Field(default=10.0, gt=0, le=600)
 
     # --- model store ---
     model_store: Path = DEFAULT_MODEL_STORE
@@ -48,6 +54,9 @@ class Settings(BaseSettings):
     max_batch_size: int = Field(default=8, ge=1, le=256)
     max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
+    # a request that would wait longer than this for the ones ahead of it is refused at admission (503
+    # queue_full + Retry-After), before its scan is decoded; 0 = no wait budget (service/admission.py)
+    max_queue_wait_ms: float = Field(default=500.0, ge=0, le=600_000)
     # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most); measured by
     # bench/bench_service.py (bench/results/service.json).
     torch_threads: int = Field(default_factory=lambda: max(1, (os.cpu_count() or 2) - 1), ge=1, le=256)
@@ -58,6 +67,14 @@ class Settings(BaseSettings):
     max_points: int = Field(default=400_000, ge=1, le=10_000_000)
     max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=64, le=256 * 1024 * 1024)
     body_timeout_s: float = Field(default=30.0, gt=0, le=600)  # a body not received by then -> 408 (slow clients)
+    # after a grace, a body must keep arriving at this average rate (else 408): a stalled upload is cut off
+    # in seconds, not held for body_timeout_s. 100 kB/s: a 2 MB KITTI scan over a 1 Mbit/s link. 0 = off
+    min_upload_rate_bps: float = Field(default=100_000.0, ge=0, le=1e10)
+    upload_grace_s: float = Field(default=2.0, gt=0, le=600)
+    # bodies being received at once (before admission, so they hold no inference place): in all, and per
+    # client address, so one host's stalled uploads cannot lock out the others (503 too_many_uploads)
+    max_uploads: int = Field(default=256, ge=1, le=100_000)
+    max_uploads_per_client: int = Field(default=32, ge=1, le=100_000)
 
     # --- Zenoh (used by service/zenoh_transport.py) ---
     zenoh_enabled: bool = True
@@ -132,11 +149,19 @@ class Settings(BaseSettings):
     def _consistent(self) -> Settings:
         if self.version_policy == "specific" and not self.versions:
             raise ValueError("version_policy=specific needs TERRAIN_VERSIONS, a JSON list such as [1, 3]")
+        if self.max_uploads_per_client > self.max_uploads:
+            raise ValueError(
+                f"max_uploads_per_client ({self.max_uploads_per_client}) must be <= max_uploads ({self.max_uploads})"
+            )
         if self.max_queue < self.max_batch_size:
             raise ValueError(
                 f"max_queue ({self.max_queue}) must be >= max_batch_size ({self.max_batch_size}) or no batch could fill"
             )
         return self
+
+    @property
+    def max_queue_wait_s(self) -> float | None:
+        return self.max_queue_wait_ms / 1000.0 if self.max_queue_wait_ms > 0 else None
 
     @property
     def max_queue_delay_s(self) -> float:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from service.admission import Admission
 from service.batcher import Batcher, Pending
 from service.config import Settings
 from service.contract import (
@@ -101,36 +102,45 @@ class Pipeline:
             on_thread_start=lambda: torch.set_num_threads(settings.torch_threads),
         )
         self._pool: ThreadPoolExecutor | None = None
-        # Admission control: requests between body receipt and answer (preprocessing, queued, running).
-        # Bounding them bounds memory too (each holds a scan of up to max_body_bytes).
-        self.max_inflight = settings.max_queue + settings.max_batch_size + settings.preprocess_workers
-        self.inflight = 0
+        # Requests between admission and answer (preprocessing, queued, running). The count bounds memory
+        # (each holds a decoded scan); the wait budget keeps accepted requests answerable in time.
+        self.admission_control = Admission(
+            settings.max_queue + settings.max_batch_size + settings.preprocess_workers,
+            settings.max_queue_wait_s,
+            min_inflight=settings.max_batch_size + settings.preprocess_workers,
+            on_change=metrics.inflight.set,
+        )
+
+    @property
+    def max_inflight(self) -> int:
+        return self.admission_control.max_inflight
+
+    @property
+    def inflight(self) -> int:
+        return self.admission_control.inflight
+
+    def refuse_early(self) -> None:
+        """503 now if a new request would be refused at admission: transports call it before reading a body."""
+        err = self.admission_control.refusal()
+        if err is not None:
+            raise err
 
     @contextlib.contextmanager
     def admission(self) -> Iterator[None]:
         """Reserve a place for one request, or raise 503 queue_full; `predict` inside it does not reserve again.
 
-        Transports enter it before reading a body they would otherwise buffer for nothing; `predict`
-        enters it itself when called outside one. Event-loop only (no lock needed).
+        `predict` enters it itself; a transport may enter it around more of its own work (a v2 JSON
+        parse). Event-loop only (no lock needed).
         """
         if _ADMITTED.get():
             yield
             return
-        if self.inflight >= self.max_inflight:
-            raise ServiceError(
-                503, "queue_full",
-                f"the service holds its maximum of {self.max_inflight} requests in flight; retry later",
-                retry_after_s=self.batcher.retry_after_s(),
-            )
-        self.inflight += 1
-        self.metrics.inflight.set(self.inflight)
-        token = _ADMITTED.set(True)
-        try:
-            yield
-        finally:
-            _ADMITTED.reset(token)
-            self.inflight -= 1
-            self.metrics.inflight.set(self.inflight)
+        with self.admission_control.enter():
+            token = _ADMITTED.set(True)
+            try:
+                yield
+            finally:
+                _ADMITTED.reset(token)
 
     @property
     def ready(self) -> bool:

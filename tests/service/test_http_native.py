@@ -186,7 +186,7 @@ def test_slow_body_times_out_with_408(store: Path) -> None:
 
 def test_full_service_refuses_before_reading_the_body(server) -> None:
     p = server.runtime.pipeline
-    p.inflight = p.max_inflight  # as if every slot were taken by requests in flight
+    p.admission_control.inflight = p.max_inflight  # as if every slot were taken by requests in flight
     try:
         host, port = server.url.removeprefix("http://").split(":")
         with socket.create_connection((host, int(port)), timeout=30) as s:
@@ -194,5 +194,5 @@ def test_full_service_refuses_before_reading_the_body(server) -> None:
                       "Content-Length: 1600000\r\n\r\n".encode())  # no body sent: it must not be awaited
             head = s.recv(65536).decode(errors="replace")
     finally:
-        p.inflight = 0
+        p.admission_control.inflight = 0
     assert head.startswith("HTTP/1.1 503") and "queue_full" in head and "retry-after:" in head.lower()

@@ -138,10 +138,10 @@ def test_admission_bounds_requests_in_flight(store: Path, real_scan: np.ndarray)
             await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)  # admitted once, not twice
             assert p.inflight == 1
         assert p.inflight == 0
-        p.inflight = p.max_inflight  # as if that many requests were being served
+        p.admission_control.inflight = p.max_inflight  # as if that many requests were being served
         with pytest.raises(ServiceError) as exc:
             await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)
-        p.inflight = 0
+        p.admission_control.inflight = 0
         return exc.value
 
     err = run(store, go)

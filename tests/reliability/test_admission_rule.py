@@ -1,0 +1,107 @@
+"""The admission rule (service/admission.py) on a hand-driven clock: the count bound, the wait budget, and
+the service-time estimate it rests on."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.admission import Admission
+from service.errors import ServiceError
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_count_bound_refuses_the_one_over() -> None:
+    adm = Admission(3, None, min_inflight=0, clock=Clock())
+    held = [adm.enter() for _ in range(3)]
+    for cm in held:
+        cm.__enter__()
+    assert adm.inflight == 3
+    with pytest.raises(ServiceError) as exc:
+        with adm.enter():
+            pass
+    assert (exc.value.status, exc.value.code) == (503, "queue_full") and "maximum of 3" in exc.value.detail
+    held[0].__exit__(None, None, None)
+    with adm.enter():  # one place free again
+        assert adm.inflight == 3
+
+
+def test_service_time_is_the_busy_gap_between_completions() -> None:
+    clock = Clock()
+    adm = Admission(100, None, min_inflight=0, alpha=0.5, clock=clock)
+    assert adm.expected_wait_s() is None  # no completion yet: no estimate, nothing refused by time
+    with adm.enter():
+        clock.t += 0.2  # a lone request: 200 ms from arrival (busy start) to answer
+    assert adm.service_s == pytest.approx(0.2)
+    clock.t += 5.0  # idle time is not service time
+    a, b = adm.enter(), adm.enter()
+    a.__enter__()
+    b.__enter__()
+    clock.t += 0.1
+    a.__exit__(None, None, None)  # gap 0.1 since the busy start
+    clock.t += 0.1
+    b.__exit__(None, None, None)  # gap 0.1 since the last completion
+    assert adm.service_s == pytest.approx(0.125)  # 0.2 -> 0.15 -> 0.125 with alpha 0.5
+
+
+def test_a_failed_request_frees_its_place_but_is_not_a_completion() -> None:
+    clock = Clock()
+    adm = Admission(10, None, min_inflight=0, clock=clock)
+    with pytest.raises(ValueError):
+        with adm.enter():
+            clock.t += 3.0
+            raise ValueError("a 4xx inside")
+    assert adm.inflight == 0 and adm.service_s is None
+
+
+def test_wait_budget_refuses_when_the_expected_wait_is_over_it() -> None:
+    clock = Clock()
+    adm = Admission(1000, 0.5, min_inflight=4, alpha=1.0, clock=clock)
+    with adm.enter():
+        clock.t += 0.1  # 100 ms per request
+    held = []
+    for _ in range(5):  # the 5th arrives behind 4: (4 + 1) x 0.1 = 0.5 s, the budget exactly, admitted
+        cm = adm.enter()
+        cm.__enter__()
+        held.append(cm)
+    assert adm.refusal() is not None  # (5 + 1) x 0.1 = 0.6 s > 0.5 s
+    with pytest.raises(ServiceError) as exc:
+        with adm.enter():
+            pass
+    err = exc.value
+    assert (err.status, err.code) == (503, "queue_full")
+    assert "about 600 ms" in err.detail and "500 ms" in err.detail and "TERRAIN_MAX_QUEUE_WAIT_MS" in err.detail
+    assert err.retry_after_s == 1.0
+    for cm in held:
+        cm.__exit__(None, None, None)
+    assert adm.refusal() is None
+
+
+def test_wait_budget_does_not_apply_below_min_inflight() -> None:
+    clock = Clock()
+    adm = Admission(1000, 0.5, min_inflight=3, alpha=1.0, clock=clock)
+    with adm.enter():
+        clock.t += 2.0  # one slow request: 2 s estimate, far over the budget
+    a, b = adm.enter(), adm.enter()
+    a.__enter__()
+    b.__enter__()  # 2 in flight < min_inflight 3: still admitted
+    assert adm.inflight == 2 and adm.refusal() is None
+    c = adm.enter()
+    c.__enter__()  # 3 in flight: now the budget applies
+    assert adm.refusal() is not None
+    assert adm.retry_after_s() == 8.0  # (3 + 1) x 2 s
+
+
+def test_on_change_sees_every_count() -> None:
+    seen: list[int] = []
+    adm = Admission(5, None, min_inflight=0, clock=Clock(), on_change=seen.append)
+    with adm.enter():
+        with adm.enter():
+            pass
+    assert seen == [1, 2, 1, 0]
