@@ -15,6 +15,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import ServiceError
 from service.http import routes_native, routes_v2
+from service.http.body import UploadGate, UploadPolicy
 from service.metrics import CONTENT_TYPE
 from service.pipeline import Pipeline
 
@@ -75,6 +76,9 @@ def create_app(pipeline: Pipeline) -> FastAPI:
         swagger_ui_parameters={"validatorUrl": None},
     )
     app.state.pipeline = pipeline
+    settings = pipeline.settings
+    app.state.uploads = UploadGate(settings.max_uploads, settings.max_uploads_per_client)
+    app.state.upload_policy = UploadPolicy.from_settings(settings)
     app.add_middleware(StartTimeMiddleware)
 
     @app.exception_handler(ServiceError)

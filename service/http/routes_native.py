@@ -13,7 +13,8 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Header, Query, Request, Response
 
 from service.contract import MAX_DEADLINE_MS, PredictRequest, PredictResult
-from service.http.deps import ApiKey, PipelineDep, check_octet_stream, parse_deadline, read_body
+from service.http.body import receive_body
+from service.http.deps import ApiKey, PipelineDep, check_octet_stream, parse_deadline
 
 ERROR_SCHEMA = {
     "type": "object",
@@ -30,10 +31,13 @@ _ERRORS = {
     400: "bad_length: the body is not a whole number of float32 rows (the detail names expected and actual sizes)",
     401: "unauthorized: API key configured and missing or wrong",
     404: "unknown_model / unknown_version",
+    408: "request_timeout: the body arrived too slowly (TERRAIN_UPLOAD_GRACE_S, TERRAIN_MIN_UPLOAD_RATE_BPS, "
+         "TERRAIN_BODY_TIMEOUT_S)",
     413: "too_large: more than TERRAIN_MAX_POINTS points or TERRAIN_MAX_BODY_BYTES bytes (refused before reading)",
     415: "unsupported_media_type: Content-Type is not application/octet-stream",
     422: "too_few_points (fewer finite points in the region of interest than the model needs) / bad_parameter",
-    503: "queue_full (with Retry-After seconds) / shutting_down",
+    503: "queue_full (with Retry-After seconds: too many in flight, or the expected wait is over "
+         "TERRAIN_MAX_QUEUE_WAIT_MS) / too_many_uploads / shutting_down",
     504: "deadline_exceeded: the deadline passed before the request ran",
 }
 PREDICT_OPENAPI: dict[str, Any] = {
@@ -85,9 +89,10 @@ async def _predict(
     check_octet_stream(request)
     req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0)
     pipeline.check(req)  # 404 before reading a body we could not use
-    with pipeline.admission():  # 503 before buffering a body we could not serve
-        body = await read_body(request, *pipeline.body_limit(fields), pipeline.settings.body_timeout_s)
-        (result,) = await pipeline.predict(req, body)
+    pipeline.refuse_early()  # 503 before reading a body we could not serve in time
+    # the body is read before admission: a slow upload holds an upload place, not an inference place
+    body = await receive_body(request, *pipeline.body_limit(fields))
+    (result,) = await pipeline.predict(req, body)
     pipeline.metrics.observe_result("http", result)
     return result_response(result)
 

@@ -22,7 +22,8 @@ from fastapi import APIRouter, Request, Response
 
 from service.contract import OUTPUTS, PredictRequest, PredictResult
 from service.errors import ServiceError
-from service.http.deps import ApiKey, PipelineDep, check_identity_encoding, parse_deadline, read_body
+from service.http.body import receive_body
+from service.http.deps import ApiKey, PipelineDep, check_identity_encoding, parse_deadline
 from service.http.routes_native import BAD_PARAMETER
 
 health = APIRouter(prefix="/v2/health", tags=["v2"])
@@ -243,9 +244,10 @@ async def _infer(request: Request, pipeline: PipelineDep, name: str, version: in
     s = pipeline.settings
     check_identity_encoding(request)
     pipeline.check(PredictRequest(name, version))  # 404 before reading a body we could not use
-    with pipeline.admission():  # 503 before buffering a body we could not serve
-        body = await read_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}",
-                               s.body_timeout_s)
+    pipeline.refuse_early()  # 503 before reading a body we could not serve in time
+    # the body is read before admission: a slow upload holds an upload place, not an inference place
+    body = await receive_body(request, s.max_body_bytes, f"TERRAIN_MAX_BODY_BYTES={s.max_body_bytes}")
+    with pipeline.admission():  # the JSON parse (a tensor of up to max_points rows) counts as in flight
         header_length = request.headers.get(HEADER_LENGTH)
         # only sizes the offload decision; parse_infer_request refuses a malformed header with a 400
         plain_int = header_length is not None and header_length.isascii() and header_length.isdigit()
