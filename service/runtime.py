@@ -2,8 +2,9 @@
 metrics, with the HTTP server and the Zenoh transport started beside each other as its peers.
 
 `serve()` (what `python -m service` runs): `start()` loads the store, starts the pipeline and Zenoh;
-uvicorn then serves HTTP until SIGTERM / Ctrl-C, stops accepting and finishes the requests it
-accepted (up to TERRAIN_GRACEFUL_TIMEOUT_S); `stop()` then stops Zenoh (which finishes its own
+uvicorn then serves HTTP until SIGTERM / Ctrl-C, stops accepting, drains open connections
+(TERRAIN_DRAIN_S, service/http/server.py) and finishes the requests it accepted (up to
+TERRAIN_GRACEFUL_TIMEOUT_S); `stop()` then stops Zenoh (which finishes its own
 in-flight queries while the event loop still runs), drains the batcher and joins the threads.
 """
 
@@ -21,6 +22,7 @@ import uvicorn
 
 from service.config import Settings
 from service.http.app import create_app
+from service.http.server import DrainingServer, guarded_protocol
 from service.metrics import Metrics
 from service.model_store import ModelStore
 from service.pipeline import Pipeline
@@ -42,10 +44,11 @@ class ServiceRuntime:
             warmup_batch_sizes=warmup,
         )
         self.pipeline = Pipeline(self.store, s, self.metrics)
-        self.http = uvicorn.Server(uvicorn.Config(
+        self.http = DrainingServer(uvicorn.Config(
             create_app(self.pipeline), host=s.http_host, port=s.http_port, log_level=s.log_level, lifespan="off",
             timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
-        ))
+            http=guarded_protocol(s.header_timeout_s),
+        ), drain_s=s.drain_s)
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
 
     def run(self, sockets: list[socket.socket] | None = None) -> bool:
