@@ -1,0 +1,291 @@
+"""Reliability soak: the service under stalled uploads, half-open connections, 3x overload and SIGTERM.
+
+Against `python -m service` in a subprocess with the shipped default model, on a real 124k-point
+SemanticKITTI scan. Attackers connect from 127.0.0.2, the good client from 127.0.0.1 (both are loopback).
+
+1. `stalled`:  p99 of a good client alone, then with 200 uploads that send headers and 1 kB of an
+   80 kB body and stall (reconnecting when cut off). Errors of the good client.
+2. `halfopen`: the same with 3,000 connections that send half a request line and stall.
+3. `overload`: closed-loop capacity (4 clients back to back), then an open-loop load generator (the
+   project's `terrain-loadtest open`, another process) at 3x that rate for `--overload-s` seconds.
+   Goodput (answered with 200 per second) against capacity, accepted p99, errors by type
+   (connections closed without an answer are `RemoteProtocolError` / `ReadError`), server RSS at rest
+   and at peak, and how long after the end a lone request is back to its unloaded latency.
+4. `sigterm`:  `--sigterm-runs` runs of SIGTERM during 4-client keep-alive load; requests the server
+   received and never answered (the client saw the connection close without a response).
+
+CPU-heavy: run it alone (the project serialises such jobs with `flock /tmp/work/cpu.lock ...`).
+Writes `bench/results/soak.json`.
+
+    .venv/bin/python bench/soak.py                  # ~4 minutes
+    .venv/bin/python bench/soak.py --quick          # ~1.5 minutes: shorter phases, 5 SIGTERM runs
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from terrain_client.loadtest import percentiles
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the one launcher of `python -m service`, shared with the tests
+from service_proc import ServiceProcess  # noqa: E402
+
+DEFAULT_SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
+SCANS_DIR = DEFAULT_SCAN.parent
+PREDICT = "/v1/models/pointr-terrain/predict"
+ATTACKER = "127.0.0.2"
+HEADERS = {"Content-Type": "application/octet-stream"}
+AIMS = {
+    "stalled_p99_ratio": 2.0,
+    "halfopen_p99_ratio": 2.0,
+    "overload_goodput_share": 0.90,
+    "overload_accepted_p99_ms": 1000.0,
+    "overload_rss_ratio": 1.2,
+    "recovery_s": 2.0,
+}
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+class RssSampler:
+    """Peak RSS of a process, sampled every 50 ms in a thread."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.peak_mb, self._stop = pid, 0.0, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.peak_mb = max(self.peak_mb, rss_mb(self.pid))
+            self._stop.wait(0.05)
+
+    def __enter__(self) -> RssSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def good_client(url: str, body: bytes, n: int) -> dict[str, Any]:
+    """`n` sequential predictions on one kept-alive connection: latency percentiles and errors."""
+    lat_ms, errors = [], 0
+    with httpx.Client(base_url=url, timeout=30) as c:
+        for _ in range(n):
+            t0 = time.perf_counter()
+            try:
+                ok = c.post(PREDICT, content=body, headers=HEADERS).status_code == 200
+            except httpx.HTTPError:
+                ok = False
+            if ok:
+                lat_ms.append(1000 * (time.perf_counter() - t0))
+            else:
+                errors += 1
+    return {"n": n, "errors": errors, **{k: percentiles(lat_ms)[k] for k in ("p50", "p99", "max")}}
+
+
+class Attackers:
+    """`n` connections from ATTACKER that each send `prefix` and stall; reconnect when the server cuts one off."""
+
+    def __init__(self, url: str, n: int, prefix: bytes) -> None:
+        host, port = url.removeprefix("http://").split(":")
+        self.addr, self.n, self.prefix = (host, int(port)), n, prefix
+        self.cut_off, self.refused, self._stop = 0, 0, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with ExitStack() as stack:
+            socks: list[socket.socket] = []
+            for _ in range(self.n):
+                socks.append(self._open(stack))
+            while not self._stop.is_set():  # a cut-off connection is reopened, as an attacker would
+                for i, s in enumerate(socks):
+                    s.setblocking(False)
+                    try:
+                        data = s.recv(4096)
+                    except BlockingIOError:
+                        continue
+                    except OSError:
+                        data = b""
+                    self.cut_off += 1
+                    if b" 503 " in data[:16]:
+                        self.refused += 1
+                    s.close()
+                    socks[i] = self._open(stack)
+                self._stop.wait(0.05)
+
+    def _open(self, stack: ExitStack) -> socket.socket:
+        s = stack.enter_context(socket.create_connection(self.addr, timeout=30, source_address=(ATTACKER, 0)))
+        s.sendall(self.prefix)
+        return s
+
+    def __enter__(self) -> Attackers:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def stall_phase(url: str, body: bytes, n_requests: int, n_attackers: int, prefix: bytes, settle_s: float) -> dict:
+    alone = good_client(url, body, n_requests)
+    with Attackers(url, n_attackers, prefix) as att:
+        time.sleep(settle_s)  # let every attacker connect: the load is what this phase measures
+        loaded = good_client(url, body, n_requests)
+    return {"attackers": n_attackers, "alone": alone, "attacked": loaded,
+            "p99_ratio": round(loaded["p99"] / alone["p99"], 3) if alone["p99"] and loaded["p99"] else None,
+            "attacker_connections_cut_off": att.cut_off, "attacker_refused_503": att.refused}
+
+
+def loadtest(args: list[str], out: Path) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "terrain_client.loadtest.cli", *args, "--scans", str(SCANS_DIR), "--limit", "4",
+           "--json", str(out), "--no-progress"]
+    subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    report = json.loads(out.read_text())
+    return report["runs"][0] if "runs" in report else report
+
+
+def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload_s: float, tmp: Path) -> dict:
+    closed = loadtest(["closed", "--url", svc.url, "--concurrency", "4", "--duration", str(capacity_s)],
+                      tmp / "closed.json")
+    capacity = float(closed["achieved_rps"])
+    alone = good_client(svc.url, body, 20)
+    rest_mb = rss_mb(svc.proc.pid)
+    rate = round(3 * capacity, 1)
+    with RssSampler(svc.proc.pid) as rss:
+        opened = loadtest(["open", "--url", svc.url, "--rate", str(rate), "--duration", str(overload_s),
+                           "--max-inflight", "512", "--timeout", "30"], tmp / "open.json")
+    t_end = time.monotonic()
+    recovery_s = None
+    with httpx.Client(base_url=svc.url, timeout=30) as c:
+        while time.monotonic() - t_end < 10:
+            t0 = time.perf_counter()
+            r = c.post(PREDICT, content=body, headers=HEADERS)
+            if r.status_code == 200 and 1000 * (time.perf_counter() - t0) <= 1.5 * float(alone["p99"]):
+                recovery_s = round(time.monotonic() - t_end, 3)
+                break
+    return {
+        "capacity_scans_per_s": capacity, "closed_loop": {k: closed[k] for k in ("ok", "latency_ms", "errors")},
+        "offered_rate": rate, "goodput_scans_per_s": opened["achieved_rps"],
+        "goodput_share": round(float(opened["achieved_rps"]) / capacity, 3),
+        "accepted_latency_ms": opened["latency_ms"], "accepted_server_ms": opened.get("server_timing_ms"),
+        "requests": opened["requests"], "ok": opened["ok"], "errors": opened["errors"],
+        "error_statuses": opened["error_statuses"],
+        "rss_rest_mb": round(rest_mb, 1), "rss_peak_mb": round(rss.peak_mb, 1),
+        "rss_ratio": round(rss.peak_mb / rest_mb, 3), "recovery_s": recovery_s,
+    }
+
+
+UNANSWERED = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
+
+
+def sigterm_run(store: Path, log: Path, body: bytes, env: dict[str, str]) -> dict[str, int]:
+    svc = ServiceProcess(store, log, timeout_s=180, **env)
+    counts = {"ok": 0, "unanswered": 0, "refused": 0, "other": 0}
+    lock, started = threading.Lock(), threading.Event()
+
+    def client() -> None:
+        with httpx.Client(base_url=svc.url, timeout=60) as c:
+            while True:
+                try:
+                    key = "ok" if c.post(PREDICT, content=body, headers=HEADERS).status_code == 200 else "other"
+                except httpx.ConnectError:
+                    key = "refused"
+                except UNANSWERED:
+                    key = "unanswered"
+                with lock:
+                    counts[key] += 1
+                    if counts["ok"] >= 8:
+                        started.set()
+                if key in ("refused", "unanswered"):
+                    return
+
+    threads = [threading.Thread(target=client) for _ in range(4)]
+    try:
+        for t in threads:
+            t.start()
+        started.wait(120)
+        svc.proc.send_signal(signal.SIGTERM)
+        for t in threads:
+            t.join(120)
+    finally:
+        svc.stop()
+    return counts
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--store", default=str(REPO / "model_store"))
+    p.add_argument("--scan", default=str(DEFAULT_SCAN))
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--phases", default="stalled,halfopen,overload,sigterm")
+    p.add_argument("--out", default=str(REPO / "bench" / "results" / "soak.json"))
+    args = p.parse_args()
+    quick = args.quick
+    n_good = 40 if quick else 100
+    overload_s = 20.0 if quick else 60.0
+    sigterm_runs = 5 if quick else 20
+    body = np.fromfile(args.scan, dtype="<f4").tobytes()
+    phases = args.phases.split(",")
+    env = {"TERRAIN_ZENOH_ENABLED": "false"}
+    results: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "scan": str(Path(args.scan).relative_to(REPO.parent)) if REPO.parent in Path(args.scan).parents else args.scan,
+        "quick": quick, "aims": AIMS, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+    }
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        if {"stalled", "halfopen", "overload"} & set(phases):
+            svc = ServiceProcess(Path(args.store), tmp / "service.log", timeout_s=180, **env)
+            try:
+                good_client(svc.url, body, 10)  # warm
+                if "stalled" in phases:
+                    head = (f"POST {PREDICT} HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                            "Content-Length: 80000\r\n\r\n").encode() + b"\0" * 1000
+                    results["stalled"] = stall_phase(svc.url, body, n_good, 200, head, settle_s=2.0)
+                    print("stalled:", json.dumps(results["stalled"]), flush=True)
+                if "halfopen" in phases:
+                    results["halfopen"] = stall_phase(svc.url, body, n_good, 3000, b"POST /v1/mod", settle_s=4.0)
+                    print("halfopen:", json.dumps(results["halfopen"]), flush=True)
+                if "overload" in phases:
+                    results["overload"] = overload_phase(svc, body, 10.0 if quick else 20.0, overload_s, tmp)
+                    print("overload:", json.dumps(results["overload"]), flush=True)
+            finally:
+                svc.stop()
+        if "sigterm" in phases:
+            runs = [sigterm_run(Path(args.store), tmp / f"sigterm{i}.log", body, env) for i in range(sigterm_runs)]
+            results["sigterm"] = {"runs": len(runs), "unanswered": sum(r["unanswered"] for r in runs),
+                                  "answered": sum(r["ok"] for r in runs), "other": sum(r["other"] for r in runs)}
+            print("sigterm:", json.dumps(results["sigterm"]), flush=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    previous = json.loads(out.read_text()) if out.is_file() else {}
+    out.write_text(json.dumps({**previous, **results}, indent=1) + "\n")  # a --phases run keeps the others
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
