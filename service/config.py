@@ -15,10 +15,11 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.contract import OUTPUTS
+from service.zenoh_security import check_security
 
 # The repository's shipped store: <repo>/model_store, next to the `service` package.
 DEFAULT_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
@@ -70,6 +71,17 @@ class Settings(BaseSettings):
     zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
     zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(OUTPUTS))
     zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
+
+    # --- Zenoh security: Zenoh's own mechanisms (service/zenoh_security.py, docs/zenoh.md "Security") ---
+    zenoh_user: str | None = None  # usrpwd: the service's own login, presented to the router / peers it connects to
+    zenoh_password: SecretStr | None = None
+    zenoh_dictionary_file: Path | None = None  # usrpwd: `user:password` lines; set => whoever connects must log in
+    zenoh_tls_root_ca: Path | None = None  # PEM CA that verifies the other side (servers; with mTLS, robots too)
+    zenoh_tls_cert: Path | None = None  # PEM certificate of the service, for tls/ and quic/ endpoints
+    zenoh_tls_key: Path | None = None  # its private key
+    zenoh_tls_mtls: bool = False  # mutual TLS: robots must present a certificate signed by zenoh_tls_root_ca
+    zenoh_acl: str | None = None  # Zenoh access_control rules: inline JSON or the path of a JSON file
+    zenoh_allow_anonymous: bool = False  # accept an API key for HTTP while Zenoh is open to the network
 
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
@@ -136,6 +148,7 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"max_queue ({self.max_queue}) must be >= max_batch_size ({self.max_batch_size}) or no batch could fill"
             )
+        check_security(self)
         return self
 
     @property

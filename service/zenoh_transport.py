@@ -38,6 +38,7 @@ from service.zenoh_protocol import (
     queryable_key,
     result_attachment,
 )
+from service.zenoh_security import open_endpoints, security_conf
 from service.zenoh_streams import LatestOnlyScheduler, StreamFrame, StreamWorker
 
 log = logging.getLogger(__name__)
@@ -47,11 +48,13 @@ _REPLY_THREADS = 2  # per pool; replies are memcpy + socket writes: two keep one
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
-    """Session configuration from the settings: mode, listen/connect endpoints, multicast scouting."""
+    """Session configuration from the settings: mode, listen/connect endpoints, multicast scouting, and the
+    security sections (usrpwd, TLS, access control) of service/zenoh_security.py."""
     conf: dict[str, Any] = {
         "mode": settings.zenoh_mode,
         "connect": {"endpoints": list(settings.zenoh_connect)},
         "scouting": {"multicast": {"enabled": bool(settings.zenoh_multicast_scouting)}},
+        **security_conf(settings),
     }
     if settings.zenoh_mode != "client":  # a client does not listen
         conf["listen"] = {"endpoints": list(settings.zenoh_listen)}
@@ -95,10 +98,17 @@ class ZenohTransport:
         try:
             self._session = zenoh.open(zenoh_config(s))
         except zenoh.ZError as exc:
+            security = ", and the TERRAIN_ZENOH_ security settings" if security_conf(s) else ""
             raise RuntimeError(
                 f"cannot open the Zenoh session (TERRAIN_ZENOH_MODE={s.zenoh_mode}, TERRAIN_ZENOH_LISTEN="
-                f"{json.dumps(s.zenoh_listen)}, TERRAIN_ZENOH_CONNECT={json.dumps(s.zenoh_connect)}): {exc}"
+                f"{json.dumps(s.zenoh_listen)}, TERRAIN_ZENOH_CONNECT={json.dumps(s.zenoh_connect)}{security}): {exc}"
             ) from exc
+        if open_eps := open_endpoints(s):
+            log.warning(
+                "zenoh listens on %s without authentication: anyone who reaches it can query and stream "
+                "(docs/zenoh.md, Security: TERRAIN_ZENOH_DICTIONARY_FILE or TERRAIN_ZENOH_TLS_MTLS)",
+                open_eps,
+            )
         self._accepting = True
         key = queryable_key(s.zenoh_prefix)
         # complete=True: this queryable answers every key it matches (404 for unknown models), so with
