@@ -19,7 +19,7 @@ from ._codec import as_scan_array, encode_rows
 from ._exceptions import InvalidInput, TerrainError
 from ._models import Prediction
 from ._wire import PredictCall, parse_zenoh_prediction
-from ._zenoh import DEFAULT_CONNECT, open_zenoh_session
+from ._zenoh import DEFAULT_CONNECT, ZenohSecurity, open_zenoh_session
 
 __all__ = ["StreamResult", "ZenohStream"]
 
@@ -52,6 +52,7 @@ class ZenohStream:
         output: str = "predicted",
         connect: Sequence[str] = DEFAULT_CONNECT,
         mode: str = "client",
+        security: ZenohSecurity | None = None,
         session: Any = None,
     ) -> None:
         if not robot_id or any(c in robot_id for c in "/*$?#"):
@@ -64,7 +65,7 @@ class ZenohStream:
         self._on_result = on_result
         self._on_error = on_error
         self._owns_session = session is None
-        self.session = session if session is not None else open_zenoh_session(connect, mode=mode)
+        self.session = session if session is not None else open_zenoh_session(connect, mode=mode, security=security)
         self._lock = threading.Lock()
         self.received = 0
         self._publisher = self.session.declare_publisher(self.scan_key)

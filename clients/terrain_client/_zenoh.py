@@ -19,8 +19,9 @@ from ._exceptions import ServerError, TerrainError, TimeoutError, TransportError
 from ._models import Prediction
 from ._retry import RetryPolicy
 from ._wire import PredictCall, parse_zenoh_prediction, zenoh_error, zenoh_selector
+from ._zenoh_security import ZenohSecurity
 
-__all__ = ["ZenohClient", "open_zenoh_session"]
+__all__ = ["ZenohClient", "ZenohSecurity", "open_zenoh_session"]
 
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 Result = Prediction | TerrainError
@@ -36,11 +37,14 @@ def _require_zenoh() -> Any:
     return zenoh
 
 
-def open_zenoh_session(connect: Sequence[str] = DEFAULT_CONNECT, *, mode: str = "client") -> Any:
+def open_zenoh_session(
+    connect: Sequence[str] = DEFAULT_CONNECT, *, mode: str = "client", security: ZenohSecurity | None = None
+) -> Any:
     """Open a Zenoh session that connects to `connect` with multicast scouting off (as the service runs).
 
-    `client` mode (the default) fails at once with TransportError when nothing listens there, and
-    its queries are routed by the peer it connects to, so the first query needs no warm-up.
+    `client` mode (the default) fails at once with TransportError when nothing listens there or the
+    service refuses the credentials (`security`: user/password, TLS), and its queries are routed by the
+    peer it connects to, so the first query needs no warm-up.
     """
     zenoh = _require_zenoh()
     if mode not in ("client", "peer"):
@@ -49,10 +53,13 @@ def open_zenoh_session(connect: Sequence[str] = DEFAULT_CONNECT, *, mode: str = 
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for key, value in security.config_items() if security is not None else ():
+        conf.insert_json5(key, value)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
-        raise TransportError(f"cannot open a Zenoh session to {list(connect)}: {exc}", transport="zenoh") from exc
+        hint = " (check the credentials and TLS files)" if security is not None else ""
+        raise TransportError(f"cannot open a Zenoh session to {list(connect)}{hint}: {exc}", transport="zenoh") from exc
 
 
 class ZenohClient(BaseClient):
@@ -60,6 +67,8 @@ class ZenohClient(BaseClient):
 
     >>> with ZenohClient(connect=["tcp/127.0.0.1:7447"]) as client:   # doctest: +SKIP
     ...     pred = client.predict("000000.bin", output="extended")
+
+    `security` logs in to a service that requires it (docs/zenoh.md, "Security").
     """
 
     transport_name = "zenoh"
@@ -73,6 +82,7 @@ class ZenohClient(BaseClient):
         model: str = DEFAULT_MODEL,
         timeout_s: float = 10.0,
         retry: RetryPolicy | None = None,
+        security: ZenohSecurity | None = None,
         session: Any = None,
     ) -> None:
         super().__init__(model=model, timeout_s=timeout_s, retry=retry)
@@ -80,7 +90,9 @@ class ZenohClient(BaseClient):
         self.prefix = prefix
         self.connect = tuple(connect)
         self._owns_session = session is None
-        self.session = session if session is not None else open_zenoh_session(self.connect, mode=mode)
+        if session is None:
+            session = open_zenoh_session(self.connect, mode=mode, security=security)
+        self.session = session
 
     def submit(self, call: PredictCall, on_done: Callable[[Result], None]) -> None:
         """Send `call` without blocking; `on_done` gets the Prediction or the error, once, on a Zenoh thread.

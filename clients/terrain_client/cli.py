@@ -20,6 +20,7 @@ from ._exceptions import InvalidInput, ServerError, TerrainError, TransportError
 from ._http import DEFAULT_URL, HttpClient
 from ._models import Prediction
 from ._retry import RetryPolicy
+from ._zenoh_security import add_security_arguments, security_from_args
 from .io import load_points, save_points
 
 __all__ = ["main"]
@@ -40,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--zenoh-connect", action="append", default=None,
                     help="Zenoh endpoint (repeatable), default tcp/127.0.0.1:7447")
     pr.add_argument("--zenoh-prefix", default="terrain")
+    add_security_arguments(pr)
     pr.add_argument("--model", default=DEFAULT_MODEL)
     pr.add_argument("--version", type=int, default=None, help="model version (default: latest)")
     pr.add_argument("--output", choices=("predicted", "extended"), default="predicted",
@@ -70,7 +72,8 @@ def _predict(args: argparse.Namespace) -> int:
         from ._zenoh import DEFAULT_CONNECT, ZenohClient
 
         client = ZenohClient(connect=args.zenoh_connect or DEFAULT_CONNECT, prefix=args.zenoh_prefix,
-                             model=args.model, timeout_s=args.timeout, retry=retry)
+                             model=args.model, timeout_s=args.timeout, retry=retry,
+                             security=security_from_args(args))
     else:
         client = HttpClient(args.url, model=args.model, timeout_s=args.timeout, retry=retry, api_key=args.api_key)
     with client:  # type: ignore[attr-defined]

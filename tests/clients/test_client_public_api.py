@@ -13,7 +13,7 @@ EXPECTED = {
     "AsyncHttpClient", "BadRequest", "DeadlineExceeded", "Health", "HttpClient", "InvalidInput", "ModelInfo",
     "NotFound", "Overloaded", "PayloadTooLarge", "Prediction", "RetryPolicy", "ServerError", "ServerTiming",
     "TerrainError", "TimeoutError", "TransportError", "Unauthorized", "UnsupportedMediaType", "Unprocessable",
-    "ZenohClient", "ZenohStream", "StreamResult", "__version__", "load_points", "save_points",
+    "ZenohClient", "ZenohSecurity", "ZenohStream", "StreamResult", "__version__", "load_points", "save_points",
 }
 
 

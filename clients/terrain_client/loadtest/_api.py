@@ -17,6 +17,7 @@ import numpy as np
 
 from .._base import DEFAULT_MODEL
 from .._wire import PredictCall, make_call
+from .._zenoh_security import ZenohSecurity
 from ..io import load_points
 from ._runner import closed_loop, open_loop
 from ._schedule import intended_send_times
@@ -34,6 +35,7 @@ class TargetSpec:
     url: str = "http://127.0.0.1:8000"
     zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     zenoh_prefix: str = "terrain"
+    zenoh_security: ZenohSecurity | None = None
     timeout_s: float = 30.0
     api_key: str | None = None
     max_connections: int = 64
@@ -43,15 +45,19 @@ class TargetSpec:
             return HttpTarget(self.url, timeout_s=self.timeout_s, api_key=self.api_key,
                               max_connections=self.max_connections)
         if self.transport == "zenoh":
-            return ZenohTarget(self.zenoh_connect, prefix=self.zenoh_prefix, timeout_s=self.timeout_s)
+            return ZenohTarget(self.zenoh_connect, prefix=self.zenoh_prefix, timeout_s=self.timeout_s,
+                               security=self.zenoh_security)
         raise ValueError(f"transport must be 'http' or 'zenoh', got {self.transport!r}")
 
     def describe(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("api_key")
+        d.pop("zenoh_security")  # credentials stay out of reports; the user name is enough to tell runs apart
         if self.transport == "http":
             d.pop("zenoh_connect")
             d.pop("zenoh_prefix")
+        elif self.zenoh_security is not None:
+            d["zenoh_user"] = self.zenoh_security.user
         else:
             d.pop("url")
             d.pop("max_connections")

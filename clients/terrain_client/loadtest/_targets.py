@@ -17,6 +17,7 @@ from .._http import AsyncHttpClient
 from .._models import Prediction
 from .._retry import RetryPolicy
 from .._wire import PredictCall
+from .._zenoh_security import ZenohSecurity
 
 
 class Target(Protocol):
@@ -53,12 +54,12 @@ class ZenohTarget:
     name = "zenoh"
 
     def __init__(self, connect: Sequence[str], *, prefix: str = "terrain", timeout_s: float = 30.0,
-                 mode: str = "client") -> None:
+                 mode: str = "client", security: ZenohSecurity | None = None) -> None:
         from .._zenoh import ZenohClient
 
         self.description = ",".join(connect)
         self._client = ZenohClient(connect=connect, prefix=prefix, timeout_s=timeout_s,
-                                   retry=RetryPolicy.none(), mode=mode)
+                                   retry=RetryPolicy.none(), mode=mode, security=security)
 
     async def send(self, call: PredictCall) -> tuple[Prediction, float]:
         loop = asyncio.get_running_loop()

@@ -19,6 +19,7 @@ from typing import Any
 
 from .._base import DEFAULT_MODEL
 from .._exceptions import TerrainError
+from .._zenoh_security import add_security_arguments, security_from_args
 from ._api import RunResult, TargetSpec, load_calls, run_closed_loop, run_open_loop, run_sweep
 from ._report import plot_runs, plot_sweep, write_json
 
@@ -43,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--url", default=os.environ.get("TERRAIN_URL", "http://127.0.0.1:8000"))
     common.add_argument("--zenoh-connect", action="append", default=None, help="default tcp/127.0.0.1:7447")
     common.add_argument("--zenoh-prefix", default="terrain")
+    add_security_arguments(common)
     common.add_argument("--api-key", default=os.environ.get("TERRAIN_API_KEY"))
     common.add_argument("--model", default=DEFAULT_MODEL)
     common.add_argument("--output", choices=("predicted", "extended"), default="predicted")
@@ -94,7 +96,8 @@ def _line(res: RunResult) -> str:
 async def _run(args: argparse.Namespace) -> dict[str, Any]:
     spec = TargetSpec(transport=args.transport, url=args.url,
                       zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
-                      zenoh_prefix=args.zenoh_prefix, timeout_s=args.timeout, api_key=args.api_key,
+                      zenoh_prefix=args.zenoh_prefix, zenoh_security=security_from_args(args),
+                      timeout_s=args.timeout, api_key=args.api_key,
                       max_connections=args.max_inflight)
     calls = load_calls(args.scans, limit=args.limit, model=args.model, output=args.output,
                        deadline_ms=args.deadline_ms)
