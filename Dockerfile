@@ -2,6 +2,8 @@
 #   docker build -t terrain-extension .
 #   docker run --rm -p 8000:8000 -p 7447:7447 terrain-extension
 #   docker run --rm -p 8000:8000 -v "$PWD/model_store:/models:ro" terrain-extension   # your own store
+#   docker run --rm -p 8000:8000 -p 7447:7447 -v "$PWD/zenoh-users.txt:/run/zenoh-users.txt:ro" \
+#     -e TERRAIN_ZENOH_DICTIONARY_FILE=/run/zenoh-users.txt terrain-extension   # Zenoh user/password required
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -27,6 +29,9 @@ COPY model_store/ /models/
 RUN useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin terrain
 USER 10001
 
+# Zenoh on all interfaces: a container's loopback cannot be reached through `-p 7447:7447`. It has no
+# authentication until TERRAIN_ZENOH_DICTIONARY_FILE or TLS is set (docs/zenoh.md, "Security"); with
+# TERRAIN_API_KEY set the service refuses to start without it.
 ENV TERRAIN_HTTP_HOST=0.0.0.0 \
     TERRAIN_HTTP_PORT=8000 \
     TERRAIN_MODEL_STORE=/models \

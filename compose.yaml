@@ -18,6 +18,7 @@ x-service: &service
 
 services:
   zenoh-router:
+    # Open to anyone who reaches :7447; to require logins / TLS, see docs/zenoh.md "Security".
     image: eclipse/zenoh:1.9.0  # any Zenoh 1.x router; the service uses eclipse-zenoh 1.x
     restart: unless-stopped
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
