@@ -210,6 +210,40 @@ def test_access_control_lets_a_viewer_watch_but_not_query(usrpwd: ServiceProcess
     assert set(watched) == {"robot/r2/terrain/predicted"}
 
 
+def test_the_cli_logs_in_with_the_user_flag_and_the_password_from_the_environment(
+    usrpwd: ServiceProcess,
+    scan_bytes: bytes,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from terrain_client.cli import main
+
+    argv = [
+        "predict",
+        str(SCAN),
+        "--out",
+        str(tmp_path / "pred.npy"),
+        "--transport",
+        "zenoh",
+        "--zenoh-connect",
+        usrpwd.zenoh_endpoint,
+        "--zenoh-user",
+        "robot1",
+        "--timeout",
+        "5",
+        "--retries",
+        "1",
+    ]
+    monkeypatch.setenv("TERRAIN_ZENOH_PASSWORD", "wrong-password")
+    assert main(argv) == 3 and "cannot open a Zenoh session" in capsys.readouterr().err
+    monkeypatch.setenv("TERRAIN_ZENOH_PASSWORD", str(ROBOT.password))
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["transport"] == "zenoh"
+    rows = np.load(tmp_path / "pred.npy")
+    np.testing.assert_array_equal(rows, http_rows(usrpwd, scan_bytes))
+
+
 # ---------------------------------------------------------------------------------------------- TLS
 
 
