@@ -107,21 +107,26 @@ def good_client(url: str, body: bytes, n: int) -> dict[str, Any]:
 
 
 class Attackers:
-    """`n` connections from ATTACKER that each send `prefix` and stall; reconnect when the server cuts one off."""
+    """`n` connections from ATTACKER that each send `prefix` and stall; each reconnects `reconnect_s` after the
+    server cuts it off (408) or refuses it (503)."""
 
-    def __init__(self, url: str, n: int, prefix: bytes) -> None:
+    def __init__(self, url: str, n: int, prefix: bytes, reconnect_s: float = 1.0) -> None:
         host, port = url.removeprefix("http://").split(":")
-        self.addr, self.n, self.prefix = (host, int(port)), n, prefix
+        self.addr, self.n, self.prefix, self.reconnect_s = (host, int(port)), n, prefix, reconnect_s
         self.cut_off, self.refused, self._stop = 0, 0, threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
         with ExitStack() as stack:
-            socks: list[socket.socket] = []
-            for _ in range(self.n):
-                socks.append(self._open(stack))
-            while not self._stop.is_set():  # a cut-off connection is reopened, as an attacker would
+            socks: list[socket.socket | None] = [self._open(stack) for _ in range(self.n)]
+            closed_at = [0.0] * self.n
+            while not self._stop.is_set():  # a cut-off connection is reopened a second later, as an attacker would
+                now = time.monotonic()
                 for i, s in enumerate(socks):
+                    if s is None:
+                        if now - closed_at[i] >= self.reconnect_s:
+                            socks[i] = self._open(stack)
+                        continue
                     s.setblocking(False)
                     try:
                         data = s.recv(4096)
@@ -133,7 +138,7 @@ class Attackers:
                     if b" 503 " in data[:16]:
                         self.refused += 1
                     s.close()
-                    socks[i] = self._open(stack)
+                    socks[i], closed_at[i] = None, now
                 self._stop.wait(0.05)
 
     def _open(self, stack: ExitStack) -> socket.socket:

@@ -107,7 +107,9 @@ class Pipeline:
         self.admission_control = Admission(
             settings.max_queue + settings.max_batch_size + settings.preprocess_workers,
             settings.max_queue_wait_s,
-            min_inflight=settings.max_batch_size + settings.preprocess_workers,
+            # enough in flight to keep every preprocessing worker and the inference thread busy; above
+            # that, a request waits for others and the budget decides
+            min_inflight=settings.preprocess_workers + 1,
             on_change=metrics.inflight.set,
         )
 
