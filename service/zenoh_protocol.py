@@ -151,8 +151,9 @@ def parse_stream_meta(attachment: bytes | None) -> StreamMeta:
         return StreamMeta()
     try:
         d = json.loads(attachment.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise bad_parameter("attachment", f"UTF-8 JSON ({exc})", attachment[:40]) from None
+    except (ValueError, RecursionError) as exc:  # bad UTF-8 or JSON, an int over 4300 digits, nesting too deep
+        reason = "nests too deep" if isinstance(exc, RecursionError) else str(exc)
+        raise bad_parameter("attachment", f"UTF-8 JSON ({reason})", attachment[:40]) from None
     if not isinstance(d, dict):
         raise bad_parameter("attachment", "a JSON object", type(d).__name__)
     fields = d.get("fields", "xyzi")

@@ -96,6 +96,20 @@ def test_stream_meta() -> None:
         assert ei.value.status == 422
 
 
+@pytest.mark.parametrize(
+    "attachment",
+    [b"[" * 100_000 + b"]" * 100_000, b'{"seq": ' + b"1" * 5000 + b"}"],
+    ids=["nested_too_deep", "int_over_4300_digits"],
+)
+def test_stream_meta_refuses_json_bombs_as_bad_parameter(attachment: bytes) -> None:
+    # found by the fuzzer (tests/reliability/test_fuzz.py): these raised RecursionError / ValueError past
+    # the JSON error handler, and the scan was dropped as internal_error
+    with pytest.raises(ServiceError) as ei:
+        parse_stream_meta(attachment)
+    assert (ei.value.status, ei.value.code) == (422, "bad_parameter")
+    assert "UTF-8 JSON" in ei.value.detail
+
+
 def _run_scheduler(frames: list[StreamFrame], max_streams: int = 8) -> tuple[list[str], list[str]]:
     """Offer the first frame of each source, wait until it is in flight, then offer the rest at once."""
     processed: list[str] = []
