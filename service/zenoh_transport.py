@@ -336,8 +336,9 @@ class ZenohTransport:
 
 
 def _internal(exc: BaseException) -> ServiceError:
-    """What HTTP answers for an unexpected exception (service/http/app.py)."""
-    return ServiceError(500, "internal_error", f"{type(exc).__name__}: {exc}")
+    """What HTTP answers for an unexpected exception (service/http/app.py): logged here, generic on the wire."""
+    log.error("unexpected error answering a Zenoh query", exc_info=exc)
+    return ServiceError(500, "internal_error", "unexpected server error (logged)")
 
 
 def _on_loop_thread(loop: asyncio.AbstractEventLoop) -> bool:

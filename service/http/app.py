@@ -11,6 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from fastapi_offline import FastAPIOffline
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import ServiceError
@@ -20,6 +21,7 @@ from service.metrics import CONTENT_TYPE
 from service.pipeline import Pipeline
 
 log = logging.getLogger("service.http")
+_HTTP_CODES = {404: "not_found", 405: "method_not_allowed"}
 _VERSION_TEXT = re.compile(r"[0-9]{1,9}")  # a version in a path, as the store names its folders
 DESCRIPTION = """Terrain extension as a service: POST a lidar scan, get the road it cannot see yet.
 
@@ -84,6 +86,15 @@ def create_app(pipeline: Pipeline) -> FastAPI:
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
         return error_response(request, exc)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        # the router's own 404 / 405 (no such path, wrong method) in our error shape, with a stable code
+        code = _HTTP_CODES.get(exc.status_code, "bad_request")
+        detail = f"{request.method} {request.url.path}: {exc.detail}"
+        response = error_response(request, ServiceError(exc.status_code, code, detail))
+        response.headers.update(exc.headers or {})  # e.g. Allow on a 405
+        return response
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -93,6 +93,15 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         self.transport.write(_408 % (len(body), body))
         self.transport.close()
 
+    def send_400_response(self, msg: str) -> None:
+        """The parser's 400 (a malformed request line or header) as our JSON error, then close."""
+        body = b'{"code":"bad_request","detail":"malformed HTTP request: %s"}' % msg.encode("ascii", "replace")
+        self.transport.write(
+            b"HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\nconnection: close\r\n"
+            b"content-length: %d\r\n\r\n%s" % (len(body), body)
+        )
+        self.transport.close()
+
     # --- drain ---
     def drain(self) -> None:
         """Keep serving this connection, but close it after the answer in progress or the next one."""
