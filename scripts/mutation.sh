@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Mutation testing of the modules that decide correctness (which ones, and the fast tests mapped to each:
+# pyproject.toml [tool.mutmut]; how to read the result: docs/testing.md).
+#   bash scripts/mutation.sh                      # the default scope below (a few minutes on 2 cores)
+#   bash scripts/mutation.sh 'terrain.model.loss.*'   # only the mutants whose names match
+#   MUTATION_JOBS=1 bash scripts/mutation.sh      # fewer parallel children (default: 2)
+# Runs in a scratch copy of the working tree (.mutation/, gitignored), so the checkout is never modified;
+# a rerun is incremental (functions whose source did not change keep their results). Writes
+# .mutation/results.txt (every mutant and its status) and prints the summary; docs/results/mutation.md
+# is the committed copy of the last full run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+PY=${PYTHON:-$ROOT/.venv/bin/python}
+WORK=$ROOT/.mutation/src
+# The functions mutated: whole modules, except the two service modules where only the limit and the
+# threshold code is in scope (the rest of them is exercised by the slower HTTP / pipeline tests).
+DEFAULT=(
+  'terrain.model.loss.*' 'terrain.model.metrics.*' 'terrain.data.targets.*'
+  'terrain_spec.grid.*' 'terrain_spec.preprocess.*' 'terrain_spec.manifest.*'
+  'service.batcher.*'
+  'service.http.deps.x_read_body__*' 'service.http.deps.x__read_exact__*'
+  'service.pipeline.x_format_rows__*'
+)
+[ $# -gt 0 ] || set -- "${DEFAULT[@]}"
+
+# Refresh the copy: the working tree's files (tracked and new, not ignored) with their mtimes, which
+# mutmut compares to decide what to mutate again; its own mutants/ folder stays.
+mkdir -p "$WORK"
+find "$WORK" -mindepth 1 -maxdepth 1 ! -name mutants -exec rm -rf {} +
+git ls-files -z -co --exclude-standard | tar --null -T - -cf - | tar -xpf - -C "$WORK"
+# the tests find the real scans at <repo>/../shared/data; in mutants/ that is $WORK/shared
+[ -e "$ROOT/../shared" ] && ln -sfn "$(cd "$ROOT/.." && pwd)/shared" "$WORK/shared"
+
+cd "$WORK"
+export PYTHONPATH="$WORK/mutants/clients"  # mutmut puts mutants/ first on sys.path itself
+"$PY" -m mutmut run --max-children "${MUTATION_JOBS:-2}" "$@"
+"$PY" -m mutmut results --all true > "$ROOT/.mutation/results.txt" || true
+"$PY" -m mutmut export-cicd-stats >/dev/null && cp mutants/mutmut-cicd-stats.json "$ROOT/.mutation/stats.json"
+echo "every mutant: .mutation/results.txt; totals: .mutation/stats.json"
