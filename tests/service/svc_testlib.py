@@ -5,6 +5,9 @@
   the input (a PointNet-like max pool), so batched and single calls can be compared meaningfully.
 - `make_settings(store, **overrides)`: Settings for tests (Zenoh off, no polling, no warm-up, small delays)
 - `serve(settings)`: context manager running the whole runtime (HTTP on 127.0.0.1:<free port>) in a thread
+- `gate_inference(runtime)`: hold the inference thread inside its next batch until released
+- `wait_for(predicate, what)`: poll a condition (the one way tests wait: never a bare sleep)
+- `open_zenoh_client(endpoint, queryable_key=...)`: a peer session that knows the service's queryable
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import contextlib
 import shutil
 import socket
 import threading
+import json
 import time
 import warnings
 from collections.abc import Iterator
@@ -179,3 +183,36 @@ def wait_for(predicate: Any, what: str, timeout_s: float = 60.0) -> None:
         if time.monotonic() > t_end:
             raise AssertionError(f"timed out waiting for {what}")
         time.sleep(0.005)
+
+
+def open_zenoh_client(endpoint: str, *, queryable_key: str, stream_key: str | None = None,
+                      timeout_s: float = 10.0) -> Any:
+    """A Zenoh peer session connected to the service at `endpoint` (scouting off), like a robot.
+
+    Returned once the service's queryable for `queryable_key` (and, given `stream_key`, its stream
+    subscriber for that key) has been declared to this session: a get or put sent then reaches it.
+    """
+    import zenoh  # a native library: imported only by the tests that use Zenoh
+
+    conf = {
+        "mode": "peer",
+        "connect": {"endpoints": [endpoint]},
+        "listen": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    probes = [session.declare_querier(queryable_key)]
+    if stream_key is not None:
+        probes.append(session.declare_publisher(stream_key))
+    try:
+        for probe in probes:
+            wait_for(lambda p=probe: p.matching_status.matching,
+                     f"the service at {endpoint} to declare a match for {probe.key_expr}", timeout_s)
+    except BaseException:
+        session.close()
+        raise
+    finally:
+        for probe in probes:
+            if not session.is_closed():
+                probe.undeclare()
+    return session
