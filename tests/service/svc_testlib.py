@@ -13,10 +13,10 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import shutil
 import socket
 import threading
-import json
 import time
 import warnings
 from collections.abc import Iterator
@@ -185,8 +185,9 @@ def wait_for(predicate: Any, what: str, timeout_s: float = 60.0) -> None:
         time.sleep(0.005)
 
 
-def open_zenoh_client(endpoint: str, *, queryable_key: str, stream_key: str | None = None,
-                      timeout_s: float = 10.0) -> Any:
+def open_zenoh_client(
+    endpoint: str, *, queryable_key: str, stream_key: str | None = None, timeout_s: float = 10.0
+) -> Any:
     """A Zenoh peer session connected to the service at `endpoint` (scouting off), like a robot.
 
     Returned once the service's queryable for `queryable_key` (and, given `stream_key`, its stream
@@ -206,8 +207,11 @@ def open_zenoh_client(endpoint: str, *, queryable_key: str, stream_key: str | No
         probes.append(session.declare_publisher(stream_key))
     try:
         for probe in probes:
-            wait_for(lambda p=probe: p.matching_status.matching,
-                     f"the service at {endpoint} to declare a match for {probe.key_expr}", timeout_s)
+            wait_for(
+                lambda p=probe: p.matching_status.matching,
+                f"the service at {endpoint} to declare a match for {probe.key_expr}",
+                timeout_s,
+            )
     except BaseException:
         session.close()
         raise

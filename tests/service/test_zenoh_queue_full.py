@@ -28,8 +28,9 @@ def _one(handler) -> object:  # type: ignore[no-untyped-def]
 
 def test_a_full_queue_is_reply_err_503_queue_full_with_retry_after_and_the_service_recovers(store: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    settings = make_settings(store, max_batch_size=1, max_queue=1, zenoh_enabled=True, zenoh_listen=[endpoint],
-                             zenoh_stream_enabled=False)
+    settings = make_settings(
+        store, max_batch_size=1, max_queue=1, zenoh_enabled=True, zenoh_listen=[endpoint], zenoh_stream_enabled=False
+    )
     scan = _scan()
     with serve(settings) as srv:
         session = open_zenoh_client(endpoint, queryable_key=KEY)
