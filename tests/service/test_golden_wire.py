@@ -16,7 +16,6 @@ import json
 import os
 import re
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ import httpx
 import numpy as np
 import pytest
 import zenoh
-from svc_testlib import FIXTURE_MODEL, free_port, make_settings, serve, write_version
+from svc_testlib import FIXTURE_MODEL, free_port, make_settings, open_zenoh_client, serve, wait_for, write_version
 
 GOLDEN = Path(__file__).parent / "golden" / "wire.json"
 RECORD = os.environ.get("TERRAIN_GOLDEN_RECORD") == "1"
@@ -99,15 +98,7 @@ def running(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str
 
 
 def _client_session(endpoint: str) -> zenoh.Session:
-    conf = {"mode": "peer", "connect": {"endpoints": [endpoint]}, "listen": {"endpoints": []},
-            "scouting": {"multicast": {"enabled": False}}}
-    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-    deadline = time.monotonic() + 10
-    while not list(session.info.peers_zid()):
-        assert time.monotonic() < deadline, "the client session did not connect"
-        time.sleep(0.05)
-    time.sleep(0.2)
-    return session
+    return open_zenoh_client(endpoint, queryable_key=f"terrain/{FIXTURE_MODEL}/predict")
 
 
 def _record_http(url: str) -> dict[str, Any]:
@@ -191,7 +182,7 @@ def _record_zenoh(url: str, endpoint: str) -> dict[str, Any]:
         sub = session.declare_subscriber("robot/golden/terrain/*", on_sample)
         pub = session.declare_publisher("robot/golden/lidar/points")
         try:
-            time.sleep(0.3)
+            wait_for(lambda: pub.matching_status.matching, "the service's stream subscriber", 10)
             pub.put(body, attachment=json.dumps({"seq": 5, "stamp": 12.5}).encode())
             with arrived:
                 assert arrived.wait_for(lambda: len(samples) == 2, timeout=30), samples

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 from service_proc import ServiceProcess
-from svc_testlib import FIXTURE_MODEL, N_PREDICTED, write_version
+from svc_testlib import FIXTURE_MODEL, N_PREDICTED, open_zenoh_client, wait_for, write_version
 
 REPO = Path(__file__).resolve().parents[2]
 SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
@@ -54,22 +53,12 @@ class Service(ServiceProcess):
 
 
 def open_client(endpoint: str) -> zenoh.Session:
-    """A second session, a peer that connects to the service's listen endpoint (scouting off), like a robot."""
-    conf = {
-        "mode": "peer",
-        "connect": {"endpoints": [endpoint]},
-        "listen": {"endpoints": []},
-        "scouting": {"multicast": {"enabled": False}},
-    }
-    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-    deadline = time.monotonic() + 10
-    while not list(session.info.peers_zid()):  # connected: declarations are exchanged right after
-        if time.monotonic() > deadline:
-            session.close()
-            pytest.fail(f"the client session did not connect to {endpoint}")
-        time.sleep(0.05)
-    time.sleep(0.1)
-    return session
+    """A second session, a peer that connects to the service's listen endpoint (scouting off), like a robot;
+    returned once the service's queryable is declared to it."""
+    try:
+        return open_zenoh_client(endpoint, queryable_key=f"terrain/{MODEL}/predict")
+    except AssertionError as exc:
+        pytest.fail(str(exc))
 
 
 @pytest.fixture(scope="module")
@@ -228,10 +217,7 @@ class _Collector:
 def wait_matching(pub: zenoh.Publisher, timeout_s: float = 10.0) -> None:
     """Wait until the service's stream subscription matches `pub`. Our own subscriber needs no wait: its
     declaration travels on the same link before the put, so the service knows it when the scan arrives."""
-    deadline = time.monotonic() + timeout_s
-    while not pub.matching_status.matching:
-        assert time.monotonic() < deadline, f"no subscriber of the service matches {pub.key_expr}"
-        time.sleep(0.01)
+    wait_for(lambda: pub.matching_status.matching, f"a subscriber of the service matching {pub.key_expr}", timeout_s)
 
 
 def test_stream_publishes_predicted_and_extended(service: Service, client: zenoh.Session, scan_bytes: bytes) -> None:
@@ -271,10 +257,11 @@ def test_stream_drops_stale_scans_and_survives_bad_frames(
     try:
         wait_matching(pub)
         pub.put(b"\x00" * 10)  # a bad frame: counted, logged, and the stream goes on
-        deadline = time.monotonic() + 10
-        while service.metric("terrain_stream_frames_dropped_total", reason="bad_length") == bad_before:
-            assert time.monotonic() < deadline, "the bad frame was not counted"
-            time.sleep(0.05)
+        wait_for(
+            lambda: service.metric("terrain_stream_frames_dropped_total", reason="bad_length") > bad_before,
+            "the bad frame to be counted",
+            10,
+        )
         for seq in range(n):  # far faster than inference: at most one in flight plus one waiting
             pub.put(scan_bytes, attachment=json.dumps({"seq": seq}).encode())
         # the newest scan is never dropped: its prediction must arrive
@@ -292,15 +279,17 @@ def test_stream_drops_stale_scans_and_survives_bad_frames(
 
 
 def test_sigterm_answers_every_query_in_flight(tmp_path: Path, scan_bytes: bytes) -> None:
-    """Queries sent just before SIGTERM are all answered (a result, or 503 shutting_down), none left hanging."""
+    """Queries the service has accepted when SIGTERM arrives are all answered with their result, none left hanging."""
     write_version(tmp_path / "store", 1)
-    svc = Service(tmp_path / "store", tmp_path / "service.log", TERRAIN_WARMUP="false")
+    # a partial batch waits 1.5 s: the queries are certainly still in the batcher when SIGTERM arrives
+    svc = Service(tmp_path / "store", tmp_path / "service.log", TERRAIN_WARMUP="false",
+                  TERRAIN_MAX_QUEUE_DELAY_MS="1500", TERRAIN_MAX_BATCH_SIZE="16")
     session = open_client(svc.zenoh_endpoint)
     try:
         warm = zget(session, f"terrain/{MODEL}/predict", scan_bytes)
         assert warm.ok is not None
         pending = [session.get(f"terrain/{MODEL}/predict", payload=scan_bytes, timeout=30) for _ in range(8)]
-        time.sleep(0.02)
+        wait_for(lambda: svc.metric("terrain_queue_depth") == 8, "8 accepted queries waiting in the batcher")
         svc.proc.terminate()
         outcomes = []
         for handler in pending:
@@ -312,7 +301,6 @@ def test_sigterm_answers_every_query_in_flight(tmp_path: Path, scan_bytes: bytes
     finally:
         session.close()
         svc.stop()
-    assert set(outcomes) <= {"ok", "shutting_down"}, outcomes
-    assert "ok" in outcomes, outcomes
+    assert outcomes == ["ok"] * 8, outcomes
     assert returncode in (0, -15), svc.log()  # uvicorn re-raises SIGTERM after a clean shutdown
     assert "zenoh transport closed" in svc.log()

@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from svc_testlib import free_port
+from svc_testlib import free_port, open_zenoh_client, wait_for
 
 from service.config import Settings
 from service.contract import PredictRequest, PredictResult, decode_points
@@ -92,12 +91,9 @@ def make_running(tmp_path: Path) -> Iterator[object]:
         metrics = Metrics()
         transport = ZenohTransport(settings, pipeline, loop, metrics)
         transport.start()
-        conf = {"mode": "peer", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}}
-        client = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        deadline = time.monotonic() + 10
-        while not list(client.info.peers_zid()) and time.monotonic() < deadline:
-            time.sleep(0.02)
-        time.sleep(0.1)
+        # returned once the queryable (and the stream subscriber, when on) is declared to the client
+        stream_key = "robot/probe/lidar/points" if settings.zenoh_stream_enabled else None
+        client = open_zenoh_client(endpoint, queryable_key="terrain/m/predict", stream_key=stream_key)
         running = Running(transport, pipeline, metrics, client)
         started.append(running)
         return running
@@ -161,10 +157,14 @@ def test_stop_answers_accepted_queries_then_refuses(make_running) -> None:  # ty
     r = make_running(FakePipeline(release=threading.Event()))
     handler = r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20)
     assert r.pipeline.started.acquire(timeout=10)
+    querier = r.client.declare_querier("terrain/m/predict")
+    wait_for(lambda: querier.matching_status.matching, "the client to see the queryable", 10)
     stopper = threading.Thread(target=r.transport.stop)
     stopper.start()
-    stopper.join(timeout=0.2)
+    # stop() has stopped accepting (the queryable is gone) and now waits: the held query keeps it alive
+    wait_for(lambda: not querier.matching_status.matching, "stop() to undeclare the queryable", 10)
     assert stopper.is_alive(), "stop() waits for the query in flight"
+    querier.undeclare()
     r.pipeline.release.set()  # type: ignore[union-attr]
     replies = list(handler)
     stopper.join(timeout=10)
@@ -178,31 +178,32 @@ def test_stream_errors_are_counted_by_reason(make_running) -> None:  # type: ign
                      zenoh_stream_model="m")
     r.client.put("robot/r9/lidar/points", SCAN.tobytes())
     reg = r.metrics.registry
-    deadline = time.monotonic() + 10
-    while reg.get_sample_value("terrain_stream_frames_dropped_total", {"reason": "queue_full"}) != 1:
-        assert time.monotonic() < deadline, "the refused stream scan was not counted"
-        time.sleep(0.02)
+    counted = {"reason": "queue_full"}
+    wait_for(lambda: reg.get_sample_value("terrain_stream_frames_dropped_total", counted) == 1,
+             "the refused stream scan to be counted", 10)
     r.pipeline.fail = None  # the stream goes on once the service has room again
     got: list[str] = []
     sub = r.client.declare_subscriber("robot/r9/terrain/predicted", lambda s: got.append(str(s.key_expr)))
     # no sleep: the subscriber's declaration goes out on the same link before the put
     r.client.put("robot/r9/lidar/points", SCAN.tobytes(), attachment=b'{"seq": 2}')
-    deadline = time.monotonic() + 10
-    while not got:
-        assert time.monotonic() < deadline, "no prediction after the stream recovered"
-        time.sleep(0.02)
+    wait_for(lambda: bool(got), "a prediction after the stream recovered", 10)
     sub.undeclare()
     assert got == ["robot/r9/terrain/predicted"]
 
 
-def test_streams_can_be_switched_off_while_the_queryable_serves(make_running) -> None:  # type: ignore[no-untyped-def]
-    r = make_running(FakePipeline(), zenoh_stream_enabled=False)
+@pytest.mark.parametrize("streams_on", [True, False])
+def test_streams_can_be_switched_off_while_the_queryable_serves(make_running, streams_on: bool) -> None:  # type: ignore[no-untyped-def]
+    """A scan put before a query reaches the pipeline before that query when streams are on (the control:
+    one link delivers in order, and both go through the loop's FIFO), so when they are off, the query's
+    answer is the event that proves the scan would have arrived by then: no sleep needed."""
+    r = make_running(FakePipeline(), zenoh_stream_enabled=streams_on, zenoh_stream_model="m")
     r.client.put("robot/r1/lidar/points", SCAN.tobytes())
     (reply,) = list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20))
     assert _outcome(reply) == "ok"
-    time.sleep(0.3)  # the put went out before the query: had anyone subscribed, it would have run by now
-    assert r.pipeline.max_active == 1 and r.pipeline.started.acquire(timeout=0)
-    assert not r.pipeline.started.acquire(timeout=0), "the stream scan must not reach the pipeline"
+    entered = 0
+    while r.pipeline.started.acquire(timeout=0):
+        entered += 1
+    assert entered == (2 if streams_on else 1), "the stream scan reaches the pipeline exactly when streams are on"
 
 
 def test_session_config_from_settings(tmp_path: Path) -> None:
