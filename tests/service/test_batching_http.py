@@ -16,12 +16,10 @@ def test_concurrent_http_requests_share_batches_and_equal_single_calls(store: Pa
         url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
         singles = [httpx.post(url, content=s.tobytes(), headers=OCTET, timeout=60).content for s in scans]
         gate = gate_inference(srv.runtime)  # hold the first forward: the others must meet in the queue
-        results: dict[int, bytes] = {}
+        results: dict[int, httpx.Response] = {}
 
-        def send(i: int) -> None:
-            r = httpx.post(url, content=scans[i].tobytes(), headers=OCTET, timeout=60)
-            assert r.status_code == 200
-            results[i] = r.content
+        def send(i: int) -> None:  # no assert here: a failure in a thread would not fail the test
+            results[i] = httpx.post(url, content=scans[i].tobytes(), headers=OCTET, timeout=60)
 
         threads = [threading.Thread(target=send, args=(i,)) for i in range(8)]
         for t in threads:
@@ -33,12 +31,13 @@ def test_concurrent_http_requests_share_batches_and_equal_single_calls(store: Pa
         for t in threads:
             t.join(60)
         metrics = httpx.get(srv.url + "/metrics").text
+    assert {i: r.status_code for i, r in results.items()} == {i: 200 for i in range(8)}
     assert sum(gate.batch_sizes) == 8 and max(gate.batch_sizes) > 1
     count = next(line for line in metrics.splitlines() if line.startswith("terrain_batch_size_count"))
     total = next(line for line in metrics.splitlines() if line.startswith("terrain_batch_size_sum"))
     assert float(total.split()[-1]) == 16 and float(count.split()[-1]) == 8 + len(gate.batch_sizes)
     for i, single in enumerate(singles):
         a = np.frombuffer(single, "<f4").reshape(-1, 4)
-        b = np.frombuffer(results[i], "<f4").reshape(-1, 4)
+        b = np.frombuffer(results[i].content, "<f4").reshape(-1, 4)
         assert a.shape == b.shape
         np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5)
