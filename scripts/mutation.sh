@@ -6,8 +6,8 @@
 #   MUTATION_JOBS=1 bash scripts/mutation.sh      # fewer parallel children (default: 2)
 # Runs in a scratch copy of the working tree (.mutation/, gitignored), so the checkout is never modified;
 # a rerun is incremental (functions whose source did not change keep their results). Writes
-# .mutation/results.txt (every mutant and its status) and prints the summary; docs/results/mutation.md
-# is the committed copy of the last full run.
+# .mutation/results.txt (every mutant and its status) and .mutation/summary.md (per module, and the
+# survivors' diffs); docs/results/mutation.md is the committed copy of the last full run's summary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -35,6 +35,7 @@ git ls-files -z -co --exclude-standard | tar --null -T - -cf - | tar -xpf - -C "
 cd "$WORK"
 export PYTHONPATH="$WORK/mutants/clients"  # mutmut puts mutants/ first on sys.path itself
 "$PY" -m mutmut run --max-children "${MUTATION_JOBS:-2}" "$@"
-"$PY" -m mutmut results --all true > "$ROOT/.mutation/results.txt" || true
-"$PY" -m mutmut export-cicd-stats >/dev/null && cp mutants/mutmut-cicd-stats.json "$ROOT/.mutation/stats.json"
-echo "every mutant: .mutation/results.txt; totals: .mutation/stats.json"
+"$PY" -m mutmut results --all true > "$ROOT/.mutation/results.txt"
+"$PY" "$ROOT/scripts/mutation_summary.py" "$ROOT/.mutation/results.txt" "$WORK" > "$ROOT/.mutation/summary.md"
+head -n 20 "$ROOT/.mutation/summary.md"
+echo "every mutant: .mutation/results.txt; per module and the survivors' diffs: .mutation/summary.md"
