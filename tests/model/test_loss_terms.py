@@ -1,0 +1,163 @@
+"""Every loss term against a slow, obviously correct reference, and `terrain_loss` wiring them together:
+each term is its own function's value averaged over the valid samples, off terms are exactly zero, and
+the total is the weighted sum (weights chosen distinct so that a swapped or dropped weight shows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from terrain.model.loss import LossConfig, density_aware_cd, nearest, repulsion, terrain_loss
+
+ALPHA = 2.0
+
+
+def _naive_dcd(pred: np.ndarray, y: np.ndarray, alpha: float) -> float:
+    """Density-aware CD of one sample by loops: each prediction weighs 1 / (how many predictions chose
+    its nearest target), and the other way round."""
+    d = np.linalg.norm(pred[:, None] - y[None], axis=-1)
+    ip, iy = d.argmin(1), d.argmin(0)
+    hits_y, hits_p = np.bincount(ip, minlength=len(y)), np.bincount(iy, minlength=len(pred))
+    t_p = np.mean([1 - np.exp(-alpha * d[i, ip[i]]) / max(hits_y[ip[i]], 1) for i in range(len(pred))])
+    t_y = np.mean([1 - np.exp(-alpha * d[iy[j], j]) / max(hits_p[iy[j]], 1) for j in range(len(y))])
+    return 0.5 * (t_p + t_y)
+
+
+def _naive_repulsion(pred: np.ndarray, h_m: float, k: int) -> float:
+    """Mean relu(h - d) over each point's k nearest other points, by brute force over the whole set."""
+    d = np.linalg.norm(pred[:, None] - pred[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return float(np.maximum(h_m - np.sort(d, axis=1)[:, :k], 0).mean())
+
+
+def _piled_up(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Predictions crowding some targets and missing others: the density weights differ from 1."""
+    rng = np.random.default_rng(seed)
+    y = np.column_stack([rng.uniform(5, 15, 7), rng.uniform(-3, 3, 7), np.full(7, -1.7)])
+    pred = np.concatenate([y[:2].repeat(4, 0), y[2:4]]) + rng.normal(0, 0.2, (10, 3))
+    return pred, y
+
+
+def test_density_aware_cd_matches_a_naive_reference() -> None:
+    pairs = [_piled_up(seed) for seed in range(3)]
+    pred = torch.tensor(np.stack([p for p, _ in pairs]))
+    y = torch.tensor(np.stack([t for _, t in pairs]))
+    dist_p, idx_p, dist_y, idx_y = nearest(pred, y)
+    got = density_aware_cd(dist_p, idx_p, dist_y, idx_y, ALPHA)
+    want = [_naive_dcd(p, t, ALPHA) for p, t in pairs]
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-6)
+    # the same with target ids given explicitly (the BEV-table path passes 65536 pixel ids)
+    np.testing.assert_allclose(density_aware_cd(dist_p, idx_p, dist_y, idx_y, ALPHA, 7).numpy(), want, rtol=1e-6)
+    np.testing.assert_allclose(density_aware_cd(dist_p, idx_p, dist_y, idx_y, ALPHA, 50).numpy(), want, rtol=1e-6)
+
+
+def _patches(n_queries: int, s: int, seed: int) -> np.ndarray:
+    """Q patches of S points along a road, query-major like TerrainNet's output; 0.5 m apart so that
+    a point's 4 nearest others span its own and both neighbouring patches."""
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([10 + 0.5 * np.arange(n_queries), np.zeros(n_queries), np.full(n_queries, -1.7)])
+    return (centres[:, None] + rng.normal(0, 0.08, (n_queries, s, 3))).reshape(-1, 3)
+
+
+@pytest.mark.parametrize(("n_queries", "s", "k", "coarse_k"), [(8, 2, 4, 3), (6, 4, 5, 2), (5, 3, 3, 2)])
+def test_repulsion_matches_brute_force_knn_when_patches_are_local(
+    n_queries: int, s: int, k: int, coarse_k: int
+) -> None:
+    pts = np.stack([_patches(n_queries, s, seed) for seed in range(2)])
+    got = repulsion(torch.tensor(pts), n_queries, 1.0, k, coarse_k)
+    np.testing.assert_allclose(got.numpy(), [_naive_repulsion(p, 1.0, k) for p in pts], rtol=1e-6, atol=1e-9)
+
+
+def _batch() -> dict:
+    """Three samples, the middle one invalid (its terms must not count); 8 queries x 2 points each."""
+    preds, ys = [], []
+    for seed in range(3):
+        pred, y = _piled_up(seed)
+        preds.append(np.concatenate([pred, pred[:6] + 0.05]))  # 16 = 8 queries x 2
+        ys.append(y)
+    rng = np.random.default_rng(9)
+    mask = np.zeros((3, 256, 256), np.int64)
+    mask[:, 25:60, 100:156] = 1  # x in [5, 12), y in [-5.6, 5.6): some predictions inside, some not
+    return dict(
+        pred=torch.tensor(np.stack(preds)),
+        conf=torch.tensor(rng.uniform(0.05, 0.95, (3, 16))),
+        y=torch.tensor(np.stack(ys)),
+        valid=torch.tensor([True, False, True]),
+        mask=torch.from_numpy(mask),
+        anchor_logits=torch.tensor(rng.normal(0, 1, (3, 5))),
+        anchor_target=torch.tensor(rng.uniform(0, 1, (3, 5)) > 0.5),
+    )
+
+
+CFG = LossConfig(
+    w_pt=1.3,
+    w_tp=0.7,
+    mask_delta=3.0,
+    w_dcd=0.4,
+    dcd_alpha_per_m=ALPHA,
+    w_rep=0.6,
+    rep_h_m=1.0,
+    rep_k=4,
+    rep_coarse_k=3,
+    w_anchor=0.35,
+    w_conf=0.9,
+    conf_radius_m=0.25,
+)
+
+
+def test_every_term_is_its_reference_over_the_valid_samples_and_the_total_their_weighted_sum() -> None:
+    b = _batch()
+    t = terrain_loss(
+        b["pred"],
+        b["conf"],
+        b["y"],
+        b["valid"],
+        b["mask"],
+        8,
+        CFG,
+        anchor_logits=b["anchor_logits"],
+        anchor_target=b["anchor_target"],
+    )
+    pred, y, ok = b["pred"].numpy(), b["y"].numpy(), [0, 2]
+    d = [np.linalg.norm(pred[i][:, None] - y[i][None], axis=-1) for i in range(3)]
+    inside = (pred[..., 0] >= 5) & (pred[..., 0] < 12) & (pred[..., 1] >= -5.6) & (pred[..., 1] < 5.6)
+    delta = np.where(inside, 1.0, 3.0)
+    assert 0 < inside[ok].mean() < 1, "the case needs points inside and outside the masks"
+    want = {
+        "cd_pt": np.mean([(delta[i] * d[i].min(1)).mean() for i in ok]),
+        "cd_tp": np.mean([d[i].min(0).mean() for i in ok]),
+        "dcd": np.mean([_naive_dcd(pred[i], y[i], ALPHA) for i in ok]),
+        # these predictions are not local patches, so the reference is the function tested above; it needs
+        # no target, so every sample counts
+        "rep": float(repulsion(b["pred"], 8, 1.0, 4, 3).mean()),
+    }
+    conf_target = np.stack([d[i].min(1) < 0.25 for i in range(3)]) & b["valid"].numpy()[:, None]
+    assert 0 < conf_target.mean() < 1
+    want["conf"] = float(F.binary_cross_entropy(b["conf"], torch.tensor(conf_target, dtype=torch.float64)))
+    want["anchor"] = float(F.binary_cross_entropy_with_logits(b["anchor_logits"], b["anchor_target"].double()))
+    for name, value in want.items():
+        assert float(t[name]) == pytest.approx(value, rel=1e-6), name
+    total = sum(
+        w * want[n]
+        for n, w in [("cd_pt", 1.3), ("cd_tp", 0.7), ("dcd", 0.4), ("rep", 0.6), ("conf", 0.9), ("anchor", 0.35)]
+    )
+    assert float(t["total"]) == pytest.approx(total, rel=1e-6)
+    assert float(t["in_mask_frac"]) == pytest.approx(inside.mean())
+
+
+def test_terms_that_are_switched_off_are_exactly_zero() -> None:
+    b = _batch()
+    off = LossConfig(w_dcd=0.0, w_rep=0.0)
+    t = terrain_loss(b["pred"], b["conf"], b["y"], b["valid"], b["mask"], 8, off)  # and no anchors given
+    assert float(t["dcd"]) == float(t["rep"]) == float(t["anchor"]) == 0.0
+    assert t["dcd"].dtype == t["rep"].dtype == t["anchor"].dtype == b["pred"].dtype
+    empty = torch.zeros(3, 0, dtype=torch.float64)  # a model without anchors emits (B, 0) scores
+    t0 = terrain_loss(
+        b["pred"], b["conf"], b["y"], b["valid"], b["mask"], 8, off, anchor_logits=empty, anchor_target=empty.bool()
+    )
+    assert float(t0["anchor"]) == 0.0
+    on = terrain_loss(b["pred"], b["conf"], b["y"], b["valid"], b["mask"], 8, CFG)
+    assert float(on["dcd"]) > 0 and float(on["rep"]) > 0
+    assert float(t["total"]) == pytest.approx(float(t["cd_pt"] + t["cd_tp"] + t["conf"]), rel=1e-9)
