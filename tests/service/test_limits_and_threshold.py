@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 import torch
 from svc_testlib import FIXTURE_MODEL, make_settings, serve, write_version
 
@@ -36,10 +38,16 @@ def test_413_starts_one_row_over_the_point_limit_with_and_without_content_length
             assert c.post(url_path, content=at_limit, headers=OCTET).status_code == 200  # exactly the limit
             r = c.post(url_path, content=over, headers=OCTET)
             assert r.status_code == 413 and r.json()["code"] == "too_large", r.text
+            # refused from Content-Length alone, naming the size, the limit and what the limit means
+            means = f"{MAX_POINTS} points of 16 bytes, {srv.runtime.settings.max_body_bytes} bytes"
+            limit = f"the maximum is {16 * MAX_POINTS} bytes ({means})"
+            assert r.json()["detail"] == f"body is {16 * MAX_POINTS + 16} bytes; {limit}", r.text
             # chunked (no Content-Length): the limit is enforced while reading, at the same boundary
             assert c.post(url_path, content=_chunks(at_limit), headers=OCTET).status_code == 200
             r = c.post(url_path, content=_chunks(over), headers=OCTET)
             assert r.status_code == 413 and r.json()["code"] == "too_large", r.text
+            stopped = f"body exceeds the maximum of {16 * MAX_POINTS} bytes ({means}); stopped reading"
+            assert r.json()["detail"] == stopped, r.text
 
 
 def test_the_manifests_threshold_decides_which_rows_come_back(tmp_path: Path) -> None:
@@ -62,3 +70,20 @@ def test_the_manifests_threshold_decides_which_rows_come_back(tmp_path: Path) ->
     order = np.lexsort(rows.T[::-1]), np.lexsort(expected.T[::-1])
     np.testing.assert_allclose(rows[order[0]], expected[order[1]], atol=1e-4)
     assert (rows[:, 3] >= 0.8).all()
+
+
+@pytest.mark.parametrize("framing", ["content-length", "chunked"])
+def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path, framing: str) -> None:
+    head = f"POST /v1/models/{FIXTURE_MODEL}/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+    if framing == "chunked":  # one 16-byte chunk, then nothing
+        request = (head + "Transfer-Encoding: chunked\r\n\r\n10\r\n").encode() + b"\0" * 16 + b"\r\n"
+    else:
+        request = (head + "Content-Length: 1600\r\n\r\n").encode() + b"\0" * 16
+    with serve(make_settings(store, body_timeout_s=0.3)) as srv:
+        host, port = srv.url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=30) as s:
+            s.sendall(request)
+            answer = s.recv(65536).decode(errors="replace")
+        assert srv.runtime.pipeline.inflight == 0  # the admission slot was given back
+    assert answer.startswith("HTTP/1.1 408"), answer
+    assert '"detail":"received 16 body bytes in 0.3 s (TERRAIN_BODY_TIMEOUT_S); gave up"' in answer, answer
