@@ -170,3 +170,45 @@ def test_batch_boundaries_exactly_at_the_size_and_the_delay() -> None:
     late, ok = p("a", 10.0, deadline=10.5), p("a", 10.0, deadline=10.5001)
     col = collect_batch([late, ok], now=10.5, max_batch_size=8, max_delay_s=0.001)
     assert col.expired == [late] and col.batch == [ok]
+
+
+def test_retry_after_is_the_time_to_drain_the_queue_from_the_last_batch_never_under_a_second() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=8, max_batch_size=2)
+    try:
+        assert b.retry_after_s() == 1.0  # nothing measured yet: the 0.05 s guess, floored at one second
+        b.submit("k", 1)
+        assert entered.wait(10)
+        for i in range(3):
+            b.submit("k", 2 + i)
+        assert b.depth == 3
+        b._last_batch_s = 0.7  # as if the last batch took 0.7 s: 3 waiting = 1.5 more batches
+        assert b.retry_after_s() == 1.8  # 0.7 s * (1 + 3 / 2), to a tenth of a second
+        b._last_batch_s = 0.1
+        assert b.retry_after_s() == 1.0
+    finally:
+        release.set()
+        b.stop()
+
+
+def test_submit_before_start_or_after_stop_is_503_shutting_down_with_retry_after() -> None:
+    b = Batcher(lambda batch: [0] * len(batch), max_batch_size=2, max_delay_s=0.0, max_queue=4)
+    for when in ("before start", "after stop"):
+        with pytest.raises(ServiceError) as exc:
+            b.submit("k", 1)
+        e = exc.value
+        assert (e.status, e.code, e.retry_after_s) == (503, "shutting_down", 1.0), when
+        assert e.detail == "the service is shutting down; retry on another instance"
+        b.start()
+        assert b.submit("k", 1).result(10) == 0  # running: accepted
+        b.stop()
+
+
+def test_the_inference_thread_is_named_and_does_not_keep_the_process_alive() -> None:
+    b = Batcher(lambda batch: [threading.current_thread() for _ in batch], max_batch_size=1, max_delay_s=0.0,
+                max_queue=1)
+    b.start()
+    try:
+        thread = b.submit("k", None).result(10)
+    finally:
+        b.stop()
+    assert thread.name == "inference" and thread.daemon
