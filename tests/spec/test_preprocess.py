@@ -58,3 +58,44 @@ def test_few_points_padded_by_repetition():
 def test_spec_round_trips_through_dict():
     spec = PreprocessSpec(n_points=1024, roi_min_m=(1.0, -2.0, -3.0))
     assert PreprocessSpec.from_dict(spec.to_dict()) == spec
+
+
+def test_count_nonfinite_looks_at_every_coordinate():
+    from terrain_spec.preprocess import count_nonfinite
+
+    rows = np.array([[np.nan, 0, 0], [0, np.inf, 0], [0, 0, -np.inf], [1, 2, 3], [np.nan, np.nan, np.nan]], np.float32)
+    assert count_nonfinite(rows) == 4
+    assert count_nonfinite(rows[3:4]) == 0
+
+
+def test_naive_fps_on_a_hand_worked_line():
+    from terrain_spec.preprocess import naive_fps
+
+    line = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [10, 0, 0], [6, 0, 0]], np.float32)
+    # from 0: the farthest is 10; then 6 (4 m from 10); then 2 and 1 m are 2 m and 1 m from the chosen set
+    assert naive_fps(line, 5).tolist() == [0, 3, 4, 2, 1]
+    assert naive_fps(line, 3, start_idx=3).tolist() == [3, 0, 4]
+
+
+def test_preprocess_refuses_arrays_without_three_coordinates():
+    for bad in (np.zeros((10, 2), np.float32), np.zeros(30, np.float32)):
+        with pytest.raises(PreprocessError, match=r"expected an \(N, 3\) or \(N, 4\) point array, got shape"):
+            preprocess(bad, PreprocessSpec(n_points=8, min_points=1))
+
+
+def test_float64_scans_give_the_same_float32_input_as_float32_scans():
+    rng = np.random.default_rng(3)
+    scan = np.column_stack([rng.uniform(1, 50, 500), rng.uniform(-25, 25, 500), rng.uniform(-1.9, 2, 500),
+                            rng.uniform(0, 1, 500)])
+    spec = PreprocessSpec(n_points=64, min_points=8)
+    a, b = preprocess(scan.astype(np.float32), spec), preprocess(scan, spec)
+    assert b.points_xyz.dtype == np.float32 and b.points_xyz.shape == (64, 3)
+    np.testing.assert_array_equal(a.points_xyz, b.points_xyz)
+
+
+def test_exactly_min_points_in_the_roi_is_enough():
+    pts = np.column_stack([np.arange(1, 9, dtype=np.float32), np.zeros(8), np.full(8, -1.5)]).astype(np.float32)
+    out = preprocess(pts, PreprocessSpec(n_points=16, min_points=8))
+    assert out.n_in_roi == 8 and out.points_xyz.shape == (16, 3)
+    with pytest.raises(PreprocessError, match="the model needs at least 9"):
+        preprocess(pts, PreprocessSpec(n_points=16, min_points=9))
