@@ -10,8 +10,8 @@ run's scope are "not checked" and not counted.
 
 from __future__ import annotations
 
+import os
 import re
-import subprocess
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -36,9 +36,16 @@ def parse(results: str) -> dict[str, str]:
 
 
 def diff(mutant: str, workdir: Path) -> str:
-    out = subprocess.run(
-        [sys.executable, "-m", "mutmut", "show", mutant], cwd=workdir, capture_output=True, text=True, check=False
-    ).stdout
+    """`mutmut show <mutant>`'s changed lines, in-process (a subprocess per survivor costs a second each)."""
+    from click.testing import CliRunner
+    from mutmut.__main__ import cli
+
+    cwd = os.getcwd()
+    os.chdir(workdir)
+    try:
+        out = CliRunner().invoke(cli, ["show", mutant]).output
+    finally:
+        os.chdir(cwd)
     return "\n".join(line for line in out.splitlines() if line[:1] in "-+" and line[:3] not in ("---", "+++"))
 
 
