@@ -85,8 +85,9 @@ def test_preprocess_refuses_arrays_without_three_coordinates():
 
 def test_float64_scans_give_the_same_float32_input_as_float32_scans():
     rng = np.random.default_rng(3)
-    scan = np.column_stack([rng.uniform(1, 50, 500), rng.uniform(-25, 25, 500), rng.uniform(-1.9, 2, 500),
-                            rng.uniform(0, 1, 500)])
+    scan = np.column_stack(
+        [rng.uniform(1, 50, 500), rng.uniform(-25, 25, 500), rng.uniform(-1.9, 2, 500), rng.uniform(0, 1, 500)]
+    )
     spec = PreprocessSpec(n_points=64, min_points=8)
     a, b = preprocess(scan.astype(np.float32), spec), preprocess(scan, spec)
     assert b.points_xyz.dtype == np.float32 and b.points_xyz.shape == (64, 3)
