@@ -212,3 +212,97 @@ def test_the_inference_thread_is_named_and_does_not_keep_the_process_alive() -> 
     finally:
         b.stop()
     assert thread.name == "inference" and thread.daemon
+
+
+def test_expired_requests_come_back_when_nothing_else_is_pending_or_the_rest_still_waits() -> None:
+    old, young = p("k", 0.0, deadline=0.5), p("k", 0.9)
+    alone = collect_batch([old], now=1.0, max_batch_size=4, max_delay_s=0.5)
+    assert (alone.batch, alone.expired, alone.remaining, alone.wait_s) == ([], [old], [], None)
+    waiting = collect_batch([old, young], now=1.0, max_batch_size=4, max_delay_s=0.5)
+    assert waiting.batch == [] and waiting.expired == [old] and waiting.remaining == [young]
+    assert waiting.wait_s == pytest.approx(0.4)
+
+
+def test_a_failed_batch_is_500_inference_failed_naming_the_exception_or_the_count() -> None:
+    answers = iter([RuntimeError("boom"), [1]])  # then a run_batch that returns one result for two requests
+
+    def run(batch: list[Pending]) -> list[int]:
+        a = next(answers, [7])
+        if isinstance(a, Exception):
+            raise a
+        return a
+
+    b = Batcher(run, max_batch_size=2, max_delay_s=0.0, max_queue=4)
+    b.start()
+    try:
+        with pytest.raises(ServiceError) as exc:
+            b.submit("k", None).result(10)
+        assert (exc.value.status, exc.value.code) == (500, "inference_failed")
+        assert exc.value.detail == "inference failed: RuntimeError: boom"
+        assert b.submit("k", None).result(10) == 1
+        b.max_delay_s = 60.0  # the next two meet in one batch
+        futs = [b.submit("k", None), b.submit("k", None)]
+        for f in futs:
+            with pytest.raises(ServiceError) as exc:
+                f.result(10)
+            assert exc.value.detail == "inference failed: RuntimeError: run_batch returned 1 results for 2 requests"
+    finally:
+        b.stop()
+
+
+def test_the_deadline_error_says_how_long_the_request_waited() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=4, max_batch_size=4)
+    try:
+        b.submit("k", 1)
+        assert entered.wait(10)
+        t0 = time.monotonic()
+        doomed = b.submit("k", 2, deadline=t0 + 0.02)
+        while time.monotonic() <= t0 + 0.02:  # the clock passing the deadline is what is tested
+            time.sleep(0.005)
+        waited_ms = 1000 * (time.monotonic() - t0)
+    finally:
+        release.set()
+    with pytest.raises(ServiceError) as exc:
+        doomed.result(10)
+    b.stop()
+    detail = exc.value.detail
+    assert detail.startswith("the request's deadline passed after ") and detail.endswith(
+        " ms in the queue; it was not run"), detail
+    ms = float(detail.split(" after ")[1].split(" ms")[0])
+    assert waited_ms - 1 <= ms < waited_ms + 10_000, (ms, waited_ms)  # from its enqueue time, in ms
+
+
+def test_each_run_records_its_start_time_and_duration_and_calls_the_thread_hook() -> None:
+    seen: list[tuple[str, float, float]] = []
+    hook_threads: list[str] = []
+
+    def run(batch: list[Pending]) -> list[None]:
+        seen.extend((threading.current_thread().name, x.enqueued_at, x.started_at) for x in batch)
+        return [None for _ in batch]
+
+    b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=2,
+                on_thread_start=lambda: hook_threads.append(threading.current_thread().name))
+    b.start()
+    try:
+        b.submit("k", None).result(10)
+        assert b.retry_after_s() == 1.0  # the measured batch took far less than a second
+    finally:
+        b.stop()
+    assert hook_threads == ["inference"]
+    (name, enqueued, started), = seen
+    assert name == "inference" and started is not None and enqueued <= started <= time.monotonic()
+    assert 0 <= b._last_batch_s < 5
+
+
+def test_a_partial_batch_waits_for_the_delay_and_batches_never_mix_keys() -> None:
+    b, entered, release, batches = _blocking_batcher(max_queue=16, max_batch_size=3)
+    try:
+        b.submit("k", 0)
+        assert entered.wait(10)
+        b.max_delay_s = 60.0  # nothing is due before its group fills
+        futs = [b.submit(key, i) for i, key in enumerate(["a", "b", "a", "b", "a", "b"], start=1)]
+    finally:
+        release.set()
+    assert [f.result(10) for f in futs] == [10, 20, 30, 40, 50, 60]
+    b.stop()
+    assert batches[1:] == [[1, 3, 5], [2, 4, 6]]
