@@ -161,3 +161,27 @@ def test_terms_that_are_switched_off_are_exactly_zero() -> None:
     on = terrain_loss(b["pred"], b["conf"], b["y"], b["valid"], b["mask"], 8, CFG)
     assert float(on["dcd"]) > 0 and float(on["rep"]) > 0
     assert float(t["total"]) == pytest.approx(float(t["cd_pt"] + t["cd_tp"] + t["conf"]), rel=1e-9)
+
+
+def test_bev_pixel_ids_clamp_points_off_the_grid_onto_its_border() -> None:
+    from terrain.model.loss import bev_pixel_ids
+
+    pts = torch.tensor([[[-1.0, -30.0, 0.0], [60.0, 30.0, 0.0], [0.1, 25.5, 0.0], [51.1, -25.5, 0.0]]])
+    assert bev_pixel_ids(pts).tolist() == [[0, 255 * 256 + 255, 255, 255 * 256]]
+
+
+def test_the_bev_table_path_gives_finite_terms_for_every_sample_and_zero_for_exact_hits() -> None:
+    from terrain.model.loss import nearest_on_grid, nearest_one_way
+    from terrain.train.dataset import nearest_target_table
+
+    b = _batch()
+    tables = torch.stack([torch.from_numpy(nearest_target_table(y.astype(np.float32))) for y in b["y"].numpy()])
+    t = terrain_loss(b["pred"], b["conf"], b["y"], b["valid"], b["mask"], 8, CFG, y_near_bev=tables.double())
+    assert all(torch.isfinite(v).all() for v in t.values()) and float(t["dcd"]) > 0
+    # a prediction exactly on its pixel's table entry, and a target exactly on a prediction: distance 0, not NaN
+    hit = tables[0, 60, 128].double().reshape(1, 1, 3)
+    d, _ = nearest_on_grid(hit, tables[:1].double())
+    assert float(d) == pytest.approx(0.0, abs=1e-3)
+    d1, idx = nearest_one_way(b["y"], b["y"].flip(1))  # three samples: the centring keeps its batch axis
+    assert torch.isfinite(d1).all() and float(d1.max()) == pytest.approx(0.0, abs=1e-3)
+    assert idx[0].tolist() == list(range(6, -1, -1))
