@@ -24,7 +24,7 @@ DEFAULT=(
   'service.http.deps.x_read_body__*' 'service.http.deps.x__read_exact__*'
   'service.pipeline.x_format_rows__*'
 )
-[ $# -gt 0 ] || set -- "${DEFAULT[@]}"
+[ $# -gt 0 ] || set -- "${DEFAULT[@]}"  # the summary always counts the default scope
 
 # Refresh the copy: the working tree's files (tracked and new, not ignored) with their mtimes, which
 # mutmut compares to decide what to mutate again; its own mutants/ folder stays.
@@ -38,6 +38,7 @@ cd "$WORK"
 export PYTHONPATH="$WORK/mutants/clients"  # mutmut puts mutants/ first on sys.path itself
 "$PY" -m mutmut run --max-children "${MUTATION_JOBS:-2}" "$@"
 "$PY" -m mutmut results --all true > "$ROOT/.mutation/results.txt"
-"$PY" "$ROOT/scripts/mutation_summary.py" "$ROOT/.mutation/results.txt" "$WORK" > "$ROOT/.mutation/summary.md"
+"$PY" "$ROOT/scripts/mutation_summary.py" "$ROOT/.mutation/results.txt" "$WORK" "${DEFAULT[@]}" \
+  > "$ROOT/.mutation/summary.md"
 head -n 20 "$ROOT/.mutation/summary.md"
 echo "every mutant: .mutation/results.txt; per module and the survivors' diffs: .mutation/summary.md"

@@ -1,11 +1,12 @@
 """Summarise a mutmut run (scripts/mutation.sh) as Markdown: per module, mutants tested / killed / survived,
 and the diff of every mutant that survived (docs/results/mutation.md is this output, committed).
 
-    python scripts/mutation_summary.py RESULTS_TXT MUTANTS_DIR > summary.md
+    python scripts/mutation_summary.py RESULTS_TXT MUTANTS_DIR [PATTERN ...] > summary.md
 
 RESULTS_TXT is `mutmut results --all true` ("    <mutant>: <status>" lines); MUTANTS_DIR is the folder
 that holds mutmut's `mutants/` (the diffs are read with `mutmut show` there). Mutants outside the
-run's scope are "not checked" and not counted.
+run's scope are "not checked" and not counted; with PATTERNs (mutmut's fnmatch names), only the
+mutants they match are.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import os
 import re
 import sys
 from collections import Counter, defaultdict
+from fnmatch import fnmatch
 from pathlib import Path
 
 # statuses that count as caught: the tests failed, or the mutant hung (a timeout is a detected change)
@@ -26,11 +28,11 @@ def module_of(mutant: str) -> str:
     return re.split(r"\.x[_ǁ]", mutant, maxsplit=1)[0]
 
 
-def parse(results: str) -> dict[str, str]:
+def parse(results: str, patterns: list[str]) -> dict[str, str]:
     statuses = {}
     for line in results.splitlines():
         m = LINE.match(line)
-        if m and m["status"] != "not checked":
+        if m and m["status"] != "not checked" and (not patterns or any(fnmatch(m["name"], p) for p in patterns)):
             statuses[m["name"]] = m["status"]
     return statuses
 
@@ -79,9 +81,9 @@ def summarise(statuses: dict[str, str], workdir: Path) -> str:
 
 
 def main() -> None:
-    if len(sys.argv) != 3:
+    if len(sys.argv) < 3:
         raise SystemExit(__doc__)
-    print(summarise(parse(Path(sys.argv[1]).read_text()), Path(sys.argv[2])))
+    print(summarise(parse(Path(sys.argv[1]).read_text(), sys.argv[3:]), Path(sys.argv[2])))
 
 
 if __name__ == "__main__":
