@@ -100,3 +100,28 @@ def test_exactly_min_points_in_the_roi_is_enough():
     assert out.n_in_roi == 8 and out.points_xyz.shape == (16, 3)
     with pytest.raises(PreprocessError, match="the model needs at least 9"):
         preprocess(pts, PreprocessSpec(n_points=16, min_points=9))
+
+
+def test_spec_checks_name_what_is_wrong():
+    with pytest.raises(ValueError, match=r"^sampler must be one of "):
+        PreprocessSpec(sampler="random")
+    with pytest.raises(ValueError, match=r"^need 1 <= min_points <= n_points, got 0, 8$"):
+        PreprocessSpec(n_points=8, min_points=0)
+    assert PreprocessSpec(n_points=8, min_points=1).min_points == 1  # one point is enough to pad from
+    with pytest.raises(ValueError, match=r"^empty ROI: min "):
+        PreprocessSpec(roi_min_m=(0.0, 0.0, 1.0), roi_max_m=(10.0, 10.0, 1.0))  # a zero-height box
+
+
+def test_spec_from_json_lists_gives_tuples_and_ignores_unknown_keys():
+    spec = PreprocessSpec.from_dict(
+        {"roi_min_m": [0, -5, -2], "roi_max_m": [10, 5, 1], "n_points": 4, "min_points": 1, "unknown_key": 1}
+    )
+    assert spec.roi_min_m == (0.0, -5.0, -2.0) and spec.roi_max_m == (10.0, 5.0, 1.0)  # tuples, not lists
+
+
+def test_the_naive_sampler_setting_uses_the_reference_fps():
+    pts = _scan(300, seed=4)
+    spec = PreprocessSpec(n_points=16, min_points=1, sampler="naive_fps")
+    np.testing.assert_array_equal(fps_indices(pts, 16, spec), naive_fps(pts, 16))
+    fast = fps_indices(pts, 16, PreprocessSpec(n_points=16, min_points=1))
+    assert fast.dtype == np.int64 and len(set(fast.tolist())) == 16
