@@ -185,3 +185,26 @@ def test_the_bev_table_path_gives_finite_terms_for_every_sample_and_zero_for_exa
     d1, idx = nearest_one_way(b["y"], b["y"].flip(1))  # three samples: the centring keeps its batch axis
     assert torch.isfinite(d1).all() and float(d1.max()) == pytest.approx(0.0, abs=1e-3)
     assert idx[0].tolist() == list(range(6, -1, -1))
+
+
+def test_confidences_of_exactly_0_and_1_are_clamped_and_a_single_anchor_counts() -> None:
+    b = _batch()
+    conf = b["conf"].clone()
+    conf[0, 0], conf[0, 1] = 0.0, 1.0
+    t = terrain_loss(
+        b["pred"],
+        conf,
+        b["y"],
+        b["valid"],
+        b["mask"],
+        8,
+        CFG,
+        anchor_logits=b["anchor_logits"][:, :1],
+        anchor_target=b["anchor_target"][:, :1],
+    )
+    clamped = conf.clamp(1e-6, 1 - 1e-6)
+    d = torch.cdist(b["pred"], b["y"]).min(dim=2).values
+    target = ((d < 0.25) & b["valid"][:, None]).double()
+    assert float(t["conf"]) == pytest.approx(float(F.binary_cross_entropy(clamped, target)), rel=1e-9)
+    want = F.binary_cross_entropy_with_logits(b["anchor_logits"][:, :1], b["anchor_target"][:, :1].double())
+    assert float(t["anchor"]) == pytest.approx(float(want), rel=1e-9) and float(t["anchor"]) > 0

@@ -306,3 +306,16 @@ def test_a_partial_batch_waits_for_the_delay_and_batches_never_mix_keys() -> Non
     assert [f.result(10) for f in futs] == [10, 20, 30, 40, 50, 60]
     b.stop()
     assert batches[1:] == [[1, 3, 5], [2, 4, 6]]
+
+
+def test_a_partial_batch_waits_for_its_group_to_fill_within_the_delay() -> None:
+    batches: list[list[int]] = []
+    b = Batcher(lambda batch: batches.append([x.payload for x in batch]) or [0] * len(batch), max_batch_size=3,
+                max_delay_s=60.0, max_queue=8)
+    b.start()
+    try:
+        futs = [b.submit("k", i) for i in range(3)]  # the first waits (up to a minute) for the other two
+        assert [f.result(10) for f in futs] == [0, 0, 0]
+    finally:
+        b.stop()
+    assert batches == [[0, 1, 2]]

@@ -9,7 +9,9 @@ from service.pipeline import format_rows
 
 PRED = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0], [10.0, 11.0, 12.0]], np.float32)
 CONF = np.array([0.79, 0.8, 0.95, 0.1], np.float32)
-MEASURED = np.array([[0.5, 0.25, -1.0], [2.0, -3.0, 0.5], [9.0, 1.0, 0.0]], np.float32)
+MEASURED = np.array(
+    [[0.5, 0.25, -1.0], [2.0, -3.0, 0.5], [9.0, 1.0, 0.0], [3.0, 3.0, 0.25], [4.0, -1.0, 0.0]], np.float32
+)
 
 
 def test_predicted_rows_are_the_ones_at_or_above_the_threshold_with_their_confidence() -> None:
@@ -23,6 +25,7 @@ def test_predicted_rows_are_the_ones_at_or_above_the_threshold_with_their_confid
 def test_extended_rows_are_the_measured_points_flagged_0_then_the_kept_predictions_flagged_1(threshold: float) -> None:
     rows = format_rows("extended", PRED, CONF, float(np.float32(threshold)), MEASURED)
     kept = PRED[CONF >= np.float32(threshold)]
-    assert rows.dtype == np.float32 and rows.shape == (3 + len(kept), 4)
-    np.testing.assert_array_equal(rows[:3], np.column_stack([MEASURED, np.zeros(3)]))
-    np.testing.assert_array_equal(rows[3:], np.column_stack([kept, np.ones(len(kept))]))
+    n = len(MEASURED)  # 5 rows: not 3, so rows and columns cannot be confused
+    assert rows.dtype == np.float32 and rows.shape == (n + len(kept), 4)
+    np.testing.assert_array_equal(rows[:n], np.column_stack([MEASURED, np.zeros(n)]))
+    np.testing.assert_array_equal(rows[n:], np.column_stack([kept, np.ones(len(kept))]))

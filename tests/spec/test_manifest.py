@@ -117,3 +117,10 @@ def _with(**changes: Any) -> dict[str, Any]:
 def test_tensor_specs_that_do_not_fit_the_interface_are_refused(d: dict[str, Any], message: str) -> None:
     with pytest.raises(ManifestError, match=message):
         ModelManifest.from_dict(d)
+
+
+def test_another_format_version_is_refused_naming_both() -> None:
+    d = _full()
+    d["format_version"] = 2
+    with pytest.raises(ManifestError, match=r"^manifest format_version 2 is not supported \(expected 1\)$"):
+        ModelManifest.from_dict(d)
