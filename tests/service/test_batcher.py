@@ -170,3 +170,152 @@ def test_batch_boundaries_exactly_at_the_size_and_the_delay() -> None:
     late, ok = p("a", 10.0, deadline=10.5), p("a", 10.0, deadline=10.5001)
     col = collect_batch([late, ok], now=10.5, max_batch_size=8, max_delay_s=0.001)
     assert col.expired == [late] and col.batch == [ok]
+
+
+def test_retry_after_is_the_time_to_drain_the_queue_from_the_last_batch_never_under_a_second() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=8, max_batch_size=2)
+    try:
+        assert b.retry_after_s() == 1.0  # nothing measured yet: the 0.05 s guess, floored at one second
+        b.submit("k", 1)
+        assert entered.wait(10)
+        for i in range(3):
+            b.submit("k", 2 + i)
+        assert b.depth == 3
+        b._last_batch_s = 0.7  # as if the last batch took 0.7 s: 3 waiting = 1.5 more batches
+        assert b.retry_after_s() == 1.8  # 0.7 s * (1 + 3 / 2), to a tenth of a second
+        b._last_batch_s = 0.1
+        assert b.retry_after_s() == 1.0
+    finally:
+        release.set()
+        b.stop()
+
+
+def test_submit_before_start_or_after_stop_is_503_shutting_down_with_retry_after() -> None:
+    b = Batcher(lambda batch: [0] * len(batch), max_batch_size=2, max_delay_s=0.0, max_queue=4)
+    for when in ("before start", "after stop"):
+        with pytest.raises(ServiceError) as exc:
+            b.submit("k", 1)
+        e = exc.value
+        assert (e.status, e.code, e.retry_after_s) == (503, "shutting_down", 1.0), when
+        assert e.detail == "the service is shutting down; retry on another instance"
+        b.start()
+        assert b.submit("k", 1).result(10) == 0  # running: accepted
+        b.stop()
+
+
+def test_the_inference_thread_is_named_and_does_not_keep_the_process_alive() -> None:
+    b = Batcher(lambda batch: [threading.current_thread() for _ in batch], max_batch_size=1, max_delay_s=0.0,
+                max_queue=1)
+    b.start()
+    try:
+        thread = b.submit("k", None).result(10)
+    finally:
+        b.stop()
+    assert thread.name == "inference" and thread.daemon
+
+
+def test_expired_requests_come_back_when_nothing_else_is_pending_or_the_rest_still_waits() -> None:
+    old, young = p("k", 0.0, deadline=0.5), p("k", 0.9)
+    alone = collect_batch([old], now=1.0, max_batch_size=4, max_delay_s=0.5)
+    assert (alone.batch, alone.expired, alone.remaining, alone.wait_s) == ([], [old], [], None)
+    waiting = collect_batch([old, young], now=1.0, max_batch_size=4, max_delay_s=0.5)
+    assert waiting.batch == [] and waiting.expired == [old] and waiting.remaining == [young]
+    assert waiting.wait_s == pytest.approx(0.4)
+
+
+def test_a_failed_batch_is_500_inference_failed_naming_the_exception_or_the_count() -> None:
+    answers = iter([RuntimeError("boom"), [1]])  # then a run_batch that returns one result for two requests
+
+    def run(batch: list[Pending]) -> list[int]:
+        a = next(answers, [7])
+        if isinstance(a, Exception):
+            raise a
+        return a
+
+    b = Batcher(run, max_batch_size=2, max_delay_s=0.0, max_queue=4)
+    b.start()
+    try:
+        with pytest.raises(ServiceError) as exc:
+            b.submit("k", None).result(10)
+        assert (exc.value.status, exc.value.code) == (500, "inference_failed")
+        assert exc.value.detail == "inference failed: RuntimeError: boom"
+        assert b.submit("k", None).result(10) == 1
+        b.max_delay_s = 60.0  # the next two meet in one batch
+        futs = [b.submit("k", None), b.submit("k", None)]
+        for f in futs:
+            with pytest.raises(ServiceError) as exc:
+                f.result(10)
+            assert exc.value.detail == "inference failed: RuntimeError: run_batch returned 1 results for 2 requests"
+    finally:
+        b.stop()
+
+
+def test_the_deadline_error_says_how_long_the_request_waited() -> None:
+    b, entered, release, _ = _blocking_batcher(max_queue=4, max_batch_size=4)
+    try:
+        b.submit("k", 1)
+        assert entered.wait(10)
+        t0 = time.monotonic()
+        doomed = b.submit("k", 2, deadline=t0 + 0.02)
+        while time.monotonic() <= t0 + 0.02:  # the clock passing the deadline is what is tested
+            time.sleep(0.005)
+        waited_ms = 1000 * (time.monotonic() - t0)
+    finally:
+        release.set()
+    with pytest.raises(ServiceError) as exc:
+        doomed.result(10)
+    b.stop()
+    detail = exc.value.detail
+    assert detail.startswith("the request's deadline passed after ") and detail.endswith(
+        " ms in the queue; it was not run"), detail
+    ms = float(detail.split(" after ")[1].split(" ms")[0])
+    assert waited_ms - 1 <= ms < waited_ms + 10_000, (ms, waited_ms)  # from its enqueue time, in ms
+
+
+def test_each_run_records_its_start_time_and_duration_and_calls_the_thread_hook() -> None:
+    seen: list[tuple[str, float, float]] = []
+    hook_threads: list[str] = []
+
+    def run(batch: list[Pending]) -> list[None]:
+        seen.extend((threading.current_thread().name, x.enqueued_at, x.started_at) for x in batch)
+        return [None for _ in batch]
+
+    b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=2,
+                on_thread_start=lambda: hook_threads.append(threading.current_thread().name))
+    b.start()
+    try:
+        b.submit("k", None).result(10)
+        assert b.retry_after_s() == 1.0  # the measured batch took far less than a second
+    finally:
+        b.stop()
+    assert hook_threads == ["inference"]
+    (name, enqueued, started), = seen
+    assert name == "inference" and started is not None and enqueued <= started <= time.monotonic()
+    assert 0 <= b._last_batch_s < 5
+
+
+def test_a_partial_batch_waits_for_the_delay_and_batches_never_mix_keys() -> None:
+    b, entered, release, batches = _blocking_batcher(max_queue=16, max_batch_size=3)
+    try:
+        b.submit("k", 0)
+        assert entered.wait(10)
+        b.max_delay_s = 60.0  # nothing is due before its group fills
+        futs = [b.submit(key, i) for i, key in enumerate(["a", "b", "a", "b", "a", "b"], start=1)]
+    finally:
+        release.set()
+    assert [f.result(10) for f in futs] == [10, 20, 30, 40, 50, 60]
+    b.stop()
+    assert batches[1:] == [[1, 3, 5], [2, 4, 6]]
+
+
+def test_a_partial_batch_waits_for_its_group_to_fill_within_the_delay() -> None:
+    batches: list[list[int]] = []
+    b = Batcher(lambda batch: batches.append([x.payload for x in batch]) or [0] * len(batch), max_batch_size=3,
+                max_delay_s=60.0, max_queue=8)
+    b.start()
+    try:
+        futs = [b.submit("k", i) for i in range(3)]  # the first waits (up to a minute) for the other two
+        assert [f.result(10) for f in futs] == [0, 0, 0]
+    finally:
+        b.stop()
+    assert batches == [[0, 1, 2]]
