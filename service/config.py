@@ -12,6 +12,7 @@ List settings (`TERRAIN_ZENOH_LISTEN`, ...) are JSON in the environment, e.g.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -24,6 +25,7 @@ from service.contract import OUTPUTS
 DEFAULT_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
 DEFAULT_MODEL = "pointr-terrain"
 _ZENOH_KEY_FORBIDDEN = set("*$?#")
+_ROS_NAME_CHUNK = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # one token of a ROS 2 name (design.ros2.org topic names)
 
 
 class Settings(BaseSettings):
@@ -88,6 +90,19 @@ class Settings(BaseSettings):
     zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(OUTPUTS))
     zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
 
+    # --- ROS 2 over Zenoh, rmw_zenoh compatible (service/ros2/, docs/ros2.md) ---
+    # off by default: once on, the service joins the ROS graph of every robot on its Zenoh network as a node
+    ros_enabled: bool = False
+    ros_domain_id: int = Field(default=0, ge=0, le=232)  # the robots' ROS_DOMAIN_ID
+    # absolute ROS topic names; one `*` chunk stands for the robot (the outputs name the same robot there)
+    ros_input_topic: str = "/*/lidar/points"  # sensor_msgs/msg/PointCloud2 in
+    ros_predicted_topic: str = "/*/terrain/predicted"  # PointCloud2 x, y, z, confidence out
+    ros_extended_topic: str = "/*/terrain/extended"  # PointCloud2 x, y, z, predicted out (0 measured, 1 predicted)
+    ros_reliability: Literal["best_effort", "reliable"] = "best_effort"  # QoS of the answers (sensor data)
+    ros_history_depth: int = Field(default=5, ge=1, le=1000)  # QoS keep-last depth (sensor data: 5)
+    ros_node_name: str = "terrain_extension"  # the node the service shows as in `ros2 node list`
+    ros_model: str = DEFAULT_MODEL  # the model that answers ROS scans
+
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
     @field_validator("http_host")
@@ -145,8 +160,35 @@ class Settings(BaseSettings):
             raise ValueError(f"zenoh_stream_outputs must be a non-empty subset of {list(OUTPUTS)}, got {v}")
         return list(dict.fromkeys(v))
 
+    @field_validator("ros_input_topic", "ros_predicted_topic", "ros_extended_topic")
+    @classmethod
+    def _ros_topic(cls, v: str) -> str:
+        chunks = v.split("/")
+        ok = v.startswith("/") and len(chunks) > 1 and chunks.count("*") <= 1
+        if not ok or not all(c == "*" or _ROS_NAME_CHUNK.fullmatch(c) for c in chunks[1:]):
+            raise ValueError(
+                "ROS topics are absolute names of letters, digits and '_' with at most one '*' chunk for the robot, "
+                f"like '/*/lidar/points'; got {v!r}"
+            )
+        return v
+
+    @field_validator("ros_node_name")
+    @classmethod
+    def _ros_node_name(cls, v: str) -> str:
+        if not _ROS_NAME_CHUNK.fullmatch(v):
+            raise ValueError(f"ros_node_name must be letters, digits and '_', not starting with a digit; got {v!r}")
+        return v
+
     @model_validator(mode="after")
     def _consistent(self) -> Settings:
+        if self.ros_enabled and not self.zenoh_enabled:
+            raise ValueError("ros_enabled needs zenoh_enabled: ROS 2 topics travel on the service's Zenoh session")
+        topics = (self.ros_input_topic, self.ros_predicted_topic, self.ros_extended_topic)
+        if len(set(topics)) < 3 or len({t.split("/").count("*") for t in topics}) > 1:
+            raise ValueError(
+                "ros_input_topic, ros_predicted_topic and ros_extended_topic must differ and all have the robot's "
+                f"'*' chunk or none of them; got {list(topics)}"
+            )
         if self.version_policy == "specific" and not self.versions:
             raise ValueError("version_policy=specific needs TERRAIN_VERSIONS, a JSON list such as [1, 3]")
         if self.max_uploads_per_client > self.max_uploads:

@@ -13,6 +13,7 @@ Names (all prefixed `terrain_`), for dashboards and for the transports:
 | inflight | terrain_requests_in_flight (gauge) | |
 | rejections | terrain_rejections_total (counter) | transport, reason |
 | stream_frames_dropped | terrain_stream_frames_dropped_total (counter) | reason |
+| ros_messages_dropped | terrain_ros_messages_dropped_total (counter) | reason |
 | versions_refused | terrain_model_versions_refused_total (counter) | model, reason |
 | versions_loaded | terrain_model_versions_loaded_total (counter) | model |
 | model_serving_version | terrain_model_serving_version (gauge) | model |
@@ -20,7 +21,9 @@ Names (all prefixed `terrain_`), for dashboards and for the transports:
 `outcome` is "ok" or the error code (e.g. "queue_full"); `reason` of a rejection is the error code.
 Each transport records every request once, where it answers: `observe_result(...)` or
 `observe_error(...)` (labels from `ModelStore.metric_labels`); the pipeline records only its stages.
-The Zenoh stream transport counts dropped frames with `stream_frame_dropped(reason)` (e.g. "stale").
+The Zenoh stream transport counts dropped frames with `stream_frame_dropped(reason)` (e.g. "stale"); the ROS 2
+bridge counts its unanswered PointCloud2 messages with `ros_message_dropped(reason)`: bad messages
+(`bad_cdr`, `missing_field`, `bad_layout`, `too_large`), `stale` and the other scheduler drops, error codes.
 """
 
 from __future__ import annotations
@@ -82,6 +85,10 @@ class Metrics:
             "terrain_stream_frames_dropped", "Stream scans not answered (stale: a newer scan arrived), by reason.",
             ["reason"], registry=r,
         )
+        self.ros_messages_dropped = Counter(
+            "terrain_ros_messages_dropped", "ROS 2 PointCloud2 messages not answered (bad_cdr, stale, ...), by reason.",
+            ["reason"], registry=r,
+        )
         self.versions_refused = Counter(
             "terrain_model_versions_refused", "Model versions refused (bad hash, unloadable, wrong shapes).",
             ["model", "reason"], registry=r,
@@ -110,6 +117,9 @@ class Metrics:
 
     def stream_frame_dropped(self, reason: str, n: int = 1) -> None:
         self.stream_frames_dropped.labels(reason).inc(n)
+
+    def ros_message_dropped(self, reason: str) -> None:
+        self.ros_messages_dropped.labels(reason).inc()
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

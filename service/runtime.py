@@ -50,6 +50,7 @@ class ServiceRuntime:
             http=guarded_protocol(s.header_timeout_s),
         ), drain_s=s.drain_s)
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
+        self.ros: Any = None  # service.ros2.bridge.RosBridge on the Zenoh session when TERRAIN_ROS_ENABLED
 
     def run(self, sockets: list[socket.socket] | None = None) -> bool:
         """`serve()` on a new event loop of uvicorn's choice (uvloop when installed); True when HTTP had started."""
@@ -102,8 +103,20 @@ class ServiceRuntime:
         self.zenoh = transport
         log.info("zenoh transport started (mode %s, listen %s, connect %s)", self.settings.zenoh_mode,
                  self.settings.zenoh_listen, self.settings.zenoh_connect)
+        if self.settings.ros_enabled:
+            from service.ros2.bridge import RosBridge  # imported only when enabled: rosbags loads its type store
+
+            bridge = RosBridge(transport.session, self.settings, self.pipeline, loop, self.metrics)
+            bridge.start()
+            self.ros = bridge
 
     async def stop(self) -> None:
+        if self.ros is not None:  # before Zenoh: it publishes on Zenoh's session
+            try:
+                await asyncio.to_thread(self.ros.stop)
+            except Exception:
+                log.exception("ROS 2 bridge did not stop cleanly")
+            self.ros = None
         if self.zenoh is not None:
             try:
                 await asyncio.to_thread(self.zenoh.stop)  # a thread: it may wait for predictions on this loop
