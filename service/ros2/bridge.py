@@ -221,10 +221,12 @@ class RosBridge:
         for output, pattern in (("predicted", s.ros_predicted_topic), ("extended", s.ros_extended_topic)):
             topic = pattern.replace("*", name)
             token = self._node.entity_token(next(self._eids), "MP", topic, self._qos)
-            # keep-last QoS: rmw_zenoh drops under congestion rather than block (only keep-all reliable blocks)
+            # BLOCK, not the DROP rmw_zenoh's keep-last publishers use (congestion control is the sender's affair,
+            # invisible on the wire): a multi-MB answer goes out in dozens of fragments, and DROP loses the whole
+            # message when the queue is full for a moment. Latest-only already bounds what waits: one scan per robot.
             pub = self._session.declare_publisher(
                 topic_key(s.ros_domain_id, topic),
-                congestion_control=zenoh.CongestionControl.DROP,
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=reliability,
             )
             robot.outputs[output] = _Output(topic, pub, liveliness.declare_token(token), gid_of(token))
