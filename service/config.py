@@ -98,7 +98,8 @@ class Settings(BaseSettings):
     ros_input_topic: str = "/*/lidar/points"  # sensor_msgs/msg/PointCloud2 in
     ros_predicted_topic: str = "/*/terrain/predicted"  # PointCloud2 x, y, z, confidence out
     ros_extended_topic: str = "/*/terrain/extended"  # PointCloud2 x, y, z, predicted out (0 measured, 1 predicted)
-    ros_reliability: Literal["best_effort", "reliable"] = "best_effort"  # QoS of the answers (sensor data)
+    # the QoS the answers announce (sensor data); Zenoh carries them reliably either way (service/ros2/bridge.py)
+    ros_reliability: Literal["best_effort", "reliable"] = "best_effort"
     ros_history_depth: int = Field(default=5, ge=1, le=1000)  # QoS keep-last depth (sensor data: 5)
     ros_node_name: str = "terrain_extension"  # the node the service shows as in `ros2 node list`
     ros_model: str = DEFAULT_MODEL  # the model that answers ROS scans

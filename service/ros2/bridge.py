@@ -216,18 +216,18 @@ class RosBridge:
         liveliness = self._session.liveliness()
         sub_token = liveliness.declare_token(self._node.entity_token(next(self._eids), "MS", input_topic, self._qos))
         robot = _Robot(input_topic, sub_token)
-        best_effort = s.ros_reliability == "best_effort"
-        reliability = zenoh.Reliability.BEST_EFFORT if best_effort else zenoh.Reliability.RELIABLE
         for output, pattern in (("predicted", s.ros_predicted_topic), ("extended", s.ros_extended_topic)):
             topic = pattern.replace("*", name)
             token = self._node.entity_token(next(self._eids), "MP", topic, self._qos)
-            # BLOCK, not the DROP rmw_zenoh's keep-last publishers use (congestion control is the sender's affair,
-            # invisible on the wire): a multi-MB answer goes out in dozens of fragments, and DROP loses the whole
-            # message when the queue is full for a moment. Latest-only already bounds what waits: one scan per robot.
+            # The QoS the token announces is TERRAIN_ROS_RELIABILITY; Zenoh itself always carries the answers
+            # reliable with BLOCK. Zenoh treats a best-effort or DROP message as droppable at any momentary queue
+            # congestion, and a multi-MB cloud (dozens of fragments) is then lost whole: seen here as answers that
+            # never came on a busy machine. No subscriber can tell (rmw_zenoh: any publisher matches any
+            # subscription), and latest-only bounds what may wait to one scan per robot.
             pub = self._session.declare_publisher(
                 topic_key(s.ros_domain_id, topic),
                 congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=reliability,
+                reliability=zenoh.Reliability.RELIABLE,
             )
             robot.outputs[output] = _Output(topic, pub, liveliness.declare_token(token), gid_of(token))
         log.info("ROS 2 robot on %s: answering on %s", input_topic, [o.topic for o in robot.outputs.values()])

@@ -16,10 +16,11 @@ Ground truth: ros2/rmw_zenoh `docs/design.md` ("Topic and Service name mapping t
 
 from __future__ import annotations
 
-import hashlib
 import struct
 from dataclasses import dataclass
 from typing import Literal
+
+import xxhash
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 POINTCLOUD2_DDS = "sensor_msgs::msg::dds_::PointCloud2_"
@@ -106,9 +107,10 @@ class NodeName:
 
 
 def gid_of(token: str) -> bytes:
-    """A publisher's 16-byte GID, derived from its liveliness token as rmw_zenoh does (it uses XXH3-128 of the
-    token; subscribers only compare GIDs, so any stable 16-byte digest of the token serves)."""
-    return hashlib.blake2b(token.encode(), digest_size=GID_BYTES).digest()
+    """An entity's 16-byte GID as rmw_zenoh derives it (`Entity::Entity`): XXH3-128 of its liveliness token,
+    the low 64 bits then the high 64 bits, each in little-endian order. So the GID in our samples' attachment
+    is the one `ros2 topic info -v` computes from our token."""
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(GID_BYTES, "little")
 
 
 @dataclass(frozen=True)

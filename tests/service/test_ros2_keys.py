@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 
 import pytest
+import xxhash
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
@@ -90,9 +91,12 @@ def test_attachment_layout_is_design_md_and_zenoh_ext_serialization() -> None:
         keys.Attachment(1, 1, b"short").encode()
 
 
-def test_gids_are_stable_and_distinct_per_entity() -> None:
+def test_gids_are_xxh3_128_of_the_token_low_half_first() -> None:
+    # liveliness_utils.cpp: memcpy(gid, &hash.low64, 8); memcpy(gid + 8, &hash.high64, 8) on a little-endian host
+    assert xxhash.xxh3_128_hexdigest(b"abc") == "06b05ab6733a618578af5f94892f3950"  # the XXH3-128 test vector
     node = keys.NodeName(0, "abc", 0, "terrain_extension")
     a = node.entity_token(1, "MP", "/r1/terrain/predicted", "2::,5:,:,:,,")
     b = node.entity_token(2, "MP", "/r1/terrain/extended", "2::,5:,:,:,,")
-    assert keys.gid_of(a) == keys.gid_of(a) and keys.gid_of(a) != keys.gid_of(b)
-    assert len(keys.gid_of(a)) == keys.GID_BYTES
+    h = xxhash.xxh3_128_intdigest(a.encode())
+    assert keys.gid_of(a) == struct.pack("<QQ", h & (2**64 - 1), h >> 64)
+    assert keys.gid_of(a) != keys.gid_of(b) and len(keys.gid_of(a)) == keys.GID_BYTES

@@ -201,6 +201,10 @@ def test_the_service_is_in_the_ros_graph_as_rmw_zenoh_sees_it(
             assert p[10:] == [keys.POINTCLOUD2_DDS, keys.POINTCLOUD2_HASH, QOS]
     zids = {p[2] for p in ours}
     assert len(zids) == 1 and len({p[4] for p in ours if p[5] != "NN"}) == len(ours) - 1  # one node, unique ids
+    # the GID on each answer is the one rmw_zenoh computes from the publisher's token (`ros2 topic info -v`)
+    gid_by_topic = {"/".join(p[9].split("%")): keys.gid_of("/".join(p)) for p in ours if p[5] == "MP"}
+    for topic, _, att in robot1.answers:
+        assert att.source_gid == gid_by_topic[topic], topic
 
 
 def test_bad_messages_are_counted_and_logged_once_and_the_stream_goes_on(
