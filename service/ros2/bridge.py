@@ -89,7 +89,8 @@ class RosBridge:
         self._io = ThreadPoolExecutor(_IO_THREADS, thread_name_prefix="ros2-io")
         self._eids = itertools.count(1)  # entity ids within the node; the node itself is 0
         self._robots: OrderedDict[str, _Robot] = OrderedDict()  # by input topic, least recently used first
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the robots; held while declaring, so never taken on a Zenoh thread
+        self._log_lock = threading.Lock()  # the log throttle, also used from Zenoh's callback thread
         self._last_log: dict[str, float] = {}
         self._robot_chunk = settings.ros_input_topic.split("/").index("*") if "*" in settings.ros_input_topic else -1
         self._scheduler: LatestOnlyScheduler | None = None
@@ -252,7 +253,7 @@ class RosBridge:
         """Count a message that gets no answer; log it unless this robot's topic was logged within a minute."""
         self._count_drop(reason)
         now = time.monotonic()
-        with self._lock:
+        with self._log_lock:
             if now - self._last_log.get(key, -1e9) < LOG_INTERVAL_S:
                 return
             if len(self._last_log) > 4 * MAX_ROBOTS:  # bounded, like everything else per robot
