@@ -84,6 +84,7 @@ def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path
         with socket.create_connection((host, int(port)), timeout=30) as s:
             s.sendall(request)
             answer = s.recv(65536).decode(errors="replace")
-        assert srv.runtime.pipeline.inflight == 0  # the admission slot was given back
+        assert srv.runtime.pipeline.inflight == 0  # bodies are read before admission: no slot was taken
     assert answer.startswith("HTTP/1.1 408"), answer
-    assert '"detail":"received 16 body bytes in 0.3 s (TERRAIN_BODY_TIMEOUT_S); gave up"' in answer, answer
+    detail = '"detail":"received 16 body bytes in 0.3 s; a body must arrive within 0.3 s (TERRAIN_BODY_TIMEOUT_S); gave up"'
+    assert detail in answer, answer
