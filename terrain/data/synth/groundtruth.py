@@ -94,7 +94,7 @@ def voxel_labels(world: World, pose: np.ndarray, mount_height_m: float = 1.73) -
     z = np.full(x.shape, -mount_height_m)
     for _ in range(3):
         pw = _sensor_to_world(np.stack([x, y, z], axis=-1), pose)
-        z = z + (world.ground.height(pw[..., :2]) - pw[..., 2]) / pose[2, 2]
+        z = z + (world.ground_height(pw[..., :2]) - pw[..., 2]) / pose[2, 2]
     pw = _sensor_to_world(np.stack([x, y, z], axis=-1), pose)
     ground_lab = world.surface.lookup(pw[..., :2])
     k = np.floor((z - GRID_MIN_M[2]) / VOXEL_SIZE_M).astype(np.int64)

@@ -8,6 +8,20 @@ from typing import Any
 
 import numpy as np
 
+# Median elevation (deg) of each of the 64 laser rings of the real SemanticKITTI scans (mini set, 32 frames of
+# sequences 00-07): a KITTI .bin stores the points ring by ring, so a ring is a run of points between two azimuth
+# wraps; the median elevation of its returns beyond 3.5 m is the beam's elevation as the data sees it (the
+# lasers' vertical offsets and the mount's small pitch included). Upper block about 1/3 deg apart, lower about
+# 1/2 deg; the spread of a ring's median over frames is 0.05-0.18 deg.
+KITTI_ELEVATIONS_DEG: tuple[float, ...] = (
+    2.46, 2.29, 1.99, 1.63, 1.27, 0.91, 0.57, 0.25, -0.11, -0.47, -0.84, -1.15, -1.49, -1.84, -2.18, -2.5,
+    -2.81, -3.13, -3.46, -3.77, -4.11, -4.43, -4.77, -5.1, -5.46, -5.81, -6.12, -6.4, -6.73, -7.09, -7.35, -7.68,
+    -8.14, -8.69, -9.19, -9.61, -10.05, -10.55, -11.12, -11.56, -11.99, -12.42, -12.92, -13.42, -13.96, -14.44,
+    -14.9, -15.31, -15.86, -16.47, -17.0, -17.51, -18.06, -18.48, -18.88, -19.4, -19.93, -20.45, -21.0, -21.45,
+    -21.85, -22.4, -22.96, -23.48,
+)  # fmt: skip
+INTENSITY_MODELS = ("default", "kitti")
+
 
 @dataclass(frozen=True)
 class LidarConfig:
@@ -30,6 +44,24 @@ class LidarConfig:
     range_noise_m: float = 0.02
     dropout: float = 0.03  # fraction of returns lost at random
     far_dropout: float = 0.25  # extra loss probability reached at max range (weak far returns)
+    elevations_deg: tuple[float, ...] | None = None  # explicit beam table (top first); None: the two blocks above
+    intensity: str = "default"  # remission model: "default" (one value per class) or "kitti" (fitted to KITTI)
+
+    def __post_init__(self) -> None:
+        if self.intensity not in INTENSITY_MODELS:
+            raise ValueError(f"intensity model must be one of {INTENSITY_MODELS}, got {self.intensity!r}")
+        if self.elevations_deg is not None and len(self.elevations_deg) != self.n_upper + self.n_lower:
+            raise ValueError(
+                f"elevations_deg has {len(self.elevations_deg)} beams, expected n_upper + n_lower = "
+                f"{self.n_upper + self.n_lower}"
+            )
+        if not 0.0 <= self.dropout < 1.0 or not 0.0 <= self.far_dropout < 1.0 or self.range_noise_m < 0:
+            raise ValueError("dropout and far_dropout must be in [0, 1) and range_noise_m >= 0")
+
+    @classmethod
+    def kitti(cls) -> LidarConfig:
+        """The HDL-64E as the real KITTI scans see it: the measured beam table and the KITTI-fitted remission."""
+        return cls(elevations_deg=KITTI_ELEVATIONS_DEG, intensity="kitti")
 
     @classmethod
     def reduced(cls, n_beams: int = 16, n_columns: int = 512) -> LidarConfig:
@@ -44,6 +76,8 @@ class LidarConfig:
     @cached_property
     def elevations_rad(self) -> np.ndarray:
         """(n_beams,) beam elevations, top beam first."""
+        if self.elevations_deg is not None:
+            return np.deg2rad(np.asarray(self.elevations_deg, dtype=np.float64))
         upper = self.upper_top_deg - self.upper_step_deg * np.arange(self.n_upper)
         lower = np.linspace(self.lower_top_deg, self.lower_bottom_deg, self.n_lower)
         return np.deg2rad(np.concatenate([upper, lower]))

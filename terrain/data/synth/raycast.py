@@ -34,6 +34,46 @@ _REMISSION = {  # rough per-class reflectivity (remission in [0, 1])
 }
 
 
+# KITTI-fitted remission (`LidarConfig(intensity="kitti")`), measured on the mini set per class: share of
+# returns with remission exactly 0 (dark paint, glass, poles), and mean and spread of the others at short range.
+_KITTI_REMISSION = {  # label: (zero share, mean, std)
+    L.CAR: (0.56, 0.27, 0.21),
+    L.ROAD: (0.06, 0.26, 0.09),
+    L.PARKING: (0.05, 0.30, 0.08),
+    L.LANE_MARKING: (0.02, 0.42, 0.16),
+    L.SIDEWALK: (0.03, 0.30, 0.08),
+    L.OTHER_GROUND: (0.07, 0.30, 0.09),
+    L.BUILDING: (0.05, 0.38, 0.13),
+    L.FENCE: (0.08, 0.33, 0.12),
+    L.VEGETATION: (0.07, 0.33, 0.12),
+    L.TRUNK: (0.08, 0.36, 0.13),
+    L.TERRAIN: (0.02, 0.35, 0.08),
+    L.POLE: (0.28, 0.30, 0.16),
+    L.TRAFFIC_SIGN: (0.09, 0.48, 0.26),
+}
+_GROUND_LABELS = (L.ROAD, L.PARKING, L.LANE_MARKING, L.SIDEWALK, L.OTHER_GROUND, L.TERRAIN)
+
+
+def kitti_remission(
+    sem: np.ndarray, range_m: np.ndarray, up_cos: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """(N,) remission in [0, 1] like KITTI's: a per-class draw, weaker at grazing incidence on the ground
+    (real road falls from 0.25 within 15 m to 0.03 beyond 30 m) and a little weaker with range (buildings
+    0.38 -> 0.27); `up_cos` is |cos| of the ray's angle to the vertical, the ground's incidence cosine."""
+    zero = np.full(1 << 16, 0.05, dtype=np.float32)
+    mean = np.full(1 << 16, 0.3, dtype=np.float32)
+    std = np.full(1 << 16, 0.12, dtype=np.float32)
+    for k, (z, m, sd) in _KITTI_REMISSION.items():
+        zero[k], mean[k], std[k] = z, m, sd
+    base = mean[sem] + std[sem] * rng.standard_normal(sem.shape).astype(np.float32)
+    on_ground = np.isin(sem, _GROUND_LABELS)
+    grazing = np.where(on_ground, np.clip(up_cos / 0.2, 0.0, 1.0) ** 1.2, 1.0)
+    fade = np.clip(1.0 - 0.6 * range_m / 80.0, 0.3, 1.0)
+    rem = np.clip(base, 0.0, 1.0) * grazing * fade
+    rem[rng.random(sem.shape) < zero[sem]] = 0.0
+    return np.round(rem, 2)  # KITTI stores remission in steps of 0.01
+
+
 @dataclass(frozen=True)
 class Scan:
     xyzi: np.ndarray  # (N, 4) float32, sensor frame
@@ -75,7 +115,7 @@ def cast_rays(world: World, pose: np.ndarray, lidar: LidarConfig) -> tuple[np.nd
     dirs_s = lidar.directions
     dirs_w = rotate(dirs_s, pose[:3, :3])  # (B, C, 3)
     o = pose[:3, 3]
-    t_best = world.ground.intersect(o, dirs_w)
+    t_best = world.intersect_ground(o, dirs_w)
     lab_best = np.full(t_best.shape, GROUND, dtype=np.int32)
     pr = world.prims
     reach = lidar.max_range_m + 30.0
@@ -158,9 +198,13 @@ def scan_world(world: World, pose: np.ndarray, lidar: LidarConfig, rng: np.rando
     r = t[keep] + rng.normal(0.0, lidar.range_noise_m, size=int(keep.sum()))
     xyz = dirs_s[keep] * r[:, None]
     sem = lab[keep].astype(np.uint16)
-    lut = np.full(1 << 16, 0.3, dtype=np.float32)
-    for k, v in _REMISSION.items():
-        lut[k] = v
-    rem = np.clip(lut[sem] * (1.0 - 0.3 * r / lidar.max_range_m) + rng.normal(0, 0.05, sem.shape), 0, 1)
+    if lidar.intensity == "kitti":
+        up_cos = np.abs(rotate(dirs_s[keep], pose[:3, :3])[:, 2])
+        rem = kitti_remission(sem, r, up_cos, rng)
+    else:
+        lut = np.full(1 << 16, 0.3, dtype=np.float32)
+        for k, v in _REMISSION.items():
+            lut[k] = v
+        rem = np.clip(lut[sem] * (1.0 - 0.3 * r / lidar.max_range_m) + rng.normal(0, 0.05, sem.shape), 0, 1)
     xyzi = np.concatenate([xyz, rem[:, None]], axis=1).astype(np.float32)
     return Scan(xyzi=xyzi, label=sem, range_image_m=range_image)

@@ -29,6 +29,7 @@ class Road:
     center_marking: bool = True
     open_start: bool = False  # the road starts inside another road: paint nothing behind its first point
     open_end: bool = False  # ... ends inside another road: paint nothing beyond its last point
+    verge_m: float = 0.0  # terrain strip between the road (or parking) edge and the sidewalk
 
     @property
     def arc_m(self) -> np.ndarray:
@@ -46,7 +47,7 @@ class Road:
     @property
     def outer_m(self) -> float:
         """Distance from the centreline to the outer edge of the sidewalk."""
-        return self.half_width_m + self.parking_m + self.sidewalk_m
+        return self.half_width_m + self.parking_m + self.verge_m + self.sidewalk_m
 
 
 def polyline(start_xy, heading_rad: float, pieces: list[tuple], step_m: float = 0.5) -> np.ndarray:
@@ -116,6 +117,8 @@ def rasterize_roads(
         dist[cut] = np.inf
         sub = np.zeros_like(center, dtype=np.uint8)
         sub[dist < road.outer_m] = _SIDEWALK
+        if road.verge_m > 0:
+            sub[dist < road.half_width_m + road.parking_m + road.verge_m] = _NONE
         sub[dist < road.half_width_m + road.parking_m] = _PARKING
         is_road = dist < road.half_width_m
         sub[is_road] = _ROAD

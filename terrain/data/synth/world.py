@@ -92,6 +92,33 @@ class SurfaceMap:
 
 
 @dataclass
+class Relief:
+    """Small heights (m, >= 0) above the `Ground` planes on a raster like `SurfaceMap`'s: curbs (raised
+    sidewalks), verges a little above the road, roughness. Outside the raster: 0. `max_m` bounds the raster,
+    so a ray only needs searching between the planes lifted by 0 and by max_m."""
+
+    offset_m: np.ndarray  # (H, W) float32
+    x0: float
+    y0: float
+    res_m: float
+
+    def __post_init__(self) -> None:
+        if self.offset_m.ndim != 2 or float(self.offset_m.min(initial=0.0)) < 0.0:
+            raise ValueError("Relief.offset_m must be a 2-D raster of heights >= 0 m")
+        self.max_m = float(self.offset_m.max(initial=0.0))
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64)
+        r = np.floor((xy[..., 0] - self.x0) / self.res_m).astype(np.int64)
+        c = np.floor((xy[..., 1] - self.y0) / self.res_m).astype(np.int64)
+        h, w = self.offset_m.shape
+        ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        out = np.zeros(r.shape, dtype=np.float64)
+        out[ok] = self.offset_m[r[ok], c[ok]]
+        return out
+
+
+@dataclass
 class Primitives:
     """Solid occluders, as parallel arrays (one row per primitive)."""
 
@@ -147,6 +174,53 @@ class World:
     ego_path_xy: np.ndarray  # (P, 2) the lane the car drives along, sampled densely
     layout: str = "custom"
     info: dict = field(default_factory=dict)
+    relief: Relief | None = None  # curbs, verges, roughness on top of the ground planes (None: flat planes)
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        """Height (m) of the ground surface: the planes plus the relief where there is one."""
+        z = self.ground.height(xy)
+        return z if self.relief is None else z + self.relief.lookup(xy)
+
+    def intersect_ground(self, origin: np.ndarray, dirs: np.ndarray, n_steps: int = 12) -> np.ndarray:
+        """Ray parameter of the first hit of the ground surface (planes + relief); inf where none.
+
+        With a relief, each ray is sampled between its hits of the planes lifted by max_m and by 0 (the
+        surface lies between them), the first sample under the surface is found, and the crossing is
+        interpolated linearly between it and the sample before: exact on flat cells, and a curb face is
+        hit between the last sample above and the first below it."""
+        t_bot = self.ground.intersect(origin, dirs)
+        if self.relief is None or self.relief.max_m <= 0.0:
+            return t_bot
+        g = self.ground
+        lifted = Ground(g.base_z + self.relief.max_m, g.grad, g.crease_dir, g.crease_u, g.crease_delta)
+        t_top = lifted.intersect(origin, dirs)
+        sel = np.flatnonzero(np.isfinite(t_bot).reshape(-1))
+        if sel.size == 0:
+            return t_bot
+        d = dirs.reshape(-1, 3)[sel]
+        tb = t_bot.reshape(-1)[sel]
+        tt = np.minimum(t_top.reshape(-1)[sel], tb)
+        tt = np.where(np.isfinite(tt), tt, tb)
+        frac = np.linspace(0.0, 1.0, n_steps + 1)
+        ts = tt[:, None] + (tb - tt)[:, None] * frac[None, :]  # (M, K + 1)
+        o = np.asarray(origin, dtype=np.float64)
+        px = o[0] + ts * d[:, 0:1]
+        py = o[1] + ts * d[:, 1:2]
+        pz = o[2] + ts * d[:, 2:3]
+        gap = pz - self.ground_height(np.stack([px, py], axis=-1))  # > 0 above the surface
+        gap[:, -1] = np.minimum(gap[:, -1], 0.0)  # the base plane is always reached by t_bot
+        below = gap <= 0.0
+        k = np.argmax(below, axis=1)
+        rows = np.arange(len(k))
+        k_prev = np.maximum(k - 1, 0)
+        g0, g1 = gap[rows, k_prev], gap[rows, k]
+        t0, t1 = ts[rows, k_prev], ts[rows, k]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(k > 0, g0 / (g0 - g1), 0.0)
+        t_hit = t0 + np.clip(np.nan_to_num(w), 0.0, 1.0) * (t1 - t0)
+        out = t_bot.reshape(-1).copy()
+        out[sel] = t_hit
+        return out.reshape(t_bot.shape)
 
     def ego_pose(self, s_m: float, mount_height_m: float) -> np.ndarray:
         """(4, 4) world_from_sensor at arc length s along the ego path, tilted with the ground."""
