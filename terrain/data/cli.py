@@ -29,6 +29,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kinds", default=None, help="comma-separated layouts to draw from (default: all)")
     s.add_argument("--balanced", action="store_true", help="cycle through the layouts (sequence i: kind i mod K)")
     s.add_argument("--reduced-lidar", action="store_true", help="16 beams x 512 columns (fast, for tests)")
+    s.add_argument(
+        "--profile",
+        default="default",
+        choices=("default", "kitti"),
+        help="world generator: default (the original worlds) or kitti (KITTI-like streets, curbs, verges, "
+        "parked cars, vegetation, roughness; the measured KITTI beam table and remission)",
+    )
     s.add_argument("--overwrite", action="store_true", help="regenerate sequences that already exist")
 
     t = sub.add_parser("targets", help="build the training sample cache (X, G, Y, masks) of a dataset")
@@ -69,12 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from terrain.data.synth.lidar import LidarConfig
     from terrain.data.synth.writer import SynthConfig, generate_dataset
 
-    lidar = LidarConfig.reduced() if args.reduced_lidar else LidarConfig()
+    kitti = args.profile == "kitti"
+    if args.reduced_lidar:
+        lidar = replace(LidarConfig.reduced(), intensity="kitti") if kitti else LidarConfig.reduced()
+    else:
+        lidar = LidarConfig.kitti() if kitti else LidarConfig()
     kinds = tuple(k for k in args.kinds.split(",") if k) if args.kinds else None
-    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds, balanced=args.balanced)
+    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds, balanced=args.balanced, profile=args.profile)
     summaries = generate_dataset(
         args.out, args.sequences, args.seed, config, skip_existing=not args.overwrite, start=args.start
     )

@@ -49,14 +49,14 @@ class _Placer:
             inside &= ((b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])) >= 0
         return (slice(r0, r1), slice(c0, c1)), inside
 
-    def _clear_of_ego(self, center_xy: np.ndarray, yaw: float, half) -> bool:
-        """No part of the footprint within 1.6 m of the car's path (the car must fit through)."""
+    def _clear_of_ego(self, center_xy: np.ndarray, yaw: float, half, clearance_m: float = 1.6) -> bool:
+        """No part of the footprint within clearance_m of the car's path (the car must fit through)."""
         c, s = np.cos(yaw), np.sin(yaw)
         d = self.ego_xy - center_xy
         lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-        return not bool(np.any((np.abs(lx) < half[0] + 1.6) & (np.abs(ly) < half[1] + 1.6)))
+        return not bool(np.any((np.abs(lx) < half[0] + clearance_m) & (np.abs(ly) < half[1] + clearance_m)))
 
-    def box(self, xy, yaw, half, height, label, allowed=(0, 1), margin=0.2, z_bottom=0.0) -> bool:
+    def box(self, xy, yaw, half, height, label, allowed=(0, 1), margin=0.2, z_bottom=0.0, clearance_m=1.6) -> bool:
         xy = np.asarray(xy, dtype=np.float64)
         c, s = np.cos(yaw), np.sin(yaw)
         mx, my = (margin, margin) if np.isscalar(margin) else margin
@@ -64,7 +64,7 @@ class _Placer:
         local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
         poly = local @ np.array([[c, s], [-s, c]]) + xy
         win = self._window(poly)
-        if win is None or not self._clear_of_ego(xy, yaw, half):
+        if win is None or not self._clear_of_ego(xy, yaw, half, clearance_m):
             return False
         sl, inside = win
         if not np.isin(self.code[sl][inside], allowed).all() or self.occ[sl][inside].any():
@@ -74,9 +74,9 @@ class _Placer:
         self.prims.add_box(xy, yaw, half, (float(zg.min()) - 0.3 + z_bottom, float(zg.max()) + height), label)
         return True
 
-    def tree(self, xy, rng: np.random.Generator) -> bool:
+    def tree(self, xy, rng: np.random.Generator, allowed=(0, 1)) -> bool:
         r_trunk = rng.uniform(0.12, 0.3)
-        if not self.box(xy, 0.0, (r_trunk, r_trunk), 0.1, L.TRUNK, margin=0.3):
+        if not self.box(xy, 0.0, (r_trunk, r_trunk), 0.1, L.TRUNK, allowed=allowed, margin=0.3):
             return False
         self.prims.box_xy.pop(), self.prims.box_yaw.pop(), self.prims.box_half.pop()
         self.prims.box_z.pop(), self.prims.box_label.pop()
@@ -86,6 +86,18 @@ class _Placer:
         self.prims.add_cylinder(xy, r_trunk, (zg - 0.3, zg + h_trunk + 0.5 * rc), L.TRUNK)
         self.prims.add_ellipsoid(
             (xy[0], xy[1], zg + h_trunk + 0.8 * rc), (rc, rc, rc * rng.uniform(0.8, 1.3)), L.VEGETATION
+        )
+        return True
+
+    def bush(self, xy, radius_m: float, height_m: float) -> bool:
+        """A low ellipsoid of vegetation on free terrain, its bottom a little into the ground."""
+        if not self.box(xy, 0.0, (radius_m, radius_m), 0.1, L.VEGETATION, allowed=(0,), margin=0.1):
+            return False
+        for lst in (self.prims.box_xy, self.prims.box_yaw, self.prims.box_half, self.prims.box_z, self.prims.box_label):
+            lst.pop()
+        zg = float(self.ground.height(np.asarray(xy)[None])[0])
+        self.prims.add_ellipsoid(
+            (xy[0], xy[1], zg + 0.4 * height_m), (radius_m, radius_m, 0.6 * height_m), L.VEGETATION
         )
         return True
 
@@ -99,12 +111,20 @@ class _Placer:
         return True
 
 
-def _main_road(kind: str, rng: np.random.Generator, hw: float, x_c: float) -> tuple[np.ndarray, list]:
-    """Main centreline (starting LEAD_IN_M behind the car, heading +x) and the other roads' pieces."""
+def _main_road(
+    kind: str,
+    rng: np.random.Generator,
+    hw: float,
+    x_c: float,
+    side_hw_m: tuple[float, float] = (2.5, 5.5),
+    stem_hw_m: tuple[float, float] = (2.75, 6.0),
+) -> tuple[np.ndarray, list]:
+    """Main centreline (starting LEAD_IN_M behind the car, heading +x) and the other roads' pieces;
+    the crossing road's half width is drawn from `side_hw_m` (`stem_hw_m` for the T-junction's top)."""
     start = (-LEAD_IN_M, 0.0)
     side = rng.choice([-1.0, 1.0])
     others: list[tuple[np.ndarray, float]] = []  # (points, half width)
-    hw2 = rng.uniform(2.5, 5.5)
+    hw2 = rng.uniform(*side_hw_m)
     tilt = np.deg2rad(rng.uniform(-25, 25))
     if kind == "straight":
         pts = polyline(start, 0.0, [("line", LEAD_IN_M + 190)])
@@ -122,7 +142,7 @@ def _main_road(kind: str, rng: np.random.Generator, hw: float, x_c: float) -> tu
         if kind == "t_stem":
             h = np.pi / 2 + tilt
             d = np.array([np.cos(h), np.sin(h)])
-            others.append((polyline(np.array([x_c, 0.0]) - 150 * d, h, [("line", 300)]), rng.uniform(2.75, 6.0)))
+            others.append((polyline(np.array([x_c, 0.0]) - 150 * d, h, [("line", 300)]), rng.uniform(*stem_hw_m)))
     else:  # t_side, cross
         pts = polyline(start, 0.0, [("line", LEAD_IN_M + 190)])
         h = side * (np.pi / 2 + tilt)

@@ -54,9 +54,7 @@ _KITTI_REMISSION = {  # label: (zero share, mean, std)
 _GROUND_LABELS = (L.ROAD, L.PARKING, L.LANE_MARKING, L.SIDEWALK, L.OTHER_GROUND, L.TERRAIN)
 
 
-def kitti_remission(
-    sem: np.ndarray, range_m: np.ndarray, up_cos: np.ndarray, rng: np.random.Generator
-) -> np.ndarray:
+def kitti_remission(sem: np.ndarray, range_m: np.ndarray, up_cos: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(N,) remission in [0, 1] like KITTI's: a per-class draw, weaker at grazing incidence on the ground
     (real road falls from 0.25 within 15 m to 0.03 beyond 30 m) and a little weaker with range (buildings
     0.38 -> 0.27); `up_cos` is |cos| of the ray's angle to the vertical, the ground's incidence cosine."""

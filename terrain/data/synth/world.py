@@ -201,14 +201,17 @@ class World:
         tb = t_bot.reshape(-1)[sel]
         tt = np.minimum(t_top.reshape(-1)[sel], tb)
         tt = np.where(np.isfinite(tt), tt, tb)
-        frac = np.linspace(0.0, 1.0, n_steps + 1)
+        frac = np.linspace(0.0, 1.0, n_steps + 1, dtype=np.float32)
         ts = tt[:, None] + (tb - tt)[:, None] * frac[None, :]  # (M, K + 1)
         o = np.asarray(origin, dtype=np.float64)
-        px = o[0] + ts * d[:, 0:1]
-        py = o[1] + ts * d[:, 1:2]
-        pz = o[2] + ts * d[:, 2:3]
-        gap = pz - self.ground_height(np.stack([px, py], axis=-1))  # > 0 above the surface
-        gap[:, -1] = np.minimum(gap[:, -1], 0.0)  # the base plane is always reached by t_bot
+        rel = self.relief
+        r = np.floor((o[0] - rel.x0 + ts * d[:, 0:1]) / rel.res_m).astype(np.int32)
+        c = np.floor((o[1] - rel.y0 + ts * d[:, 1:2]) / rel.res_m).astype(np.int32)
+        n_r, n_c = rel.offset_m.shape
+        inside = (r >= 0) & (r < n_r) & (c >= 0) & (c < n_c)
+        offset = np.where(inside, rel.offset_m[np.clip(r, 0, n_r - 1), np.clip(c, 0, n_c - 1)], 0.0)
+        # height above the planes along the ray: linear from max_m at t_top to 0 at t_bot (exact on one plane)
+        gap = rel.max_m * (1.0 - frac)[None, :] - offset  # > 0 above the surface
         below = gap <= 0.0
         k = np.argmax(below, axis=1)
         rows = np.arange(len(k))
@@ -216,8 +219,8 @@ class World:
         g0, g1 = gap[rows, k_prev], gap[rows, k]
         t0, t1 = ts[rows, k_prev], ts[rows, k]
         with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.where(k > 0, g0 / (g0 - g1), 0.0)
-        t_hit = t0 + np.clip(np.nan_to_num(w), 0.0, 1.0) * (t1 - t0)
+            w_1 = np.where(k > 0, g0 / (g0 - g1), 0.0)
+        t_hit = t0 + np.clip(np.nan_to_num(w_1), 0.0, 1.0) * (t1 - t0)
         out = t_bot.reshape(-1).copy()
         out[sel] = t_hit
         return out.reshape(t_bot.shape)

@@ -20,11 +20,13 @@ import numpy as np
 from terrain.data import kitti
 from terrain.data.synth.groundtruth import occluded_from, voxel_labels
 from terrain.data.synth.layout import KINDS, LEAD_IN_M, random_world
+from terrain.data.synth.layout_kitti import random_world_kitti
 from terrain.data.synth.lidar import LidarConfig
 from terrain.data.synth.raycast import Scan, scan_world
 from terrain.data.voxels import occupancy_from_points, write_voxel_bits, write_voxel_labels
 
 SYNTH_FORMAT_VERSION = 1
+PROFILES = ("default", "kitti")  # world generators: the original one, and the KITTI-like one (layout_kitti.py)
 # KITTI odometry calibration of sequences 04-10 (velodyne -> left camera), so poses.txt is realistic.
 KITTI_TR = np.array(
     [
@@ -52,6 +54,11 @@ class SynthConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     kinds: tuple[str, ...] | None = None  # restrict layouts (None: all)
     balanced: bool = False  # sequence i gets layout kinds[i % len(kinds)] instead of a random draw
+    profile: str = "default"  # one of PROFILES
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ValueError(f"synthetic profile must be one of {PROFILES}, got {self.profile!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -61,6 +68,7 @@ class SynthConfig:
             "lidar": self.lidar.to_dict(),
             "kinds": list(self.kinds) if self.kinds else None,
             "balanced": self.balanced,
+            "profile": self.profile,
         }
 
 
@@ -96,7 +104,8 @@ def generate_sequence(
             kind: str | None = kinds[index % len(kinds)]
         else:
             kind = str(rng.choice(config.kinds)) if config.kinds else None
-        world = random_world(rng, travel_m=travel, kind=kind)
+        make_world = random_world_kitti if config.profile == "kitti" else random_world
+        world = make_world(rng, travel_m=travel, kind=kind)
     lidar = config.lidar
     seq_dir = Path(out) / "sequences" / f"{index:02d}"
     for sub in ("velodyne", "labels", "voxels"):
