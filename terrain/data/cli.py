@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--cache", action="append", required=True, type=Path, help="target cache (repeatable)")
     st.add_argument("--out", type=Path, default=Path("docs/figures/sim_vs_real.png"), help="figure; JSON beside it")
     st.add_argument("--limit", type=int, default=None, help="at most this many frames per cache (evenly spread)")
+    st.add_argument("--name", action="append", default=None, help="legend name of each --cache, in order")
 
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
     w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
@@ -156,10 +157,13 @@ def _real_pairs(args: argparse.Namespace) -> int:
 def _stats(args: argparse.Namespace) -> int:
     from terrain.data.stats import write_stats
 
-    doc = write_stats([str(c) for c in args.cache], args.out, args.limit)
+    if args.name is not None and len(args.name) != len(args.cache):
+        print(f"error: got {len(args.name)} --name for {len(args.cache)} --cache (one each, or none)", file=sys.stderr)
+        return 2
+    doc = write_stats([str(c) for c in args.cache], args.out, args.limit, args.name)
     keys = ("returns_per_scan", "road_share", "sidewalk_share", "vegetation_terrain_share", "road_width_m")
     for s in doc["caches"]:
-        print(json.dumps({"cache": s["cache"], **{k: s[k] for k in keys}}))
+        print(json.dumps({"cache": s["cache"], **{k: s[k] for k in keys}, "height_bands": s["height_bands"]}))
     return 0
 
 

@@ -7,7 +7,12 @@ Per cache (means over its frames, histograms pooled over all returns):
 - height above local ground: z minus the lowest return of its 2 m x 2 m column, 0.1 m bins to 4 m
   (flat synthetic ground puts everything in walls or at 0; real curbs, slopes and cars fill the middle);
 - road width: the median over 0.2 m rows (x in 5-30 m) of the road columns of G per row, in metres
-  (side streets make single rows wide; the median is the through road).
+  (side streets make single rows wide; the median is the through road); its per-frame histogram;
+- the height bands of all returns (< 0.1, 0.1-0.3, 0.3-1, > 1 m above local ground) and of the ground
+  classes road, sidewalk and terrain alone (roughness, curbs and verges show up in their 0.1-0.3 m band);
+- class shares (road, sidewalk, vegetation, trunk, terrain, building, car), the share within 20 m;
+- remission histogram (0.02 bins) and the mean remission of road within 15 m and beyond 30 m;
+- beam elevation histogram (0.1 deg bins, returns beyond 3.5 m: the sensor's beam table).
 `terrain-data stats --cache A --cache B --out docs/figures/sim_vs_real.png` writes a JSON beside the figure.
 """
 
@@ -19,11 +24,26 @@ from typing import Any
 
 import numpy as np
 
+from terrain.data import labels as L
 from terrain.data.labels import DEFAULT_TRAVERSABLE, SIDEWALK, TERRAIN, TRUNK, VEGETATION, is_traversable
 
 RANGE_EDGES_M = np.arange(0.0, 82.0, 2.0)
 HEIGHT_EDGES_M = np.arange(0.0, 4.05, 0.1)
+HEIGHT_BANDS_M = (0.0, 0.1, 0.3, 1.0, np.inf)
+INTENSITY_EDGES = np.linspace(0.0, 1.0, 51)
+ELEVATION_EDGES_DEG = np.arange(-26.0, 4.05, 0.1)
+WIDTH_EDGES_M = np.arange(0.0, 30.5, 1.0)
 COLUMN_M = 2.0
+CLASS_SHARES = {
+    "road": L.ROAD,
+    "sidewalk": L.SIDEWALK,
+    "vegetation": L.VEGETATION,
+    "trunk": L.TRUNK,
+    "terrain": L.TERRAIN,
+    "building": L.BUILDING,
+    "car": L.CAR,
+}
+BAND_CLASSES = {"road": (L.ROAD, L.PARKING, L.LANE_MARKING), "sidewalk": (L.SIDEWALK,), "terrain": (L.TERRAIN,)}
 
 
 def height_above_ground(xyz: np.ndarray) -> np.ndarray:
@@ -43,39 +63,82 @@ def road_width_m(g_bev: np.ndarray) -> float:
     return float(np.median(rows) * 0.2) if rows.size else float("nan")
 
 
-def cache_stats(cache_root: str | Path, limit: int | None = None) -> dict[str, Any]:
+def _bands(h: np.ndarray) -> list[float]:
+    """Shares of heights in HEIGHT_BANDS_M (< 0.1, 0.1-0.3, 0.3-1, > 1 m)."""
+    counts = np.histogram(h, HEIGHT_BANDS_M)[0]
+    return (counts / max(counts.sum(), 1)).tolist()
+
+
+def cache_stats(cache_root: str | Path, limit: int | None = None, name: str | None = None) -> dict[str, Any]:
     from terrain.data.cache import TargetCache
 
     cache = TargetCache(cache_root)
     idx = range(len(cache)) if limit is None else np.linspace(0, len(cache) - 1, limit).round().astype(int)
     rng_hist = np.zeros(len(RANGE_EDGES_M) - 1)
     h_hist = np.zeros(len(HEIGHT_EDGES_M) - 1)
-    n, road, side, veg, width = [], [], [], [], []
+    i_hist = np.zeros(len(INTENSITY_EDGES) - 1)
+    e_hist = np.zeros(len(ELEVATION_EDGES_DEG) - 1)
+    n, road, side, veg, width, near = [], [], [], [], [], []
+    shares: dict[str, list[float]] = {k: [] for k in CLASS_SHARES}
+    heights: list[np.ndarray] = []
+    heights_by: dict[str, list[np.ndarray]] = {k: [] for k in BAND_CLASSES}
+    road_rem_near, road_rem_far = [], []
     for i in idx:
         s = cache.load(int(i))
         xyz = np.asarray(s.scan_xyzi[:, :3], dtype=np.float64)
+        rem = np.asarray(s.scan_xyzi[:, 3], dtype=np.float64)
         lab = np.asarray(s.scan_label)
         n.append(len(xyz))
         road.append(float(is_traversable(lab, DEFAULT_TRAVERSABLE).mean()))
         side.append(float((lab == SIDEWALK).mean()))
         veg.append(float(np.isin(lab, (VEGETATION, TRUNK, TERRAIN)).mean()))
-        rng_hist += np.histogram(np.hypot(xyz[:, 0], xyz[:, 1]), RANGE_EDGES_M)[0]
-        h_hist += np.histogram(height_above_ground(xyz), HEIGHT_EDGES_M)[0]
+        for k, c in CLASS_SHARES.items():
+            shares[k].append(float((lab == c).mean()))
+        r_xy = np.hypot(xyz[:, 0], xyz[:, 1])
+        near.append(float((r_xy < 20.0).mean()))
+        rng_hist += np.histogram(r_xy, RANGE_EDGES_M)[0]
+        h = height_above_ground(xyz)
+        h_hist += np.histogram(h, HEIGHT_EDGES_M)[0]
+        heights.append(h)
+        for k, cs in BAND_CLASSES.items():
+            heights_by[k].append(h[np.isin(lab, cs)])
+        i_hist += np.histogram(np.clip(rem, 0.0, 1.0), INTENSITY_EDGES)[0]
+        r3 = np.linalg.norm(xyz, axis=1)
+        far = r3 > 3.5
+        e_hist += np.histogram(np.degrees(np.arcsin(xyz[far, 2] / r3[far])), ELEVATION_EDGES_DEG)[0]
+        on_road = lab == L.ROAD
+        road_rem_near.append(rem[on_road & (r_xy < 15.0)])
+        road_rem_far.append(rem[on_road & (r_xy > 30.0)])
         width.append(road_width_m(s.g_bev))
     w = np.asarray(width)
+    rem_near, rem_far = np.concatenate(road_rem_near), np.concatenate(road_rem_far)
     return {
         "cache": str(cache_root),
+        "name": name or Path(cache_root).name,
         "source": cache.manifest.get("source"),
         "n_frames": len(n),
         "returns_per_scan": float(np.mean(n)),
         "road_share": float(np.mean(road)),
         "sidewalk_share": float(np.mean(side)),
         "vegetation_terrain_share": float(np.mean(veg)),
+        "class_shares": {k: float(np.mean(v)) for k, v in shares.items()},
+        "within_20m_share": float(np.mean(near)),
         "road_width_m": float(np.nanmedian(w)) if np.isfinite(w).any() else None,
+        "road_width_hist": np.histogram(w[np.isfinite(w)], WIDTH_EDGES_M)[0].tolist(),
+        "height_bands": _bands(np.concatenate(heights)),
+        "height_bands_by_class": {k: _bands(np.concatenate(v)) for k, v in heights_by.items()},
+        "road_remission_near": float(rem_near.mean()) if rem_near.size else None,
+        "road_remission_far": float(rem_far.mean()) if rem_far.size else None,
         "range_hist": (rng_hist / max(rng_hist.sum(), 1)).tolist(),
         "height_hist": (h_hist / max(h_hist.sum(), 1)).tolist(),
+        "intensity_hist": (i_hist / max(i_hist.sum(), 1)).tolist(),
+        "elevation_hist": (e_hist / max(e_hist.sum(), 1)).tolist(),
         "range_edges_m": RANGE_EDGES_M.tolist(),
         "height_edges_m": HEIGHT_EDGES_M.tolist(),
+        "height_bands_m": [0.0, 0.1, 0.3, 1.0, None],
+        "intensity_edges": INTENSITY_EDGES.tolist(),
+        "elevation_edges_deg": ELEVATION_EDGES_DEG.tolist(),
+        "road_width_edges_m": WIDTH_EDGES_M.tolist(),
     }
 
 
@@ -85,15 +148,31 @@ def plot_stats(stats: list[dict[str, Any]], path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4))
-    for s in stats:
-        label = f"{Path(s['cache']).name} ({s['source']})"
+    fig, axes = plt.subplots(2, 3, figsize=(16, 8))
+    (a, b, c), (d, e, f) = axes
+    names = [f"{s.get('name') or Path(s['cache']).name} ({s['source']})" for s in stats]
+    for s, label in zip(stats, names, strict=True):
         a.step(s["range_edges_m"][:-1], s["range_hist"], where="post", label=label)
         b.step(s["height_edges_m"][:-1], s["height_hist"], where="post", label=label)
+        c.step(s["intensity_edges"][:-1], s["intensity_hist"], where="post", label=label)
+        d.step(s["elevation_edges_deg"][:-1], s["elevation_hist"], where="post", label=label)
+        hist = np.asarray(s["road_width_hist"], dtype=float)
+        e.step(s["road_width_edges_m"][:-1], hist / max(hist.sum(), 1), where="post", label=label)
     a.set(xlabel="horizontal range (m)", ylabel="share of returns", title="range")
     b.set(xlabel="height above the lowest return of its 2 m column (m)", title="height above local ground")
     b.set_yscale("log")
-    a.legend()
+    c.set(xlabel="remission", title="intensity")
+    d.set(xlabel="elevation (deg), returns beyond 3.5 m", title="beam elevations")
+    e.set(xlabel="road width (m), median over rows at x 5-30 m of G", ylabel="share of frames", title="road width")
+    keys = list(stats[0]["class_shares"]) + ["road 0.1-0.3 m", "sidewalk 0.1-0.3 m", "terrain 0.1-0.3 m"]
+    x = np.arange(len(keys))
+    width = 0.8 / max(len(stats), 1)
+    for k, (s, label) in enumerate(zip(stats, names, strict=True)):
+        vals = list(s["class_shares"].values()) + [s["height_bands_by_class"][c][1] for c in BAND_CLASSES]
+        f.bar(x + (k - (len(stats) - 1) / 2) * width, vals, width, label=label)
+    f.set_xticks(x, keys, rotation=40, ha="right")
+    f.set(ylabel="share", title="class shares; share of a ground class 0.1-0.3 m above local ground")
+    a.legend(fontsize=8)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,8 +181,12 @@ def plot_stats(stats: list[dict[str, Any]], path: str | Path) -> Path:
     return path
 
 
-def write_stats(caches: list[str], out_png: str | Path, limit: int | None = None) -> dict[str, Any]:
-    stats = [cache_stats(c, limit) for c in caches]
+def write_stats(
+    caches: list[str], out_png: str | Path, limit: int | None = None, names: list[str] | None = None
+) -> dict[str, Any]:
+    if names is not None and len(names) != len(caches):
+        raise ValueError(f"got {len(names)} names for {len(caches)} caches: give one --name per --cache, or none")
+    stats = [cache_stats(c, limit, names[k] if names else None) for k, c in enumerate(caches)]
     png = plot_stats(stats, out_png)
     doc = {"figure": str(png), "caches": stats}
     Path(png).with_suffix(".json").write_text(json.dumps(doc, indent=1))

@@ -44,3 +44,42 @@ def test_cache_stats_and_figure(tmp_path: Path) -> None:
     assert c["road_width_m"] == pytest.approx(4.0)
     assert sum(c["range_hist"]) == pytest.approx(1.0) and c["range_hist"][2] == pytest.approx(0.5)  # 4-6 m bin
     assert (tmp_path / "fig.png").stat().st_size > 1000 and (tmp_path / "fig.json").is_file()
+
+
+def _one_sample_cache(root: Path, scan: np.ndarray, labels: np.ndarray, g: np.ndarray) -> Path:
+    empty = np.zeros((0, 3), np.float32)
+    s = TargetSample(scan, labels, empty, empty, empty, np.zeros((256, 256), np.int32), g, {"sequence": "00"})
+    save_sample(root / "00" / "000000.npz", s)
+    manifest = {"kind": "terrain-target-cache", "source": "synthetic", "entries": [{"path": "00/000000.npz"}]}
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    return root
+
+
+def test_height_bands_class_shares_remission_and_elevations(tmp_path: Path) -> None:
+    # one 2 m column at x 4-6 m: road at -1.7 m, a sidewalk one 0.12 m curb up, terrain 0.5 m up, a car 1.5 m up;
+    # a road return beyond 30 m; remission chosen per return
+    xyz = np.array(
+        [[4.5, 0.5, -1.7], [4.6, 0.6, -1.58], [5.0, 0.5, -1.2], [5.5, 0.5, -0.2], [31.0, 0.0, -1.7]], np.float32
+    )
+    rem = np.array([0.3, 0.25, 0.4, 0.0, 0.05], np.float32)
+    labels = np.array([40, 48, 72, 10, 40], np.uint16)
+    g = np.zeros((256, 256), bool)
+    g[25:150, 110:140] = True
+    root = _one_sample_cache(tmp_path / "c", np.concatenate([xyz, rem[:, None]], axis=1), labels, g)
+    doc = stats.write_stats([str(root)], tmp_path / "fig.png", names=["hand-made"])
+    (c,) = doc["caches"]
+    assert c["name"] == "hand-made"
+    np.testing.assert_allclose(c["height_bands"], [0.4, 0.2, 0.2, 0.2])  # 0, 0.12, 0.5, 1.5 and 0 (alone)
+    assert c["height_bands_by_class"]["sidewalk"] == [0.0, 1.0, 0.0, 0.0]
+    assert c["height_bands_by_class"]["road"] == [1.0, 0.0, 0.0, 0.0]
+    assert c["height_bands_by_class"]["terrain"] == [0.0, 0.0, 1.0, 0.0]
+    assert c["class_shares"]["car"] == pytest.approx(0.2) and c["class_shares"]["terrain"] == pytest.approx(0.2)
+    assert c["within_20m_share"] == pytest.approx(0.8)
+    assert c["road_remission_near"] == pytest.approx(0.3) and c["road_remission_far"] == pytest.approx(0.05)
+    assert c["road_width_hist"][6] == 1 and sum(c["road_width_hist"]) == 1  # one frame, 6 m wide
+    assert sum(c["intensity_hist"]) == pytest.approx(1.0) and c["intensity_hist"][0] == pytest.approx(0.2)
+    el = np.asarray(c["elevation_edges_deg"])
+    k = int(np.searchsorted(el, np.degrees(np.arcsin(-1.7 / np.linalg.norm(xyz[4])))) - 1)
+    assert c["elevation_hist"][k] == pytest.approx(0.2)  # the far road return's beam
+    with pytest.raises(ValueError, match="one --name per --cache"):
+        stats.write_stats([str(root)], tmp_path / "fig.png", names=["a", "b"])
