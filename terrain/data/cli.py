@@ -70,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
     w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
     w.add_argument("--layouts", action="store_true", help="also draw one random world per layout kind")
+    w.add_argument("--profile", default="default", choices=("default", "kitti"), help="worlds of --layouts")
     w.add_argument("--out-dir", type=Path, default=Path("docs/figures"))
     w.add_argument("--index", type=int, nargs="*", default=None, help="cache entries to draw (default: first)")
     w.add_argument("--prefix", default="data_", help="file name prefix")
@@ -172,7 +173,8 @@ def _show(args: argparse.Namespace) -> int:
     from terrain.data.figures import plot_layouts, plot_sample
 
     if args.layouts:
-        print(plot_layouts(args.out_dir / f"{args.prefix}synth_layouts.png"))
+        name = "synth_layouts.png" if args.profile == "default" else f"synth_{args.profile}_layouts.png"
+        print(plot_layouts(args.out_dir / f"{args.prefix}{name}", profile=args.profile))
     if args.cache is None:
         if not args.layouts:
             print("error: show needs --cache CACHE and/or --layouts", file=sys.stderr)

@@ -63,22 +63,27 @@ def plot_sample(sample: TargetSample, path: str | Path, title: str | None = None
     return path
 
 
-def plot_layouts(path: str | Path, seed: int = 0, dpi: int = 80) -> Path:
-    """One random world per layout kind: ground labels, occluder footprints and the first frame's scan."""
+def plot_layouts(path: str | Path, seed: int = 0, dpi: int = 80, profile: str = "default") -> Path:
+    """One random world per layout kind: ground labels, occluder footprints and the first frame's scan
+    (`profile` "kitti": the KITTI-like worlds and sensor)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from terrain.data.synth.layout import KINDS, LEAD_IN_M, random_world
+    from terrain.data.synth.layout_kitti import random_world_kitti
     from terrain.data.synth.lidar import LidarConfig
     from terrain.data.synth.raycast import scan_world
 
-    lidar = LidarConfig()
+    if profile not in ("default", "kitti"):
+        raise ValueError(f"profile must be 'default' or 'kitti', got {profile!r}")
+    lidar = LidarConfig.kitti() if profile == "kitti" else LidarConfig()
+    make_world = random_world_kitti if profile == "kitti" else random_world
     fig, axes = plt.subplots(2, len(KINDS), figsize=(3.2 * len(KINDS), 6.6), constrained_layout=True)
     for col, kind in enumerate(KINDS):
         rng = np.random.default_rng([seed, col])
-        world = random_world(rng, travel_m=10.0, kind=kind)
+        world = make_world(rng, travel_m=10.0, kind=kind)
         pose = world.ego_pose(LEAD_IN_M, lidar.mount_height_m)
         scan = scan_world(world, pose, lidar, rng)
         lab = world.surface.labels
