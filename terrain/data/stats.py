@@ -7,7 +7,8 @@ Per cache (means over its frames, histograms pooled over all returns):
 - height above local ground: z minus the lowest return of its 2 m x 2 m column, 0.1 m bins to 4 m
   (flat synthetic ground puts everything in walls or at 0; real curbs, slopes and cars fill the middle);
 - road width: the median over 0.2 m rows (x in 5-30 m) of the road columns of G per row, in metres
-  (side streets make single rows wide; the median is the through road); its per-frame histogram;
+  (side streets make single rows wide; the median is the through road), and the width across the road
+  whatever its direction (`road_width_ridge_m`: curves and crossings are cut obliquely by rows); histograms;
 - the height bands of all returns (< 0.1, 0.1-0.3, 0.3-1, > 1 m above local ground) and of the ground
   classes road, sidewalk and terrain alone (roughness, curbs and verges show up in their 0.1-0.3 m band);
 - class shares (road, sidewalk, vegetation, trunk, terrain, building, car), the share within 20 m;
@@ -69,16 +70,32 @@ def _bands(h: np.ndarray) -> list[float]:
     return (counts / max(counts.sum(), 1)).tolist()
 
 
+def road_width_ridge_m(g_bev: np.ndarray) -> float:
+    """Median road width (m) measured across the road whatever its direction: twice the distance to the nearest
+    non-road pixel on the ridge (local maxima) of the distance map, at x in 5-30 m. Rows cut a curve or a
+    crossing road obliquely, so `road_width_m` overstates those; this one does not. G is closed first (two 3x3
+    steps) so that the gaps of a real G aggregated from sparse returns do not shorten the distances."""
+    from scipy import ndimage
+
+    g = ndimage.binary_closing(np.asarray(g_bev, dtype=bool), structure=np.ones((3, 3), bool), iterations=2)
+    d = ndimage.distance_transform_edt(g)
+    ridge = g & (d >= ndimage.maximum_filter(d, size=3)) & (d >= 2.0)
+    ridge[:25] = False
+    ridge[150:] = False
+    return float(np.median(2.0 * d[ridge] - 1.0) * 0.2) if ridge.any() else float("nan")
+
+
 def cache_stats(cache_root: str | Path, limit: int | None = None, name: str | None = None) -> dict[str, Any]:
     from terrain.data.cache import TargetCache
 
     cache = TargetCache(cache_root)
-    idx = range(len(cache)) if limit is None else np.linspace(0, len(cache) - 1, limit).round().astype(int)
+    every = limit is None or limit >= len(cache)  # never count a frame twice
+    idx = range(len(cache)) if every else np.unique(np.linspace(0, len(cache) - 1, limit).round().astype(int))
     rng_hist = np.zeros(len(RANGE_EDGES_M) - 1)
     h_hist = np.zeros(len(HEIGHT_EDGES_M) - 1)
     i_hist = np.zeros(len(INTENSITY_EDGES) - 1)
     e_hist = np.zeros(len(ELEVATION_EDGES_DEG) - 1)
-    n, road, side, veg, width, near = [], [], [], [], [], []
+    n, road, side, veg, width, width_ridge, near = [], [], [], [], [], [], []
     shares: dict[str, list[float]] = {k: [] for k in CLASS_SHARES}
     heights: list[np.ndarray] = []
     heights_by: dict[str, list[np.ndarray]] = {k: [] for k in BAND_CLASSES}
@@ -110,7 +127,8 @@ def cache_stats(cache_root: str | Path, limit: int | None = None, name: str | No
         road_rem_near.append(rem[on_road & (r_xy < 15.0)])
         road_rem_far.append(rem[on_road & (r_xy > 30.0)])
         width.append(road_width_m(s.g_bev))
-    w = np.asarray(width)
+        width_ridge.append(road_width_ridge_m(s.g_bev))
+    w, wr = np.asarray(width), np.asarray(width_ridge)
     rem_near, rem_far = np.concatenate(road_rem_near), np.concatenate(road_rem_far)
     return {
         "cache": str(cache_root),
@@ -124,7 +142,9 @@ def cache_stats(cache_root: str | Path, limit: int | None = None, name: str | No
         "class_shares": {k: float(np.mean(v)) for k, v in shares.items()},
         "within_20m_share": float(np.mean(near)),
         "road_width_m": float(np.nanmedian(w)) if np.isfinite(w).any() else None,
+        "road_width_ridge_m": float(np.nanmedian(wr)) if np.isfinite(wr).any() else None,
         "road_width_hist": np.histogram(w[np.isfinite(w)], WIDTH_EDGES_M)[0].tolist(),
+        "road_width_ridge_hist": np.histogram(wr[np.isfinite(wr)], WIDTH_EDGES_M)[0].tolist(),
         "height_bands": _bands(np.concatenate(heights)),
         "height_bands_by_class": {k: _bands(np.concatenate(v)) for k, v in heights_by.items()},
         "road_remission_near": float(rem_near.mean()) if rem_near.size else None,
@@ -156,14 +176,15 @@ def plot_stats(stats: list[dict[str, Any]], path: str | Path) -> Path:
         b.step(s["height_edges_m"][:-1], s["height_hist"], where="post", label=label)
         c.step(s["intensity_edges"][:-1], s["intensity_hist"], where="post", label=label)
         d.step(s["elevation_edges_deg"][:-1], s["elevation_hist"], where="post", label=label)
-        hist = np.asarray(s["road_width_hist"], dtype=float)
+        hist = np.asarray(s["road_width_ridge_hist"], dtype=float)
         e.step(s["road_width_edges_m"][:-1], hist / max(hist.sum(), 1), where="post", label=label)
     a.set(xlabel="horizontal range (m)", ylabel="share of returns", title="range")
     b.set(xlabel="height above the lowest return of its 2 m column (m)", title="height above local ground")
     b.set_yscale("log")
     c.set(xlabel="remission", title="intensity")
     d.set(xlabel="elevation (deg), returns beyond 3.5 m", title="beam elevations")
-    e.set(xlabel="road width (m), median over rows at x 5-30 m of G", ylabel="share of frames", title="road width")
+    e.set(xlabel="road width (m) across the road (ridge of G's distance map, x 5-30 m)", ylabel="share of frames")
+    e.set_title("road width")
     keys = list(stats[0]["class_shares"]) + ["road 0.1-0.3 m", "sidewalk 0.1-0.3 m", "terrain 0.1-0.3 m"]
     x = np.arange(len(keys))
     width = 0.8 / max(len(stats), 1)

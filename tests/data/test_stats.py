@@ -26,6 +26,19 @@ def test_road_width_is_the_median_row_width_of_g() -> None:
     assert np.isnan(stats.road_width_m(np.zeros((256, 256), bool)))
 
 
+def test_ridge_road_width_is_measured_across_the_road_whatever_its_direction() -> None:
+    ii, jj = np.meshgrid(np.arange(256), np.arange(256), indexing="ij")
+    straight = (jj >= 100) & (jj < 130)  # 30 columns = 6 m along x
+    assert stats.road_width_ridge_m(straight) == pytest.approx(6.0, abs=0.2)
+    diagonal = np.abs((ii - jj) / np.sqrt(2.0)) < 15  # 6 m wide at 45 deg: rows cut it 8.5 m wide
+    assert stats.road_width_m(diagonal) == pytest.approx(8.5, abs=0.3)
+    assert stats.road_width_ridge_m(diagonal) == pytest.approx(6.0, abs=0.3)
+    holey = straight.copy()
+    holey[::4, 104:126:5] = False  # the sparse gaps of a real G
+    assert stats.road_width_ridge_m(holey) == pytest.approx(6.0, abs=0.2)
+    assert np.isnan(stats.road_width_ridge_m(np.zeros((256, 256), bool)))
+
+
 def test_cache_stats_and_figure(tmp_path: Path) -> None:
     xyz = np.array([[5.0, 0.0, -1.7], [5.1, 0.0, -1.7], [25.0, 3.0, -1.0], [45.0, 0.0, 0.3]], np.float32)
     scan = np.concatenate([xyz, np.zeros((4, 1), np.float32)], axis=1)
@@ -77,6 +90,8 @@ def test_height_bands_class_shares_remission_and_elevations(tmp_path: Path) -> N
     assert c["within_20m_share"] == pytest.approx(0.8)
     assert c["road_remission_near"] == pytest.approx(0.3) and c["road_remission_far"] == pytest.approx(0.05)
     assert c["road_width_hist"][6] == 1 and sum(c["road_width_hist"]) == 1  # one frame, 6 m wide
+    assert c["road_width_ridge_m"] == pytest.approx(6.0, abs=0.2) and sum(c["road_width_ridge_hist"]) == 1
+    assert stats.cache_stats(root, limit=10)["n_frames"] == 1  # a frame is never counted twice
     assert sum(c["intensity_hist"]) == pytest.approx(1.0) and c["intensity_hist"][0] == pytest.approx(0.2)
     el = np.asarray(c["elevation_edges_deg"])
     k = int(np.searchsorted(el, np.degrees(np.arcsin(-1.7 / np.linalg.norm(xyz[4])))) - 1)
