@@ -175,14 +175,14 @@ def plot_stats(stats: list[dict[str, Any]], path: str | Path) -> Path:
         a.step(s["range_edges_m"][:-1], s["range_hist"], where="post", label=label)
         b.step(s["height_edges_m"][:-1], s["height_hist"], where="post", label=label)
         c.step(s["intensity_edges"][:-1], s["intensity_hist"], where="post", label=label)
-        d.step(s["elevation_edges_deg"][:-1], s["elevation_hist"], where="post", label=label)
+        d.plot(s["elevation_edges_deg"][1:], np.cumsum(s["elevation_hist"]), label=label)  # real beams are smeared
         hist = np.asarray(s["road_width_ridge_hist"], dtype=float)
         e.step(s["road_width_edges_m"][:-1], hist / max(hist.sum(), 1), where="post", label=label)
     a.set(xlabel="horizontal range (m)", ylabel="share of returns", title="range")
     b.set(xlabel="height above the lowest return of its 2 m column (m)", title="height above local ground")
     b.set_yscale("log")
     c.set(xlabel="remission", title="intensity")
-    d.set(xlabel="elevation (deg), returns beyond 3.5 m", title="beam elevations")
+    d.set(xlabel="elevation (deg), returns beyond 3.5 m", ylabel="cumulative share", title="beam elevations")
     e.set(xlabel="road width (m) across the road (ridge of G's distance map, x 5-30 m)", ylabel="share of frames")
     e.set_title("road width")
     keys = list(stats[0]["class_shares"]) + ["road 0.1-0.3 m", "sidewalk 0.1-0.3 m", "terrain 0.1-0.3 m"]
@@ -192,7 +192,7 @@ def plot_stats(stats: list[dict[str, Any]], path: str | Path) -> Path:
         vals = list(s["class_shares"].values()) + [s["height_bands_by_class"][c][1] for c in BAND_CLASSES]
         f.bar(x + (k - (len(stats) - 1) / 2) * width, vals, width, label=label)
     f.set_xticks(x, keys, rotation=40, ha="right")
-    f.set(ylabel="share", title="class shares; share of a ground class 0.1-0.3 m above local ground")
+    f.set(ylabel="share", title="class shares; ground classes' share 0.1-0.3 m up")
     a.legend(fontsize=8)
     fig.tight_layout()
     path = Path(path)
