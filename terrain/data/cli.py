@@ -29,6 +29,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kinds", default=None, help="comma-separated layouts to draw from (default: all)")
     s.add_argument("--balanced", action="store_true", help="cycle through the layouts (sequence i: kind i mod K)")
     s.add_argument("--reduced-lidar", action="store_true", help="16 beams x 512 columns (fast, for tests)")
+    s.add_argument(
+        "--profile",
+        default="default",
+        choices=("default", "kitti"),
+        help="world generator: default (the original worlds) or kitti (KITTI-like streets, curbs, verges, "
+        "parked cars, vegetation, roughness; the measured KITTI beam table and remission)",
+    )
     s.add_argument("--overwrite", action="store_true", help="regenerate sequences that already exist")
 
     t = sub.add_parser("targets", help="build the training sample cache (X, G, Y, masks) of a dataset")
@@ -58,10 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--cache", action="append", required=True, type=Path, help="target cache (repeatable)")
     st.add_argument("--out", type=Path, default=Path("docs/figures/sim_vs_real.png"), help="figure; JSON beside it")
     st.add_argument("--limit", type=int, default=None, help="at most this many frames per cache (evenly spread)")
+    st.add_argument("--name", action="append", default=None, help="legend name of each --cache, in order")
 
     w = sub.add_parser("show", help="figures like the seed's Fig. 2 from a cache")
     w.add_argument("--cache", type=Path, default=None, help="cache to draw samples from")
     w.add_argument("--layouts", action="store_true", help="also draw one random world per layout kind")
+    w.add_argument("--profile", default="default", choices=("default", "kitti"), help="worlds of --layouts")
     w.add_argument("--out-dir", type=Path, default=Path("docs/figures"))
     w.add_argument("--index", type=int, nargs="*", default=None, help="cache entries to draw (default: first)")
     w.add_argument("--prefix", default="data_", help="file name prefix")
@@ -69,12 +78,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from terrain.data.synth.lidar import LidarConfig
     from terrain.data.synth.writer import SynthConfig, generate_dataset
 
-    lidar = LidarConfig.reduced() if args.reduced_lidar else LidarConfig()
+    kitti = args.profile == "kitti"
+    if args.reduced_lidar:
+        lidar = replace(LidarConfig.reduced(), intensity="kitti") if kitti else LidarConfig.reduced()
+    else:
+        lidar = LidarConfig.kitti() if kitti else LidarConfig()
     kinds = tuple(k for k in args.kinds.split(",") if k) if args.kinds else None
-    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds, balanced=args.balanced)
+    config = SynthConfig(n_frames=args.frames, lidar=lidar, kinds=kinds, balanced=args.balanced, profile=args.profile)
     summaries = generate_dataset(
         args.out, args.sequences, args.seed, config, skip_existing=not args.overwrite, start=args.start
     )
@@ -143,10 +158,13 @@ def _real_pairs(args: argparse.Namespace) -> int:
 def _stats(args: argparse.Namespace) -> int:
     from terrain.data.stats import write_stats
 
-    doc = write_stats([str(c) for c in args.cache], args.out, args.limit)
+    if args.name is not None and len(args.name) != len(args.cache):
+        print(f"error: got {len(args.name)} --name for {len(args.cache)} --cache (one each, or none)", file=sys.stderr)
+        return 2
+    doc = write_stats([str(c) for c in args.cache], args.out, args.limit, args.name)
     keys = ("returns_per_scan", "road_share", "sidewalk_share", "vegetation_terrain_share", "road_width_m")
     for s in doc["caches"]:
-        print(json.dumps({"cache": s["cache"], **{k: s[k] for k in keys}}))
+        print(json.dumps({"cache": s["cache"], **{k: s[k] for k in keys}, "height_bands": s["height_bands"]}))
     return 0
 
 
@@ -155,7 +173,8 @@ def _show(args: argparse.Namespace) -> int:
     from terrain.data.figures import plot_layouts, plot_sample
 
     if args.layouts:
-        print(plot_layouts(args.out_dir / f"{args.prefix}synth_layouts.png"))
+        name = "synth_layouts.png" if args.profile == "default" else f"synth_{args.profile}_layouts.png"
+        print(plot_layouts(args.out_dir / f"{args.prefix}{name}", profile=args.profile))
     if args.cache is None:
         if not args.layouts:
             print("error: show needs --cache CACHE and/or --layouts", file=sys.stderr)
