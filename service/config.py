@@ -204,6 +204,11 @@ class Settings(BaseSettings):
             )
         if self.version_policy == "specific" and not self.versions:
             raise ValueError("version_policy=specific needs TERRAIN_VERSIONS, a JSON list such as [1, 3]")
+        if 0 < self.max_queue_wait_ms < self.max_queue_delay_ms:
+            raise ValueError(
+                f"max_queue_wait_ms ({self.max_queue_wait_ms:g}) must be 0 (no wait budget) or at least "
+                f"max_queue_delay_ms ({self.max_queue_delay_ms:g}): a lone request already waits that long for its batch"
+            )
         if self.max_uploads_per_client > self.max_uploads:
             raise ValueError(
                 f"max_uploads_per_client ({self.max_uploads_per_client}) must be <= max_uploads ({self.max_uploads})"

@@ -67,3 +67,10 @@ def test_invalid_configuration_exits_2_naming_the_setting() -> None:
     out = subprocess.run([sys.executable, "-m", "service"], cwd=Path(__file__).resolve().parents[2], env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "api_key must be at least 16 characters" in out.stderr
+
+
+def test_a_wait_budget_below_the_batch_delay_is_refused() -> None:
+    with pytest.raises(ValidationError, match=r"max_queue_wait_ms \(200\) must be 0 \(no wait budget\) or at least"):
+        Settings(max_queue_delay_ms=300, max_queue_wait_ms=200)
+    assert Settings(max_queue_delay_ms=300, max_queue_wait_ms=0).max_queue_wait_s is None
+    assert Settings(max_queue_delay_ms=300, max_queue_wait_ms=300).max_queue_wait_s == 0.3

@@ -15,7 +15,7 @@ def test_sigterm_finishes_accepted_requests(store: Path, real_scan: np.ndarray, 
         store, tmp_path / "service.log", timeout_s=120,
         TERRAIN_ZENOH_ENABLED="false", TERRAIN_WARMUP="false", TERRAIN_TORCH_THREADS="1",
         # a partial batch waits 1.5 s: the requests are certainly still in the batcher when SIGTERM arrives
-        TERRAIN_MAX_QUEUE_DELAY_MS="1500", TERRAIN_MAX_BATCH_SIZE="16",
+        TERRAIN_MAX_QUEUE_DELAY_MS="1500", TERRAIN_MAX_BATCH_SIZE="16", TERRAIN_MAX_QUEUE_WAIT_MS="0",
     )
     proc, url = svc.proc, svc.url
     try:

@@ -283,7 +283,8 @@ def test_sigterm_answers_every_query_in_flight(tmp_path: Path, scan_bytes: bytes
     write_version(tmp_path / "store", 1)
     # a partial batch waits 1.5 s: the queries are certainly still in the batcher when SIGTERM arrives
     svc = Service(tmp_path / "store", tmp_path / "service.log", TERRAIN_WARMUP="false",
-                  TERRAIN_MAX_QUEUE_DELAY_MS="1500", TERRAIN_MAX_BATCH_SIZE="16")
+                  TERRAIN_MAX_QUEUE_DELAY_MS="1500", TERRAIN_MAX_BATCH_SIZE="16",
+                  TERRAIN_MAX_QUEUE_WAIT_MS="0")  # no wait budget: the 1.5 s batches are on purpose
     session = open_client(svc.zenoh_endpoint)
     try:
         warm = zget(session, f"terrain/{MODEL}/predict", scan_bytes)
