@@ -63,6 +63,9 @@ class Settings(BaseSettings):
     # One core is left to preprocessing (fpsample holds the GIL, so it uses one core at most); measured by
     # bench/bench_service.py (bench/results/service.json).
     torch_threads: int = Field(default_factory=lambda: max(1, (os.cpu_count() or 2) - 1), ge=1, le=256)
+    # ... but a batch that runs while nothing else is in flight (one client, or a lull) has every core to
+    # itself: it runs on this many threads (bench/results/service.json: 1-client latency). 0 = torch_threads
+    torch_threads_idle: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
     default_deadline_ms: float | None = Field(default=None, gt=0, le=600_000)  # None = no deadline unless asked
 
@@ -207,7 +210,7 @@ class Settings(BaseSettings):
         if 0 < self.max_queue_wait_ms < self.max_queue_delay_ms:
             raise ValueError(
                 f"max_queue_wait_ms ({self.max_queue_wait_ms:g}) must be 0 (no wait budget) or at least "
-                f"max_queue_delay_ms ({self.max_queue_delay_ms:g}): a lone request already waits that long for its batch"
+                f"max_queue_delay_ms ({self.max_queue_delay_ms:g}): a lone request waits that long for its batch"
             )
         if self.max_uploads_per_client > self.max_uploads:
             raise ValueError(

@@ -99,8 +99,10 @@ class Pipeline:
             max_delay_s=settings.max_queue_delay_s,
             max_queue=settings.max_queue,
             metrics=metrics,
-            on_thread_start=lambda: torch.set_num_threads(settings.torch_threads),
+            on_thread_start=lambda: self._set_threads(settings.torch_threads),
         )
+        self._threads_now = 0  # torch threads of the inference thread, as last set
+        self._threads_idle = settings.torch_threads_idle or settings.torch_threads
         self._pool: ThreadPoolExecutor | None = None
         # Requests between admission and answer (preprocessing, queued, running). The count bounds memory
         # (each holds a decoded scan); the wait budget keeps accepted requests answerable in time.
@@ -162,10 +164,23 @@ class Pipeline:
             self._pool = None
 
     # --- inference thread ---
+    def _set_threads(self, n: int) -> None:
+        if n != self._threads_now:
+            torch.set_num_threads(n)
+            self._threads_now = n
+
+    def threads_for(self, batch_size: int) -> int:
+        """Torch threads for a batch: all of `torch_threads_idle` when nothing else is in flight (no request
+        preprocessing or waiting needs a core), else `torch_threads`. Read from the inference thread: the
+        count it reads may be a request old, which only picks the other setting for one batch."""
+        alone = self.admission_control.inflight <= batch_size
+        return self._threads_idle if alone else self.settings.torch_threads
+
     def run_batch(self, batch: list[Pending]) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
         """Stack a batch of one model version, forward once, split: (pred, conf, queue_s, inference_s) each."""
         lm: LoadedModel = batch[0].payload[0]
         x = np.stack([p.payload[1] for p in batch])  # (B, n_points, 3)
+        self._set_threads(self.threads_for(len(batch)))
         t0 = time.perf_counter()
         pred, conf = lm.forward(x)  # (B, M, 3), (B, M)
         inference_s = time.perf_counter() - t0

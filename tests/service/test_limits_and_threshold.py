@@ -86,5 +86,6 @@ def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path
             answer = s.recv(65536).decode(errors="replace")
         assert srv.runtime.pipeline.inflight == 0  # bodies are read before admission: no slot was taken
     assert answer.startswith("HTTP/1.1 408"), answer
-    detail = '"detail":"received 16 body bytes in 0.3 s; a body must arrive within 0.3 s (TERRAIN_BODY_TIMEOUT_S); gave up"'
+    detail = ('"detail":"received 16 body bytes in 0.3 s; a body must arrive within 0.3 s '
+              '(TERRAIN_BODY_TIMEOUT_S); gave up"')
     assert detail in answer, answer

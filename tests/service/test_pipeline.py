@@ -155,3 +155,32 @@ def test_decode_points_takes_over_a_bytearray_and_copies_bytes() -> None:
     assert np.array_equal(view, pts) and np.shares_memory(view, np.frombuffer(owned, np.float32))
     copied = decode_points(bytes(owned), "xyzi")
     assert np.array_equal(copied, pts) and copied.flags.writeable
+
+
+def test_a_batch_alone_in_flight_runs_on_the_idle_threads(store: Path, real_scan: np.ndarray) -> None:
+    """One client: the forward gets every core (torch_threads_idle); with others in flight, torch_threads."""
+    import torch
+
+    async def go(rt: ServiceRuntime):
+        p = rt.pipeline
+        seen: list[int] = []
+        inner = p.batcher.run_batch
+
+        def spy(batch):
+            out = inner(batch)
+            seen.append(torch.get_num_threads())  # as run_batch set them for this batch
+            return out
+
+        p.batcher.run_batch = spy
+        await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)
+        p.admission_control.inflight = 5  # as if four more requests were preprocessing or queued
+        try:
+            await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)
+        finally:
+            p.admission_control.inflight = 0
+        return seen, p.threads_for(1)
+
+    seen, now = run(store, go, torch_threads=1, torch_threads_idle=2, max_queue_wait_ms=0)
+    assert seen == [2, 1] and now == 2
+    seen, _ = run(store, go, torch_threads=1, torch_threads_idle=0, max_queue_wait_ms=0)  # 0: torch_threads
+    assert seen == [1, 1]

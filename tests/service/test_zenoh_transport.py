@@ -133,7 +133,8 @@ def test_an_unexpected_pipeline_error_is_a_500_reply_not_a_hanging_query(make_ru
     r = make_running(FakePipeline(fail=RuntimeError("boom")))
     (reply,) = list(r.client.get("terrain/m/predict", payload=SCAN.tobytes(), timeout=20))
     err = json.loads(reply.err.payload.to_bytes())
-    assert err == {"status": 500, "code": "internal_error", "detail": "unexpected server error (logged)"}  # no internals
+    # the exception's text stays in the log: a reply must not hand internals to whoever caused it
+    assert err == {"status": 500, "code": "internal_error", "detail": "unexpected server error (logged)"}
 
 
 def test_refused_queries_are_recorded_once_in_metrics(make_running) -> None:  # type: ignore[no-untyped-def]
