@@ -93,6 +93,9 @@ class Settings(BaseSettings):
     zenoh_stream_enabled: bool = True  # false on replicas behind a router, so each scan is answered once
     zenoh_stream_outputs: list[str] = Field(default_factory=lambda: list(OUTPUTS))
     zenoh_stream_model: str = DEFAULT_MODEL  # the model that answers stream scans
+    # robot streams served at once (more are dropped, `too_many_streams`). Each holds at most one scan waiting
+    # and one in flight, so this bounds the streams' memory: 64 x 2 x 2 MB KITTI scans = 256 MB
+    zenoh_max_streams: int = Field(default=64, ge=1, le=10_000)
 
     # --- Zenoh security: Zenoh's own mechanisms (service/zenoh_security.py, docs/zenoh.md "Security") ---
     zenoh_user: str | None = None  # usrpwd: the service's own login, presented to the router / peers it connects to

@@ -127,7 +127,8 @@ class ZenohTransport:
         )
         streams = "off"
         if s.zenoh_stream_enabled:  # off on load-balanced replicas: one consumer per stream keeps "latest only"
-            self._streams = LatestOnlyScheduler(self._loop, worker.process, self._count_drop)
+            self._streams = LatestOnlyScheduler(self._loop, worker.process, self._count_drop,
+                                                max_streams=self._settings.zenoh_max_streams)
             self._subscriber = self._session.declare_subscriber(s.zenoh_stream_key, self._on_sample)
             streams = f"{s.zenoh_stream_key} -> {s.zenoh_stream_outputs}"
         log.info(

@@ -239,3 +239,15 @@ def test_an_unusable_listen_endpoint_fails_start_with_the_setting_named(tmp_path
                 transport.start()
     finally:
         loop.close()
+
+
+def test_streams_beyond_zenoh_max_streams_are_dropped_and_counted(make_running) -> None:  # type: ignore[no-untyped-def]
+    """TERRAIN_ZENOH_MAX_STREAMS bounds the robots served at once (and so the streams' memory)."""
+    r = make_running(FakePipeline(release=threading.Event()), zenoh_stream_model="m", zenoh_max_streams=1)
+    r.client.put("robot/r1/lidar/points", SCAN.tobytes())  # held in the pipeline: r1's stream stays active
+    assert r.pipeline.started.acquire(timeout=10)
+    r.client.put("robot/r2/lidar/points", SCAN.tobytes())  # a second robot while r1 is served
+    reg = r.metrics.registry
+    wait_for(lambda: reg.get_sample_value("terrain_stream_frames_dropped_total", {"reason": "too_many_streams"}) == 1,
+             "the second robot's scan to be dropped as too_many_streams", 10)
+    r.pipeline.release.set()
