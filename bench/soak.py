@@ -11,7 +11,11 @@ SemanticKITTI scan. Attackers connect from 127.0.0.2, the good client from 127.0
    Goodput (answered with 200 per second) against capacity, accepted p99, errors by type
    (connections closed without an answer are `RemoteProtocolError` / `ReadError`), server RSS at rest
    and at peak, and how long after the end a lone request is back to its unloaded latency.
-4. `sigterm`:  `--sigterm-runs` runs of SIGTERM during 4-client keep-alive load; requests the server
+4. `robots`:   300 robots streaming over Zenoh for `--robots-s` seconds (each a 20k-point scan at 2 Hz:
+   loopback and one publisher process cannot carry 300 x 10 Hz x 2 MB). Server RSS at rest and at
+   peak, scans answered and dropped by reason, and whether latest-only held: every robot's answers
+   come in increasing `seq` order and none is older than one the robot already got.
+5. `sigterm`:  `--sigterm-runs` runs of SIGTERM during 4-client keep-alive load; requests the server
    received and never answered (the client saw the connection close without a response).
 
 CPU-heavy: run it alone (the project serialises such jobs with `flock /tmp/work/cpu.lock ...`).
@@ -207,6 +211,52 @@ def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload
 UNANSWERED = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
 
 
+def robots_phase(svc: ServiceProcess, scan: np.ndarray, n_robots: int, hz: float, duration_s: float) -> dict:
+    import zenoh
+
+    small = np.ascontiguousarray(scan[:: max(1, scan.shape[0] // 20_000)][:20_000]).tobytes()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([svc.zenoh_endpoint]))
+    got: dict[str, list[int]] = {}
+    lock = threading.Lock()
+
+    def on_answer(sample: zenoh.Sample) -> None:
+        robot = str(sample.key_expr).split("/")[1]
+        att = json.loads(sample.attachment.to_bytes()) if sample.attachment is not None else {}
+        with lock:
+            got.setdefault(robot, []).append(int(att.get("seq", -1)))
+
+    rest_mb = rss_mb(svc.proc.pid)
+    session = zenoh.open(conf)
+    try:
+        sub = session.declare_subscriber("robot/*/terrain/predicted", on_answer)
+        pubs = [session.declare_publisher(f"robot/r{i:03d}/lidar/points") for i in range(n_robots)]
+        t0 = time.monotonic()
+        seq = 0
+        with RssSampler(svc.proc.pid) as rss:
+            while time.monotonic() - t0 < duration_s:
+                tick = time.monotonic()
+                for pub in pubs:
+                    pub.put(small, attachment=json.dumps({"seq": seq, "fields": "xyzi"}).encode())
+                seq += 1
+                time.sleep(max(0.0, 1.0 / hz - (time.monotonic() - tick)))
+            time.sleep(3.0)  # the last answers in flight
+        sub.undeclare()
+    finally:
+        session.close()
+    in_order = all(all(a < b for a, b in zip(seqs, seqs[1:], strict=False)) for seqs in got.values())
+    drops = {}
+    for line in httpx.get(svc.url + "/metrics", timeout=10).text.splitlines():
+        if line.startswith("terrain_stream_frames_dropped_total{"):
+            reason = line.split('reason="')[1].split('"')[0]
+            drops[reason] = float(line.rsplit(" ", 1)[1])
+    return {"robots": n_robots, "hz": hz, "duration_s": duration_s, "scan_points": 20_000,
+            "scans_sent": seq * n_robots, "answers": sum(len(v) for v in got.values()),
+            "robots_answered": len(got), "dropped": drops, "latest_only_in_order": in_order,
+            "rss_rest_mb": round(rest_mb, 1), "rss_peak_mb": round(rss.peak_mb, 1)}
+
+
 def sigterm_run(store: Path, log: Path, body: bytes, env: dict[str, str]) -> dict[str, int]:
     svc = ServiceProcess(store, log, timeout_s=180, **env)
     counts = {"ok": 0, "unanswered": 0, "refused": 0, "other": 0}
@@ -246,13 +296,14 @@ def main() -> None:
     p.add_argument("--store", default=str(REPO / "model_store"))
     p.add_argument("--scan", default=str(DEFAULT_SCAN))
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--phases", default="stalled,halfopen,overload,sigterm")
+    p.add_argument("--phases", default="stalled,halfopen,overload,robots,sigterm")
     p.add_argument("--out", default=str(REPO / "bench" / "results" / "soak.json"))
     args = p.parse_args()
     quick = args.quick
     n_good = 40 if quick else 100
     overload_s = 20.0 if quick else 60.0
     sigterm_runs = 5 if quick else 20
+    robots_s = 15.0 if quick else 60.0
     body = np.fromfile(args.scan, dtype="<f4").tobytes()
     phases = args.phases.split(",")
     env = {"TERRAIN_ZENOH_ENABLED": "false"}
@@ -263,8 +314,9 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        if {"stalled", "halfopen", "overload"} & set(phases):
-            svc = ServiceProcess(Path(args.store), tmp / "service.log", timeout_s=180, **env)
+        if {"stalled", "halfopen", "overload", "robots"} & set(phases):
+            svc = ServiceProcess(Path(args.store), tmp / "service.log", timeout_s=180,
+                                 **({**env, "TERRAIN_ZENOH_ENABLED": "true"} if "robots" in phases else env))
             try:
                 good_client(svc.url, body, 10)  # warm
                 if "stalled" in phases:
@@ -278,6 +330,10 @@ def main() -> None:
                 if "overload" in phases:
                     results["overload"] = overload_phase(svc, body, 10.0 if quick else 20.0, overload_s, tmp)
                     print("overload:", json.dumps(results["overload"]), flush=True)
+                if "robots" in phases:
+                    scan = np.fromfile(args.scan, dtype="<f4").reshape(-1, 4)
+                    results["robots"] = robots_phase(svc, scan, 300, 2.0, robots_s)
+                    print("robots:", json.dumps(results["robots"]), flush=True)
             finally:
                 svc.stop()
         if "sigterm" in phases:
