@@ -83,14 +83,15 @@ spec:
             limits:
               cpu: "2"
               memory: 2Gi
-          # Start-up: import, model load, warm-up; bench/results/footprint.json. Liveness waits for it.
+          # Start-up (import, model load, warm-up; HTTP answers only then): at most 13 s in
+          # bench/results/footprint.json, on a loaded 2-core machine. 60 s here; liveness waits for it.
           startupProbe:
             httpGet:
               path: /v2/health/ready
               port: http
             periodSeconds: 2
             timeoutSeconds: 2
-            failureThreshold: 60
+            failureThreshold: 30
           # The image's HEALTHCHECK (interval 10 s, timeout 3 s, 3 retries): out of the Service while no
           # model is ready (or while draining), restarted only when the process stops answering at all.
           readinessProbe:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import shlex
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,9 @@ def manifest_files() -> list[Path]:
     return sorted(p for p in K8S.rglob("*.yaml") if p.name != "kustomization.yaml" and p not in NOT_MANIFESTS)
 
 
+@cache
 def all_objects() -> list[tuple[Path, dict[str, Any]]]:
+    """Parsed once per session: treat as read-only (copy.deepcopy before changing one)."""
     return [(p, d) for p in manifest_files() for d in load_yaml_docs(p)]
 
 

@@ -46,6 +46,13 @@ spec:
         limits:
           cpu: "2"
           memory: 2Gi
+      startupProbe:  # as in ../terrain.yaml
+        httpGet:
+          path: /v2/health/ready
+          port: 8080
+        periodSeconds: 2
+        timeoutSeconds: 2
+        failureThreshold: 30
       readinessProbe:
         httpGet:
           path: /v2/health/ready
