@@ -84,13 +84,17 @@ class Batcher:
         max_queue: int,
         metrics: Metrics | None = None,
         on_thread_start: Callable[[], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        # `clock` (seconds) times enqueues, deadlines and the batch delay; a test passes a fake one so that
+        # whether a batch waits is decided by the clock it sets, not by how fast the threads happen to run
         self.run_batch = run_batch
         self.max_batch_size = max_batch_size
         self.max_delay_s = max_delay_s
         self.max_queue = max_queue
         self.metrics = metrics or Metrics(max_batch_size)
         self._on_thread_start = on_thread_start
+        self._clock = clock
         self._pending: list[Pending] = []
         self._cond = threading.Condition()
         self._stopping = False
@@ -120,18 +124,21 @@ class Batcher:
         return max(1.0, round(self._last_batch_s * (1 + len(self._pending) / self.max_batch_size), 1))
 
     def submit(self, key: Hashable, payload: Any, deadline: float | None = None) -> concurrent.futures.Future[Any]:
-        """Queue one request; its future gets run_batch's result, or a ServiceError (503 / 504 / 500)."""
+        """Queue one request (`deadline`: absolute seconds on the batcher's clock); its future gets run_batch's
+        result, or a ServiceError (503 / 504 / 500)."""
         with self._cond:
             if self._stopping or self._thread is None:
-                raise ServiceError(503, "shutting_down", "the service is shutting down; retry on another instance",
-                                   retry_after_s=1.0)
+                raise ServiceError(
+                    503, "shutting_down", "the service is shutting down; retry on another instance", retry_after_s=1.0
+                )
             if len(self._pending) >= self.max_queue:
                 raise ServiceError(
-                    503, "queue_full",
+                    503,
+                    "queue_full",
                     f"the inference queue holds its maximum of {self.max_queue} requests; retry later",
                     retry_after_s=self.retry_after_s(),
                 )
-            p = Pending(key=key, payload=payload, enqueued_at=time.monotonic(), deadline=deadline)
+            p = Pending(key=key, payload=payload, enqueued_at=self._clock(), deadline=deadline)
             self._pending.append(p)
             self.metrics.queue_depth.set(len(self._pending))
             self._cond.notify()
@@ -144,7 +151,7 @@ class Batcher:
                 if self._stopping and not self._pending:
                     return None
                 delay = 0.0 if self._stopping else self.max_delay_s
-                col = collect_batch(self._pending, time.monotonic(), self.max_batch_size, delay)
+                col = collect_batch(self._pending, self._clock(), self.max_batch_size, delay)
                 self._pending = col.remaining
                 self.metrics.queue_depth.set(len(self._pending))
                 if col.batch or col.expired:
@@ -158,17 +165,20 @@ class Batcher:
             batch, expired = nxt
             for p in expired:
                 if p.future.set_running_or_notify_cancel():
-                    p.future.set_exception(ServiceError(
-                        504, "deadline_exceeded",
-                        f"the request's deadline passed after {1000 * (time.monotonic() - p.enqueued_at):.1f} ms "
-                        "in the queue; it was not run",
-                    ))
+                    p.future.set_exception(
+                        ServiceError(
+                            504,
+                            "deadline_exceeded",
+                            f"the request's deadline passed after {1000 * (self._clock() - p.enqueued_at):.1f} ms "
+                            "in the queue; it was not run",
+                        )
+                    )
             batch = [p for p in batch if p.future.set_running_or_notify_cancel()]  # skip cancelled callers
             if batch:
                 self._run(batch)
 
     def _run(self, batch: list[Pending]) -> None:
-        t0 = time.monotonic()
+        t0 = self._clock()
         for p in batch:
             p.started_at = t0
         try:
@@ -182,6 +192,6 @@ class Batcher:
                 p.future.set_exception(err)
             return
         finally:
-            self._last_batch_s = time.monotonic() - t0
+            self._last_batch_s = self._clock() - t0
         for p, r in zip(batch, results, strict=True):
             p.future.set_result(r)

@@ -204,8 +204,9 @@ def test_submit_before_start_or_after_stop_is_503_shutting_down_with_retry_after
 
 
 def test_the_inference_thread_is_named_and_does_not_keep_the_process_alive() -> None:
-    b = Batcher(lambda batch: [threading.current_thread() for _ in batch], max_batch_size=1, max_delay_s=0.0,
-                max_queue=1)
+    b = Batcher(
+        lambda batch: [threading.current_thread() for _ in batch], max_batch_size=1, max_delay_s=0.0, max_queue=1
+    )
     b.start()
     try:
         thread = b.submit("k", None).result(10)
@@ -267,7 +268,8 @@ def test_the_deadline_error_says_how_long_the_request_waited() -> None:
     b.stop()
     detail = exc.value.detail
     assert detail.startswith("the request's deadline passed after ") and detail.endswith(
-        " ms in the queue; it was not run"), detail
+        " ms in the queue; it was not run"
+    ), detail
     ms = float(detail.split(" after ")[1].split(" ms")[0])
     assert waited_ms - 1 <= ms < waited_ms + 10_000, (ms, waited_ms)  # from its enqueue time, in ms
 
@@ -280,8 +282,13 @@ def test_each_run_records_its_start_time_and_duration_and_calls_the_thread_hook(
         seen.extend((threading.current_thread().name, x.enqueued_at, x.started_at) for x in batch)
         return [None for _ in batch]
 
-    b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=2,
-                on_thread_start=lambda: hook_threads.append(threading.current_thread().name))
+    b = Batcher(
+        run,
+        max_batch_size=1,
+        max_delay_s=0.0,
+        max_queue=2,
+        on_thread_start=lambda: hook_threads.append(threading.current_thread().name),
+    )
     b.start()
     try:
         b.submit("k", None).result(10)
@@ -289,7 +296,7 @@ def test_each_run_records_its_start_time_and_duration_and_calls_the_thread_hook(
     finally:
         b.stop()
     assert hook_threads == ["inference"]
-    (name, enqueued, started), = seen
+    ((name, enqueued, started),) = seen
     assert name == "inference" and started is not None and enqueued <= started <= time.monotonic()
     assert 0 <= b._last_batch_s < 5
 
@@ -310,8 +317,12 @@ def test_a_partial_batch_waits_for_the_delay_and_batches_never_mix_keys() -> Non
 
 def test_a_partial_batch_waits_for_its_group_to_fill_within_the_delay() -> None:
     batches: list[list[int]] = []
-    b = Batcher(lambda batch: batches.append([x.payload for x in batch]) or [0] * len(batch), max_batch_size=3,
-                max_delay_s=60.0, max_queue=8)
+    b = Batcher(
+        lambda batch: batches.append([x.payload for x in batch]) or [0] * len(batch),
+        max_batch_size=3,
+        max_delay_s=60.0,
+        max_queue=8,
+    )
     b.start()
     try:
         futs = [b.submit("k", i) for i in range(3)]  # the first waits (up to a minute) for the other two
@@ -319,3 +330,75 @@ def test_a_partial_batch_waits_for_its_group_to_fill_within_the_delay() -> None:
     finally:
         b.stop()
     assert batches == [[0, 1, 2]]
+
+
+class FakeClock:
+    """A `time.monotonic` stand-in that reads `now` (set by the test); `inference_read` is set whenever the
+    inference thread reads it, i.e. whenever that thread has looked at the queue."""
+
+    def __init__(self, now: float) -> None:
+        self.now = now
+        self.inference_read = threading.Event()
+
+    def __call__(self) -> float:
+        if threading.current_thread().name == "inference":
+            self.inference_read.set()
+        return self.now
+
+
+def test_a_lone_request_waits_for_its_batch_to_fill_while_the_clock_is_inside_the_delay() -> None:
+    clock, batches = FakeClock(100.0), []
+    b = Batcher(
+        lambda batch: batches.append([x.payload for x in batch]) or [0] * len(batch),
+        max_batch_size=3,
+        max_delay_s=0.5,
+        max_queue=8,
+        clock=clock,
+    )
+    b.start()
+    try:
+        with b._cond:  # the inference thread cannot look at the queue before the request is in it
+            first = b.submit("k", 0)
+            clock.inference_read.clear()
+        assert clock.inference_read.wait(10)  # it has looked at the lone request at t = 100.0 ...
+        with b._cond:  # ... and decided under the lock: wait for the group (still queued), or run it alone
+            assert b.depth == 1 and batches == [] and not first.done()
+        futs = [first, b.submit("k", 1), b.submit("k", 2)]  # the third fills the batch
+        assert [f.result(10) for f in futs] == [0, 0, 0]
+    finally:
+        b.stop()
+    assert batches == [[0, 1, 2]]
+
+
+def test_stop_runs_a_waiting_partial_batch_at_once_whatever_the_delay() -> None:
+    clock = FakeClock(100.0)  # never moves: a batch left to wait for any delay would never run
+    b = Batcher(
+        lambda batch: [x.payload * 10 for x in batch], max_batch_size=3, max_delay_s=60.0, max_queue=8, clock=clock
+    )
+    b.start()
+    fut = b.submit("k", 1)
+    b.stop(timeout_s=5)  # returns after 5 s with the request still queued if stop() let it wait
+    assert fut.done() and fut.result(0) == 10
+
+
+def test_the_deadline_error_gives_the_queue_wait_in_milliseconds_of_the_clock() -> None:
+    clock = FakeClock(100.0)
+    b = Batcher(lambda batch: [None] * len(batch), max_batch_size=4, max_delay_s=60.0, max_queue=4, clock=clock)
+    b.start()
+    try:
+        doomed = b.submit("k", 1, deadline=100.5)
+        clock.now = 102.0
+        b.submit("k", 2)  # wakes the inference thread, which now finds the deadline passed
+        exc = doomed.exception(10)
+    finally:
+        b.stop()
+    assert isinstance(exc, ServiceError) and (exc.status, exc.code) == (504, "deadline_exceeded")
+    assert exc.detail == "the request's deadline passed after 2000.0 ms in the queue; it was not run"
+
+
+def test_with_no_delay_a_partial_batch_runs_at_once_and_with_one_it_waits_out_the_rest() -> None:
+    pending = [p("a", 10.0), p("a", 10.1)]
+    now = collect_batch(pending, now=10.1, max_batch_size=8, max_delay_s=0.0)  # what stop() drains with
+    assert now.batch == pending and now.wait_s is None
+    later = collect_batch(pending, now=10.1, max_batch_size=8, max_delay_s=0.25)
+    assert later.batch == [] and later.remaining == pending and later.wait_s == pytest.approx(0.15)
