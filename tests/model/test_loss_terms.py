@@ -208,3 +208,59 @@ def test_confidences_of_exactly_0_and_1_are_clamped_and_a_single_anchor_counts()
     assert float(t["conf"]) == pytest.approx(float(F.binary_cross_entropy(clamped, target)), rel=1e-9)
     want = F.binary_cross_entropy_with_logits(b["anchor_logits"][:, :1], b["anchor_target"][:, :1].double())
     assert float(t["anchor"]) == pytest.approx(float(want), rel=1e-9) and float(t["anchor"]) > 0
+
+
+def _candidate_repulsion(pred: np.ndarray, n_queries: int, h_m: float, k: int, coarse_k: int) -> float:
+    """`repulsion`'s approximation by loops: a point's candidates are the other points of the coarse_k + 1
+    patches whose centroids are nearest its own patch's centroid (its own patch first); it takes its k
+    nearest candidates, or all of them when there are fewer."""
+    s = len(pred) // n_queries
+    patches = pred.reshape(n_queries, s, 3)
+    centres = patches.mean(axis=1)
+    kc = min(coarse_k + 1, n_queries)
+    hinges = []
+    for q in range(n_queries):
+        near = np.argsort(np.linalg.norm(centres - centres[q], axis=1))[:kc]
+        cand = patches[near].reshape(-1, 3)
+        for i in range(s):
+            d = np.delete(np.linalg.norm(cand - patches[q, i], axis=1), int(np.flatnonzero(near == q)[0]) * s + i)
+            hinges.extend(np.maximum(h_m - np.sort(d)[:k], 0))
+    return float(np.mean(hinges))
+
+
+def _overlapping_patches(seed: int) -> np.ndarray:
+    """6 patches of 3 points whose spread (1.5 m) is larger than their spacing (1 m): a point's true nearest
+    neighbours often lie in patches whose centroids are not among the nearest."""
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([10 + np.arange(6.0), np.zeros(6), np.full(6, -1.7)])
+    return (centres[:, None] + rng.normal(0, 1.5, (6, 3, 3))).reshape(-1, 3)
+
+
+@pytest.mark.parametrize(("k", "coarse_k"), [(3, 1), (2, 2), (10, 1)])  # k = 10: more than the 5 candidates
+def test_repulsion_searches_only_the_candidate_patches_of_the_nearest_centroids(k: int, coarse_k: int) -> None:
+    pts = np.stack([_overlapping_patches(seed) for seed in range(3)])
+    want = [_candidate_repulsion(p, 6, 2.0, k, coarse_k) for p in pts]
+    assert want != pytest.approx([_naive_repulsion(p, 2.0, k) for p in pts]), "the case must tell the two apart"
+    got = repulsion(torch.tensor(pts), 6, 2.0, k, coarse_k)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-6, atol=1e-9)
+
+
+def test_repulsion_builds_its_index_tensors_on_the_predictions_device() -> None:
+    # the meta device stands in for a GPU: a helper tensor made on the CPU cannot meet a meta tensor
+    pred = torch.empty(2, 8 * 2, 3, device="meta")
+    out = repulsion(pred, 8, 1.0, 4, 3)
+    assert out.device.type == "meta" and tuple(out.shape) == (2,)
+
+
+def test_a_prediction_exactly_at_the_confidence_radius_is_a_negative_strictly_closer_a_positive() -> None:
+    pred = torch.tensor([[[10.0, 0.0, -1.7], [10.3, 0.0, -1.7]]])  # on the target, and ~0.3 m from it
+    y, valid, mask = torch.tensor([[[10.0, 0.0, -1.7]]]), torch.tensor([True]), torch.zeros(1, 256, 256)
+    conf = torch.tensor([[0.7, 0.6]])
+    radius_m = float(nearest(pred, y)[0][0, 1])  # the distance the loss measures for the second point
+
+    def conf_term(r: float) -> float:
+        return float(terrain_loss(pred, conf, y, valid, mask, 1, LossConfig(conf_radius_m=r))["conf"])
+
+    assert conf_term(radius_m) == pytest.approx(-(np.log(0.7) + np.log(1 - 0.6)) / 2, rel=1e-5)  # targets 1, 0
+    inside_m = float(np.nextafter(np.float32(radius_m), np.float32(1)))
+    assert conf_term(inside_m) == pytest.approx(-(np.log(0.7) + np.log(0.6)) / 2, rel=1e-5)  # targets 1, 1
