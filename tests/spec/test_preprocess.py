@@ -125,3 +125,20 @@ def test_the_naive_sampler_setting_uses_the_reference_fps():
     np.testing.assert_array_equal(fps_indices(pts, 16, spec), naive_fps(pts, 16))
     fast = fps_indices(pts, 16, PreprocessSpec(n_points=16, min_points=1))
     assert fast.dtype == np.int64 and len(set(fast.tolist())) == 16
+
+
+def test_the_fast_sampler_gives_the_recorded_sample_of_a_fixed_scan():
+    """The sample is part of the contract: the caches the shipped model was trained on and the service's
+    golden answers were made with it. A changed start index, bucket height or fpsample release that picks
+    another (equally valid) sample shows here, not only in the wire golden. Recorded with fpsample 1.0.2."""
+    pts = np.random.default_rng(7).uniform(0, 10, (200, 3)).astype(np.float32)
+    idx = fps_indices(pts, 8, PreprocessSpec(n_points=8, min_points=1))
+    assert idx.tolist() == [123, 115, 2, 141, 191, 185, 118, 121]
+
+
+def test_exactly_n_points_in_the_roi_are_passed_through_in_their_own_order():
+    pts = _scan(4000, seed=5)
+    roi = crop_roi(pts, PreprocessSpec())
+    spec = PreprocessSpec(n_points=len(roi), min_points=1)  # nothing to sample away: the scan is kept as it is
+    out = preprocess(pts, spec)
+    assert out.n_in_roi == len(roi) and np.array_equal(out.points_xyz, roi)
