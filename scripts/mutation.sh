@@ -17,7 +17,7 @@ WORK=$ROOT/.mutation/src
 # (the rest of service/http/body.py and service/pipeline.py is exercised by the slower HTTP tests; of
 # the manifest, the parsing and validation that carry the confidence threshold).
 DEFAULT=(
-  'terrain.model.loss.*' 'terrain.model.metrics.*'
+  'terrain.model.loss.*' 'terrain.model.metrics.*' 'terrain.data.targets.*'
   'terrain_spec.grid.*' 'terrain_spec.preprocess.*'
   'terrain_spec.manifest.xǁModelManifestǁfrom_dict__*' 'terrain_spec.manifest.xǁModelManifestǁvalidate__*'
   'service.batcher.*'
