@@ -216,13 +216,12 @@ def test_bad_messages_are_counted_and_logged_once_and_the_stream_goes_on(
     short_step = PointCloud2(**{**good.__dict__, "point_step": 8})
     bad = {"bad_cdr": cdr(good)[:5000], "missing_field": cdr(no_z), "bad_layout": cdr(short_step)}
     before = {r: metric(service, "terrain_ros_messages_dropped_total", reason=r) for r in bad}
-    for raw in bad.values():
+    for reason, raw in bad.items():  # one at a time: back to back they would replace each other (latest only)
         robot1.publish(raw)
-        time.sleep(0.2)  # one at a time: back to back they would replace each other (latest only)
-    deadline = time.monotonic() + 20
-    while any(metric(service, "terrain_ros_messages_dropped_total", reason=r) == before[r] for r in bad):
-        assert time.monotonic() < deadline, "the bad messages were not counted"
-        time.sleep(0.1)
+        deadline = time.monotonic() + 20
+        while metric(service, "terrain_ros_messages_dropped_total", reason=reason) == before[reason]:
+            assert time.monotonic() < deadline, f"the {reason} message was not counted"
+            time.sleep(0.05)
     stamped = PointCloud2(**{**good.__dict__, "header": Header(stamp=Time(sec=77, nanosec=0), frame_id="lidar")})
     robot1.publish(cdr(stamped))
     assert robot1.wait_for(lambda a: any(m.header.stamp.sec == 77 for _, m, _ in a)), "no answer after bad messages"
@@ -245,10 +244,14 @@ def test_a_burst_is_answered_latest_only(service: ServiceProcess, robot1: Robot,
     for raw in burst:
         robot1.publish(raw)
     assert robot1.wait_for(lambda a: any(m.header.stamp.sec == 1000 + n - 1 for _, m, _ in a))  # the newest
-    time.sleep(0.5)
-    stamps = [m.header.stamp.sec for topic, m, _ in robot1.answers if topic.endswith("/predicted")]
+    deadline = time.monotonic() + 20
+    while True:  # until every message of the burst is accounted for: answered, or dropped as stale
+        stamps = [m.header.stamp.sec for topic, m, _ in robot1.answers if topic.endswith("/predicted")]
+        stale = metric(service, "terrain_ros_messages_dropped_total", reason="stale") - stale_before
+        if len(stamps) + stale >= n or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert stamps == sorted(stamps)
-    stale = metric(service, "terrain_ros_messages_dropped_total", reason="stale") - stale_before
     assert stale >= 1 and len(stamps) + stale == n, (stamps, stale)
 
 

@@ -142,9 +142,9 @@ def test_without_credentials_or_with_a_wrong_password_zenoh_refuses_the_session(
             ZenohClient(connect=[usrpwd.zenoh_endpoint], security=security, timeout_s=2)
     for security in (None, wrong):  # peer mode: the session opens but no link is made; nothing comes back
         with peer(usrpwd.zenoh_endpoint, security) as session:
-            time.sleep(0.3)
-            assert list(session.info.peers_zid()) == []
+            # the query waits its 1.5 s for an answer; a link made in that time would show in peers_zid
             assert list(session.get(f"terrain/{FIXTURE_MODEL}/predict", payload=scan_bytes, timeout=1.5)) == []
+            assert list(session.info.peers_zid()) == []
 
 
 def test_unauthenticated_scans_never_reach_the_service_and_its_predictions_are_not_heard(
@@ -162,15 +162,21 @@ def test_unauthenticated_scans_never_reach_the_service_and_its_predictions_are_n
     with peer(usrpwd.zenoh_endpoint) as anon:
         anon.declare_subscriber("robot/**", lambda s: heard.append(str(s.key_expr)))
         anon.put("robot/intruder/lidar/points", scan_bytes)
-        time.sleep(1.5)  # an accepted scan is answered in well under a second by the tiny model
-        assert metric(usrpwd, "terrain_request_duration_seconds_count", transport="zenoh_stream") == streamed
         with ZenohStream("r1", on_result=on_result, connect=[usrpwd.zenoh_endpoint], security=ROBOT) as stream:
             deadline = time.monotonic() + 20
             while not done.is_set():  # the logged-in robot's stream works (its subscriber may need a moment)
                 assert time.monotonic() < deadline, "the authenticated robot got no prediction"
                 stream.publish(scan_array(scan_bytes), seq=len(results))
                 done.wait(1.0)
-            time.sleep(0.3)
+            # every stream answer the service counted is one r1 received: the intruder's scan, put before any
+            # of r1's, was never answered (were it, the count would stay one ahead of r1's answers)
+            deadline = time.monotonic() + 20
+            while metric(usrpwd, "terrain_request_duration_seconds_count", transport="zenoh_stream") - streamed != len(
+                results
+            ):
+                assert time.monotonic() < deadline, "the service answered a stream scan r1 did not send"
+                done.wait(0.05)
+        assert list(anon.info.peers_zid()) == []  # no link was ever made: nothing could reach the intruder
     # only its own put, delivered inside its own session: nothing of r1's scans or predictions
     assert heard == ["robot/intruder/lidar/points"], "a session without credentials received stream samples"
     assert results[0].key == "robot/r1/terrain/predicted"
@@ -189,8 +195,9 @@ def test_with_credentials_the_answer_is_the_http_answer(usrpwd: ServiceProcess, 
         while not list(session.info.peers_zid()):
             assert time.monotonic() < deadline, "the authenticated peer did not connect"
             time.sleep(0.05)
-        time.sleep(0.1)
-        (reply,) = list(session.get(f"terrain/{FIXTURE_MODEL}/predict", payload=scan_bytes, timeout=30))
+        while not (replies := list(session.get(f"terrain/{FIXTURE_MODEL}/predict", payload=scan_bytes, timeout=30))):
+            assert time.monotonic() < deadline, "the service's queryable did not reach the authenticated peer"
+        (reply,) = replies
         assert reply.ok is not None
         np.testing.assert_array_equal(np.frombuffer(reply.ok.payload.to_bytes(), "<f4").reshape(-1, 4), expected)
 
