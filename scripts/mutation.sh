@@ -14,14 +14,17 @@ ROOT=$PWD
 PY=${PYTHON:-$ROOT/.venv/bin/python}
 WORK=$ROOT/.mutation/src
 # The functions mutated: whole modules, except where only the limit and threshold code is in scope
-# (the rest of service/http/body.py and service/pipeline.py is exercised by the slower HTTP tests; of
-# the manifest, the parsing and validation that carry the confidence threshold).
+# (of service/http/body.py the body limit and the upload rules, the rest is exercised by the slower HTTP
+# tests; of service/pipeline.py `format_rows`; of the manifest, the parsing and validation that carry the
+# confidence threshold). mutmut skips functions under a decorator other than @classmethod/@staticmethod
+# (`UploadGate.enter`, `_body_read_errors`, `Admission.enter`: context managers, tested all the same).
 DEFAULT=(
   'terrain.model.loss.*' 'terrain.model.metrics.*' 'terrain.data.targets.*'
   'terrain_spec.grid.*' 'terrain_spec.preprocess.*'
   'terrain_spec.manifest.xǁModelManifestǁfrom_dict__*' 'terrain_spec.manifest.xǁModelManifestǁvalidate__*'
   'service.batcher.*'
-  'service.http.body.x_read_body__*' 'service.http.body.x__read_exact__*' 'service.admission.*'
+  'service.http.body.x_read_body__*' 'service.http.body.x__read_exact__*'
+  'service.http.body.xǁUploadPolicyǁ*' 'service.http.body.xǁUploadGateǁ*' 'service.admission.*'
   'service.pipeline.x_format_rows__*'
 )
 [ $# -gt 0 ] || set -- "${DEFAULT[@]}"  # the summary always counts the default scope
