@@ -42,6 +42,11 @@ class PreprocessSpec:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         if not 1 <= self.min_points <= self.n_points:
             raise ValueError(f"need 1 <= min_points <= n_points, got {self.min_points}, {self.n_points}")
+        if len(self.roi_min_m) != 3 or len(self.roi_max_m) != 3:  # a manifest written by hand may hold two
+            raise ValueError(
+                f"roi_min_m and roi_max_m must each be 3 values (x, y, z in metres), "
+                f"got {list(self.roi_min_m)} and {list(self.roi_max_m)}"
+            )
         if any(lo >= hi for lo, hi in zip(self.roi_min_m, self.roi_max_m, strict=True)):
             raise ValueError(f"empty ROI: min {self.roi_min_m} max {self.roi_max_m}")
 

@@ -110,6 +110,14 @@ def test_spec_checks_name_what_is_wrong():
     assert PreprocessSpec(n_points=8, min_points=1).min_points == 1  # one point is enough to pad from
     with pytest.raises(ValueError, match=r"^empty ROI: min "):
         PreprocessSpec(roi_min_m=(0.0, 0.0, 1.0), roi_max_m=(10.0, 10.0, 1.0))  # a zero-height box
+    msg = (
+        r"^roi_min_m and roi_max_m must each be 3 values \(x, y, z in metres\), "
+        r"got \[0.0, -5.0\] and \[10.0, 5.0, 1.0\]$"
+    )
+    with pytest.raises(ValueError, match=msg):
+        PreprocessSpec.from_dict({"roi_min_m": [0, -5], "roi_max_m": [10, 5, 1]})
+    with pytest.raises(ValueError, match=r"got \[0.0, -5.0, -2.0\] and \[10.0, 5.0, 1.0, 9.0\]$"):
+        PreprocessSpec(roi_min_m=(0.0, -5.0, -2.0), roi_max_m=(10.0, 5.0, 1.0, 9.0))
 
 
 def test_spec_from_json_lists_gives_tuples_and_ignores_unknown_keys():
