@@ -105,3 +105,52 @@ def test_on_change_sees_every_count() -> None:
         with adm.enter():
             pass
     assert seen == [1, 2, 1, 0]
+
+
+def _hold(adm: Admission, n: int) -> list:
+    """Enter n places and keep them (a dropped context manager would close, and free its place)."""
+    held = [adm.enter() for _ in range(n)]
+    for cm in held:
+        cm.__enter__()
+    return held
+
+
+def test_a_wait_exactly_at_the_budget_is_admitted_and_the_refusal_gives_both_in_milliseconds() -> None:
+    clock = Clock()
+    adm = Admission(1000, 0.625, min_inflight=0, alpha=1.0, clock=clock)
+    with adm.enter():
+        clock.t += 0.125  # 125 ms per request (binary fractions: the products below are exact)
+    held = _hold(adm, 4)
+    assert adm.expected_wait_s() == 0.625 and adm.refusal() is None  # (4 + 1) x 125 ms: the budget, admitted
+    held += _hold(adm, 1)
+    err = adm.refusal()
+    assert err is not None and (err.status, err.code, err.retry_after_s) == (503, "queue_full", 1.0)
+    assert err.detail == (
+        "the service is overloaded: a new request would wait about 750 ms, over its budget of 625 ms "
+        "(TERRAIN_MAX_QUEUE_WAIT_MS); retry later"
+    )
+
+
+def test_the_count_refusal_says_when_to_retry_one_second_before_any_estimate() -> None:
+    clock = Clock()
+    adm = Admission(1, None, min_inflight=0, alpha=1.0, clock=clock)
+    assert adm.retry_after_s() == 1.0  # nothing measured yet
+    held = _hold(adm, 1)
+    err = adm.refusal()
+    assert err is not None and (err.status, err.code, err.retry_after_s) == (503, "queue_full", 1.0)
+    slow = Admission(1, None, min_inflight=0, alpha=1.0, clock=clock)
+    with slow.enter():
+        clock.t += 2.5
+    held += _hold(slow, 1)
+    err = slow.refusal()
+    assert err is not None and err.retry_after_s == 5.0  # (1 + 1) x 2.5 s, rounded up to whole seconds
+
+
+def test_by_default_each_completion_moves_the_estimate_a_twentieth_of_the_way() -> None:
+    clock = Clock()
+    adm = Admission(10, None, min_inflight=0, clock=clock)
+    with adm.enter():
+        clock.t += 1.0
+    with adm.enter():
+        clock.t += 3.0
+    assert adm.service_s == pytest.approx(1.0 + 0.05 * (3.0 - 1.0))
