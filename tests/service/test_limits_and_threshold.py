@@ -72,20 +72,22 @@ def test_the_manifests_threshold_decides_which_rows_come_back(tmp_path: Path) ->
     assert (rows[:, 3] >= 0.8).all()
 
 
+@pytest.mark.parametrize("n_sent", [0, 16])  # 0: the headers and then nothing, the clock runs from the start
 @pytest.mark.parametrize("framing", ["content-length", "chunked"])
-def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path, framing: str) -> None:
+def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path, framing: str, n_sent: int) -> None:
     head = f"POST /v1/models/{FIXTURE_MODEL}/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
-    if framing == "chunked":  # one 16-byte chunk, then nothing
-        request = (head + "Transfer-Encoding: chunked\r\n\r\n10\r\n").encode() + b"\0" * 16 + b"\r\n"
+    if framing == "chunked":  # one 16-byte chunk (or none), then nothing
+        chunk = b"10\r\n" + b"\0" * 16 + b"\r\n" if n_sent else b""
+        request = (head + "Transfer-Encoding: chunked\r\n\r\n").encode() + chunk
     else:
-        request = (head + "Content-Length: 1600\r\n\r\n").encode() + b"\0" * 16
+        request = (head + "Content-Length: 1600\r\n\r\n").encode() + b"\0" * n_sent
     with serve(make_settings(store, body_timeout_s=0.3)) as srv:
         host, port = srv.url.removeprefix("http://").split(":")
-        with socket.create_connection((host, int(port)), timeout=30) as s:
+        with socket.create_connection((host, int(port)), timeout=10) as s:
             s.sendall(request)
             answer = s.recv(65536).decode(errors="replace")
         assert srv.runtime.pipeline.inflight == 0  # bodies are read before admission: no slot was taken
     assert answer.startswith("HTTP/1.1 408"), answer
-    detail = ('"detail":"received 16 body bytes in 0.3 s; a body must arrive within 0.3 s '
+    detail = (f'"detail":"received {n_sent} body bytes in 0.3 s; a body must arrive within 0.3 s '
               '(TERRAIN_BODY_TIMEOUT_S); gave up"')
     assert detail in answer, answer

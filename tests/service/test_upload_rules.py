@@ -90,3 +90,8 @@ def test_upload_places_are_bounded_per_client_address_and_in_total_and_freed_on_
     assert gate.active == 0 and gate._per_client == {}
     with gate.enter("10.0.0.1"), gate.enter("10.0.0.1"):  # both places of that host are back
         assert gate.active == 2
+
+
+def test_any_positive_rate_is_a_rule_even_one_byte_per_second() -> None:
+    slow = UploadPolicy(timeout_s=30.0, grace_s=2.0, min_rate_bps=1.0)
+    assert slow.deadline(100.0, 0) == 102.0 and slow.deadline(100.0, 3) == 105.0
