@@ -45,6 +45,8 @@ def test_remove_covered_keeps_a_g_point_at_d_y_or_beyond_and_drops_one_closer() 
     assert remove_covered(g, x, 0.4).tolist() == g.tolist()  # a smaller buffer removes nothing here
     assert remove_covered(g, x, 1.6).tolist() == []
     assert remove_covered(g, np.zeros((0, 3), np.float32), 1.0).tolist() == g.tolist()  # no X: all of G
+    assert remove_covered(g[:1], x, 1.0).tolist() == []  # a lone G point is tested like any other
+    assert remove_covered(g[:0], x, 1.0).shape == (0, 3)  # no G: no Y
 
 
 def test_y_is_g_without_the_points_within_d_y_of_a_traversable_scan_point_inside_the_volume() -> None:
@@ -109,6 +111,10 @@ def test_the_config_builds_its_segmenter_and_saves_its_classes_as_a_list() -> No
     d = cfg.to_dict()
     assert d["traversable"] == [ROAD, SIDEWALK] and d["d_y_m"] == 1.5 and d["segmenter"] == "morphology"
     assert d["segmenter_options"] == {"closing_radius_px": 5} and d["max_later_frames"] == 50
+    with pytest.raises(FileNotFoundError, match="SAM checkpoint /nonexistent/sam.pth does not exist"):
+        TargetConfig(segmenter="sam", segmenter_options={"checkpoint": "/nonexistent/sam.pth"}).make_segmenter()
+    with pytest.raises(ValueError, match="unknown segmenter 'watershed'"):
+        TargetConfig(segmenter="watershed", segmenter_options={}).make_segmenter()
     default = TargetConfig()
     assert (default.d_y_m, default.segmenter, default.segmenter_options) == (
         1.0,
