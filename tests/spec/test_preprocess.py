@@ -150,3 +150,10 @@ def test_exactly_n_points_in_the_roi_are_passed_through_in_their_own_order():
     spec = PreprocessSpec(n_points=len(roi), min_points=1)  # nothing to sample away: the scan is kept as it is
     out = preprocess(pts, spec)
     assert out.n_in_roi == len(roi) and np.array_equal(out.points_xyz, roi)
+
+
+def test_the_reference_fps_compares_distances_in_float64():
+    # squared distances 17909824 and 17909825 m^2 (4.2 km out) are the same float32: in float32 the first
+    # candidate would win the tie; the truly farthest point is the second
+    pts = np.array([[0, 0, 0], [4232, 0, 0], [4231, 92, 0]], np.float32)
+    assert naive_fps(pts, 2).tolist() == [0, 2]
