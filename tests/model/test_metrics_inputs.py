@@ -90,3 +90,9 @@ def test_scene_metrics_use_the_observed_mask_of_a_mapping_sample() -> None:
     assert (with_obs["acc_obs"], with_obs["n_pred_obs"]) == (1.0, 1.0)
     del sample["observed_bev"]
     assert math.isnan(metrics.scene_metrics(pred, sample)["acc_obs"])
+
+
+def test_an_empty_list_is_an_empty_point_set_for_the_bev_lookups() -> None:
+    i, j, inside = metrics.bev_pixels([])
+    assert i.shape == j.shape == inside.shape == (0,)
+    assert metrics.on_bev_mask([], np.zeros((256, 256), bool)).shape == (0,)
