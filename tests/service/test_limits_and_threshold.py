@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import socket
 from pathlib import Path
 
@@ -85,9 +86,13 @@ def test_a_body_that_stops_arriving_is_408_naming_the_bytes_received(store: Path
         host, port = srv.url.removeprefix("http://").split(":")
         with socket.create_connection((host, int(port)), timeout=10) as s:
             s.sendall(request)
-            answer = s.recv(65536).decode(errors="replace")
+            data = b""
+            while b"gave up" not in data and (more := s.recv(65536)):  # the head and body may come apart
+                data += more
+            answer = data.decode(errors="replace")
         assert srv.runtime.pipeline.inflight == 0  # bodies are read before admission: no slot was taken
     assert answer.startswith("HTTP/1.1 408"), answer
-    detail = (f'"detail":"received {n_sent} body bytes in 0.3 s; a body must arrive within 0.3 s '
-              '(TERRAIN_BODY_TIMEOUT_S); gave up"')
-    assert detail in answer, answer
+    # the elapsed time is at least the timeout; how much more depends on the machine's load
+    detail = (rf'"detail":"received {n_sent} body bytes in (0\.[3-9]|[1-9]\d*\.\d) s; a body must arrive within '
+              r'0\.3 s \(TERRAIN_BODY_TIMEOUT_S\); gave up"')
+    assert re.search(detail, answer), answer
