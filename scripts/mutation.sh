@@ -5,7 +5,7 @@
 #   bash scripts/mutation.sh 'terrain.model.loss.*'   # only the mutants whose names match
 #   MUTATION_JOBS=1 bash scripts/mutation.sh      # fewer parallel children (default: 2)
 # Runs in a scratch copy of the working tree (.mutation/, gitignored), so the checkout is never modified;
-# a rerun is incremental (functions whose source did not change keep their results). Writes
+# a rerun regenerates only changed files, but tests every mutant its patterns match again. Writes
 # .mutation/results.txt (every mutant and its status) and .mutation/summary.md (per module, and the
 # survivors' diffs); docs/results/mutation.md is the committed copy of the last full run's summary.
 set -euo pipefail
