@@ -5,7 +5,7 @@
 #   bash scripts/mutation.sh 'terrain.model.loss.*'   # only the mutants whose names match
 #   MUTATION_JOBS=1 bash scripts/mutation.sh      # fewer parallel children (default: 2)
 # Runs in a scratch copy of the working tree (.mutation/, gitignored), so the checkout is never modified;
-# a rerun is incremental (functions whose source did not change keep their results). Writes
+# a rerun regenerates only changed files, but tests every mutant its patterns match again. Writes
 # .mutation/results.txt (every mutant and its status) and .mutation/summary.md (per module, and the
 # survivors' diffs); docs/results/mutation.md is the committed copy of the last full run's summary.
 set -euo pipefail
@@ -14,14 +14,17 @@ ROOT=$PWD
 PY=${PYTHON:-$ROOT/.venv/bin/python}
 WORK=$ROOT/.mutation/src
 # The functions mutated: whole modules, except where only the limit and threshold code is in scope
-# (the rest of service/http/body.py and service/pipeline.py is exercised by the slower HTTP tests; of
-# the manifest, the parsing and validation that carry the confidence threshold).
+# (of service/http/body.py the body limit and the upload rules, the rest is exercised by the slower HTTP
+# tests; of service/pipeline.py `format_rows`; of the manifest, the parsing and validation that carry the
+# confidence threshold). mutmut skips functions under a decorator other than @classmethod/@staticmethod
+# (`UploadGate.enter`, `_body_read_errors`, `Admission.enter`: context managers, tested all the same).
 DEFAULT=(
-  'terrain.model.loss.*' 'terrain.model.metrics.*'
+  'terrain.model.loss.*' 'terrain.model.metrics.*' 'terrain.data.targets.*'
   'terrain_spec.grid.*' 'terrain_spec.preprocess.*'
   'terrain_spec.manifest.xǁModelManifestǁfrom_dict__*' 'terrain_spec.manifest.xǁModelManifestǁvalidate__*'
   'service.batcher.*'
-  'service.http.body.x_read_body__*' 'service.http.body.x__read_exact__*' 'service.admission.*'
+  'service.http.body.x_read_body__*' 'service.http.body.x__read_exact__*'
+  'service.http.body.xǁUploadPolicyǁ*' 'service.http.body.xǁUploadGateǁ*' 'service.admission.*'
   'service.pipeline.x_format_rows__*'
 )
 [ $# -gt 0 ] || set -- "${DEFAULT[@]}"  # the summary always counts the default scope

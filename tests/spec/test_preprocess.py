@@ -110,6 +110,14 @@ def test_spec_checks_name_what_is_wrong():
     assert PreprocessSpec(n_points=8, min_points=1).min_points == 1  # one point is enough to pad from
     with pytest.raises(ValueError, match=r"^empty ROI: min "):
         PreprocessSpec(roi_min_m=(0.0, 0.0, 1.0), roi_max_m=(10.0, 10.0, 1.0))  # a zero-height box
+    msg = (
+        r"^roi_min_m and roi_max_m must each be 3 values \(x, y, z in metres\), "
+        r"got \[0.0, -5.0\] and \[10.0, 5.0, 1.0\]$"
+    )
+    with pytest.raises(ValueError, match=msg):
+        PreprocessSpec.from_dict({"roi_min_m": [0, -5], "roi_max_m": [10, 5, 1]})
+    with pytest.raises(ValueError, match=r"got \[0.0, -5.0, -2.0\] and \[10.0, 5.0, 1.0, 9.0\]$"):
+        PreprocessSpec(roi_min_m=(0.0, -5.0, -2.0), roi_max_m=(10.0, 5.0, 1.0, 9.0))
 
 
 def test_spec_from_json_lists_gives_tuples_and_ignores_unknown_keys():
@@ -125,3 +133,27 @@ def test_the_naive_sampler_setting_uses_the_reference_fps():
     np.testing.assert_array_equal(fps_indices(pts, 16, spec), naive_fps(pts, 16))
     fast = fps_indices(pts, 16, PreprocessSpec(n_points=16, min_points=1))
     assert fast.dtype == np.int64 and len(set(fast.tolist())) == 16
+
+
+def test_the_fast_sampler_gives_the_recorded_sample_of_a_fixed_scan():
+    """The sample is part of the contract: the caches the shipped model was trained on and the service's
+    golden answers were made with it. A changed start index, bucket height or fpsample release that picks
+    another (equally valid) sample shows here, not only in the wire golden. Recorded with fpsample 1.0.2."""
+    pts = np.random.default_rng(7).uniform(0, 10, (200, 3)).astype(np.float32)
+    idx = fps_indices(pts, 8, PreprocessSpec(n_points=8, min_points=1))
+    assert idx.tolist() == [123, 115, 2, 141, 191, 185, 118, 121]
+
+
+def test_exactly_n_points_in_the_roi_are_passed_through_in_their_own_order():
+    pts = _scan(4000, seed=5)
+    roi = crop_roi(pts, PreprocessSpec())
+    spec = PreprocessSpec(n_points=len(roi), min_points=1)  # nothing to sample away: the scan is kept as it is
+    out = preprocess(pts, spec)
+    assert out.n_in_roi == len(roi) and np.array_equal(out.points_xyz, roi)
+
+
+def test_the_reference_fps_compares_distances_in_float64():
+    # squared distances 17909824 and 17909825 m^2 (4.2 km out) are the same float32: in float32 the first
+    # candidate would win the tie; the truly farthest point is the second
+    pts = np.array([[0, 0, 0], [4232, 0, 0], [4231, 92, 0]], np.float32)
+    assert naive_fps(pts, 2).tolist() == [0, 2]
