@@ -25,6 +25,7 @@ from service.http.app import create_app
 from service.http.server import DrainingServer, guarded_protocol
 from service.metrics import Metrics
 from service.model_store import ModelStore
+from service.operator_view import OperatorView
 from service.pipeline import Pipeline
 
 log = logging.getLogger("service.runtime")
@@ -44,11 +45,12 @@ class ServiceRuntime:
             warmup_batch_sizes=warmup,
         )
         self.pipeline = Pipeline(self.store, s, self.metrics)
+        self.view = OperatorView()  # the /ui page's latest robot results (service/operator_view.py)
         self.http = DrainingServer(uvicorn.Config(
-            create_app(self.pipeline), host=s.http_host, port=s.http_port, log_level=s.log_level, lifespan="off",
-            timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
+            create_app(self.pipeline, self.view), host=s.http_host, port=s.http_port, log_level=s.log_level,
+            lifespan="off", timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
             http=guarded_protocol(s.header_timeout_s),
-        ), drain_s=s.drain_s)
+        ), drain_s=s.drain_s, on_shutdown=self.view.close)  # end the pages' endless event streams first
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
         self.ros: Any = None  # service.ros2.bridge.RosBridge on the Zenoh session when TERRAIN_ROS_ENABLED
 
@@ -98,7 +100,7 @@ class ServiceRuntime:
     def _start_zenoh(self, loop: asyncio.AbstractEventLoop) -> None:
         from service.zenoh_transport import ZenohTransport  # imported only when enabled: zenoh is a native library
 
-        transport = ZenohTransport(self.settings, self.pipeline, loop, self.metrics)
+        transport = ZenohTransport(self.settings, self.pipeline, loop, self.metrics, self.view)
         transport.start()
         self.zenoh = transport
         log.info("zenoh transport started (mode %s, listen %s, connect %s)", self.settings.zenoh_mode,
@@ -106,7 +108,7 @@ class ServiceRuntime:
         if self.settings.ros_enabled:
             from service.ros2.bridge import RosBridge  # imported only when enabled: rosbags loads its type store
 
-            bridge = RosBridge(transport.session, self.settings, self.pipeline, loop, self.metrics)
+            bridge = RosBridge(transport.session, self.settings, self.pipeline, loop, self.metrics, self.view)
             bridge.start()
             self.ros = bridge
 

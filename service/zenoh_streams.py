@@ -155,6 +155,8 @@ class StreamWorker:
     The network runs once per scan for all configured outputs (one `Pipeline.predict`), so
     publishing both `predicted` and `extended` costs one forward.
     Each scan is recorded once: `on_result` when published, `on_error(exc, received_s)` when refused.
+    `on_published(frame, fields, result)`, when given, gets each published scan and its first result
+    (the operator view's hub: it only keeps references, service/operator_view.py).
     Bad scans and refused requests are logged (at most once per source and second) and counted in
     `terrain_stream_frames_dropped_total{reason=<error code>}`; they never stop the stream.
     """
@@ -170,6 +172,7 @@ class StreamWorker:
         on_drop: Callable[[str], None],
         on_result: Callable[[PredictResult], None],
         on_error: Callable[[ServiceError, float], None],
+        on_published: Callable[[StreamFrame, str, PredictResult], None] | None = None,
     ) -> None:
         self._pipeline = pipeline
         self._model = model
@@ -179,6 +182,7 @@ class StreamWorker:
         self._on_drop = on_drop
         self._on_result = on_result
         self._on_error = on_error
+        self._on_published = on_published
         self._last_log: dict[str, float] = {}
 
     async def process(self, frame: StreamFrame) -> None:
@@ -205,6 +209,9 @@ class StreamWorker:
             await loop.run_in_executor(self._io, self._publish_all, messages)
         except Exception as exc:  # noqa: BLE001 - a failed put (session closing) loses this scan only
             self._drop(frame, "publish_failed", repr(exc))
+            return
+        if self._on_published is not None:
+            self._on_published(frame, meta.fields, results[0])
 
     def _publish_all(self, messages: list[tuple[str, bytes, bytes]]) -> None:
         for key, rows, att in messages:

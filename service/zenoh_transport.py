@@ -30,6 +30,7 @@ import zenoh
 from service.config import Settings
 from service.contract import PredictRequest, PredictResult
 from service.errors import ServiceError
+from service.operator_view import OperatorView
 from service.zenoh_protocol import (
     error_payload,
     is_own_output,
@@ -64,8 +65,10 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
 class ZenohTransport:
     """Serves `Pipeline.predict` over Zenoh: queryable `<prefix>/*/predict` and the scan streams."""
 
-    def __init__(self, settings: Settings, pipeline: Any, loop: asyncio.AbstractEventLoop, metrics: Any) -> None:
+    def __init__(self, settings: Settings, pipeline: Any, loop: asyncio.AbstractEventLoop, metrics: Any,
+                 view: OperatorView | None = None) -> None:
         self._settings = settings
+        self._view = view  # the operator page's hub: offered each published stream result
         self._pipeline = pipeline
         self._loop = loop
         self._metrics = metrics
@@ -124,6 +127,7 @@ class ZenohTransport:
             on_drop=self._count_drop,
             on_result=lambda result: self._record("zenoh_stream", result),
             on_error=lambda exc, received_s: self._record("zenoh_stream", exc, s.zenoh_stream_model, None, received_s),
+            on_published=self._offer_view if self._view is not None else None,
         )
         streams = "off"
         if s.zenoh_stream_enabled:  # off on load-balanced replicas: one consumer per stream keeps "latest only"
@@ -315,6 +319,10 @@ class ZenohTransport:
             else:
                 self._publishers.move_to_end(key)
         pub.put(payload, attachment=attachment)
+
+    def _offer_view(self, frame: StreamFrame, fields: str, result: PredictResult) -> None:
+        if self._view is not None:
+            self._view.offer(frame.key, "zenoh", frame.payload, fields, result)
 
     def _count_drop(self, reason: str) -> None:
         try:

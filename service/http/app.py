@@ -15,9 +15,10 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import ServiceError
-from service.http import routes_native, routes_v2
+from service.http import routes_native, routes_ui, routes_v2
 from service.http.body import UploadGate, UploadPolicy
 from service.metrics import CONTENT_TYPE
+from service.operator_view import OperatorView
 from service.pipeline import Pipeline
 
 log = logging.getLogger("service.http")
@@ -67,8 +68,9 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     return JSONResponse(body, status_code=err.status, headers=headers)
 
 
-def create_app(pipeline: Pipeline) -> FastAPI:
-    """The HTTP transport of `pipeline`; starting and stopping the pipeline is the runtime's job."""
+def create_app(pipeline: Pipeline, view: OperatorView | None = None) -> FastAPI:
+    """The HTTP transport of `pipeline` and the operator pages over `view` (the runtime's hub; a fresh one
+    when not given); starting and stopping the pipeline is the runtime's job."""
     # /docs and /redoc with Swagger UI / ReDoc from the installed package (/static-offline-docs), not a
     # CDN: robots in the field have no internet. No validator badge either (it calls validator.swagger.io).
     app = FastAPIOffline(
@@ -78,6 +80,7 @@ def create_app(pipeline: Pipeline) -> FastAPI:
         swagger_ui_parameters={"validatorUrl": None},
     )
     app.state.pipeline = pipeline
+    app.state.operator_view = view if view is not None else OperatorView()
     settings = pipeline.settings
     app.state.uploads = UploadGate(settings.max_uploads, settings.max_uploads_per_client)
     app.state.upload_policy = UploadPolicy.from_settings(settings)
@@ -118,4 +121,5 @@ def create_app(pipeline: Pipeline) -> FastAPI:
     app.include_router(routes_native.router)
     app.include_router(routes_v2.health)
     app.include_router(routes_v2.guarded)
+    app.include_router(routes_ui.router)
     return app

@@ -28,14 +28,21 @@ async def require_api_key(
 ) -> None:
     """401 unless the configured key comes as `X-API-Key` or `Authorization: Bearer` (no key configured: open)."""
     expected = get_pipeline(request).settings.api_key
-    if expected is None:
-        return
     given = api_key if api_key is not None else (bearer.credentials if bearer is not None else None)
-    if given is None or not secrets.compare_digest(given.encode(), expected.encode()):
+    if not key_matches(expected, given):
         raise ServiceError(401, "unauthorized", "missing or wrong API key (send X-API-Key or Authorization: Bearer)")
 
 
+def key_matches(expected: str | None, given: str | None) -> bool:
+    """True when no key is configured, or `given` is it (compared in constant time)."""
+    if expected is None:
+        return True
+    return given is not None and secrets.compare_digest(given.encode(), expected.encode())
+
+
 PipelineDep = Annotated[Pipeline, Depends(get_pipeline)]
+ApiKeyHeader = Annotated[str | None, Security(_api_key_header)]  # for routes that also take the key elsewhere
+BearerToken = Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)]
 ApiKey = [Depends(require_api_key)]
 
 

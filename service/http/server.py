@@ -21,6 +21,7 @@ import asyncio
 import logging
 import socket
 from asyncio import TimerHandle
+from collections.abc import Callable
 from typing import Any
 
 import uvicorn
@@ -118,11 +119,14 @@ def guarded_protocol(header_timeout_s: float) -> type[GuardedHttpToolsProtocol]:
 class DrainingServer(uvicorn.Server):
     """uvicorn.Server whose shutdown first drains open connections for `drain_s` (module docstring)."""
 
-    def __init__(self, config: uvicorn.Config, drain_s: float) -> None:
+    def __init__(self, config: uvicorn.Config, drain_s: float, on_shutdown: Callable[[], None] | None = None) -> None:
         super().__init__(config)
         self.drain_s = drain_s
+        self.on_shutdown = on_shutdown  # called first: ends responses that would never finish (event streams)
 
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        if self.on_shutdown is not None:
+            self.on_shutdown()
         if self.drain_s > 0 and not self.force_exit:
             for server in self.servers:
                 server.close()  # no new connections; a load balancer moves on

@@ -34,6 +34,7 @@ import zenoh
 from service.config import Settings
 from service.contract import OUTPUTS, PredictRequest, PredictResult
 from service.errors import ServiceError
+from service.operator_view import OperatorView
 from service.ros2 import codec
 from service.ros2.keys import Attachment, NodeName, gid_of, qos_keyexpr, topic_key, topic_of_key
 from service.zenoh_streams import LatestOnlyScheduler, StreamFrame
@@ -77,9 +78,16 @@ class RosBridge:
     """Serves `Pipeline.predict` to ROS 2 robots over `session` (rmw_zenoh's wire format)."""
 
     def __init__(
-        self, session: zenoh.Session, settings: Settings, pipeline: Any, loop: asyncio.AbstractEventLoop, metrics: Any
+        self,
+        session: zenoh.Session,
+        settings: Settings,
+        pipeline: Any,
+        loop: asyncio.AbstractEventLoop,
+        metrics: Any,
+        view: OperatorView | None = None,
     ) -> None:
         self._session = session
+        self._view = view  # the operator page's hub: offered each published result
         self._settings = settings
         self._pipeline = pipeline
         self._loop = loop
@@ -191,6 +199,9 @@ class RosBridge:
             await loop.run_in_executor(self._io, self._publish, robot, cloud.header, results)
         except Exception as exc:  # noqa: BLE001 - a failed put (session closing) loses this scan only
             self._drop(frame.key, "publish_failed", repr(exc))
+            return
+        if self._view is not None:
+            self._view.offer(topic_of_key(frame.key), "ros2", cloud.points, cloud.fields, results[0])
 
     # ------------------------------------------------------------------ IO threads
 
