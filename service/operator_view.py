@@ -113,12 +113,13 @@ class OperatorView:
     # ------------------------------------------------------------------ pages (the event loop)
 
     def subscribe(self) -> asyncio.Event:
-        """An event set whenever a source has a newer result; `unsubscribe` it when the page goes."""
+        """An event set whenever a source has a newer result; `unsubscribe` it when the page goes.
+
+        It starts set: a page that just opened is sent what the hub holds at once, not after the next result."""
         event = asyncio.Event()
+        event.set()
         with self._lock:
             self._waiters.add((asyncio.get_running_loop(), event))
-            if self._closed:
-                event.set()
         return event
 
     def unsubscribe(self, event: asyncio.Event) -> None:

@@ -21,6 +21,7 @@ import torch
 import uvicorn
 
 from service.config import Settings
+from service.http import routes_ui
 from service.http.app import create_app
 from service.http.server import DrainingServer, guarded_protocol
 from service.metrics import Metrics
@@ -49,7 +50,7 @@ class ServiceRuntime:
         self.http = DrainingServer(uvicorn.Config(
             create_app(self.pipeline, self.view), host=s.http_host, port=s.http_port, log_level=s.log_level,
             lifespan="off", timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
-            http=guarded_protocol(s.header_timeout_s),
+            http=guarded_protocol(s.header_timeout_s, frozenset({routes_ui.EVENTS_PATH})),
         ), drain_s=s.drain_s, on_shutdown=self.view.close)  # end the pages' endless event streams first
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
         self.ros: Any = None  # service.ros2.bridge.RosBridge on the Zenoh session when TERRAIN_ROS_ENABLED

@@ -29,6 +29,7 @@ from service.operator_view import MAX_INPUT_POINTS, VIEW_X_M, VIEW_Y_M, Operator
 STATIC = Path(__file__).parent / "static"
 MAX_PAGES = 16  # event streams open at once: each is a connection and a coroutine
 HEARTBEAT_S = 10.0  # a comment line this often, so a page that went away is noticed
+EVENTS_PATH = "/ui/events"  # an endless response: the server gives it a small send buffer (server.py)
 router = APIRouter(prefix="/ui", include_in_schema=False)  # pages, not API: no schemathesis on an endless stream
 
 
@@ -57,7 +58,7 @@ async def view_settings() -> dict[str, object]:
     return {"view_x_m": list(VIEW_X_M), "view_y_m": list(VIEW_Y_M), "max_input_points": MAX_INPUT_POINTS}
 
 
-@router.get("/events")
+@router.get(EVENTS_PATH.removeprefix("/ui"))
 async def events(
     request: Request,
     key: Annotated[str | None, Query(description="TERRAIN_API_KEY (EventSource cannot send headers)")] = None,

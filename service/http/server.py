@@ -13,6 +13,10 @@
    connections for `drain_s` with `Connection: close` on every answer, so clients reconnect (to
    another replica) instead of losing a request. After that, uvicorn's own graceful shutdown runs
    as before.
+3. A small send buffer for endless streams (the operator page's events). Linux grows a loopback
+   connection's send buffer to megabytes; for a page that reads slowly that is a backlog of
+   hundreds of frames held in the kernel. On the paths in `stream_paths` the buffer is fixed at
+   `STREAM_SEND_BUFFER_BYTES`, so a slow page holds a few frames and the rest are skipped.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 __all__ = ["DrainingServer", "guarded_protocol"]
 
 log = logging.getLogger("service.http")
+STREAM_SEND_BUFFER_BYTES = 64 * 1024  # a few operator frames (~30 kB each); the kernel doubles it
 _408 = (
     b"HTTP/1.1 408 Request Timeout\r\ncontent-type: application/json\r\nconnection: close\r\n"
     b"content-length: %d\r\n\r\n%s"
@@ -40,6 +45,7 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     """httptools' protocol with a header timeout and a drain mode; `guarded_protocol` sets the timeout."""
 
     header_timeout_s: float = 10.0
+    stream_paths: frozenset[str] = frozenset()
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -63,6 +69,10 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         super().on_headers_complete()
         if self._draining:
             self.cycle.keep_alive = False  # answer it, then close: this server is going away
+        if self.scope.get("path") in self.stream_paths:  # set by the parse above; the app has not run yet
+            sock = self.transport.get_extra_info("socket")
+            if sock is not None:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, STREAM_SEND_BUFFER_BYTES)
 
     def on_message_complete(self) -> None:
         super().on_message_complete()
@@ -111,9 +121,12 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
             self.cycle.keep_alive = False
 
 
-def guarded_protocol(header_timeout_s: float) -> type[GuardedHttpToolsProtocol]:
-    """The protocol class for `uvicorn.Config(http=...)` with this header timeout."""
-    return type("GuardedHttpToolsProtocol", (GuardedHttpToolsProtocol,), {"header_timeout_s": header_timeout_s})
+def guarded_protocol(
+    header_timeout_s: float, stream_paths: frozenset[str] = frozenset()
+) -> type[GuardedHttpToolsProtocol]:
+    """The protocol class for `uvicorn.Config(http=...)` with this header timeout and these endless streams."""
+    attrs = {"header_timeout_s": header_timeout_s, "stream_paths": stream_paths}
+    return type("GuardedHttpToolsProtocol", (GuardedHttpToolsProtocol,), attrs)
 
 
 class DrainingServer(uvicorn.Server):
