@@ -63,7 +63,9 @@ def test_frame_crops_and_decimates_the_scan_like_the_reference(scan: np.ndarray)
 
 
 def test_frame_of_extended_rows_shows_only_the_predicted_ones(scan: np.ndarray) -> None:
-    rows = np.array([[5.0, 1.0, 0.0, 0.0], [6.0, 1.0, 0.0, 0.0], [7.0, -1.0, 0.0, 1.0]])  # measured, measured, predicted
+    rows = np.array(
+        [[5.0, 1.0, 0.0, 0.0], [6.0, 1.0, 0.0, 0.0], [7.0, -1.0, 0.0, 1.0]]
+    )  # measured, measured, predicted
     xyz = scan[:, :3].copy()
     xyz[0] = np.nan  # a non-finite row is not drawn
     frame = build_frame("/r2/lidar/points", "ros2", 1, xyz, "xyz", _result(rows, ("x", "y", "z", "predicted")), 0, [])
@@ -168,7 +170,7 @@ def test_a_paused_page_builds_no_backlog(store: Path, scan: np.ndarray) -> None:
         sock = _open_paused_page(srv.url)
         wait_for(lambda: view.pages == 1, "the paused page to subscribe")
         rows = np.random.default_rng(0).uniform(0, 20, (2000, 4))
-        for i in range(n_offers):  # 10 s of a 40 Hz robot (four at 10 Hz), offered while the page reads nothing
+        for _ in range(n_offers):  # what 10 s of four robots at 10 Hz bring, offered while the page reads nothing
             view.offer("robot/r1/lidar/points", "zenoh", scan.tobytes(), "xyzi", _result(rows))
             time.sleep(0.002)
         assert view.retained_bytes() == scan.nbytes + rows.astype(np.float32).nbytes  # one scan, whatever happened

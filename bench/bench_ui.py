@@ -1,0 +1,197 @@
+"""Operator page benchmark: does an open /ui page slow the inference path?
+
+`python -m service` (the repository's model store, an API key set) serves two robots that publish
+real SemanticKITTI scans at 10 Hz over Zenoh. The service's own per-scan inference time comes back
+with every prediction (the stream attachment's `timing_ms`, the same split as HTTP's Server-Timing).
+Rounds alternate: no page, then the /ui page open in headless Chromium (the system's package, driven
+by Playwright), and so on, so drift of a shared machine falls on both sides alike. Per round: the
+p50 of inference (and total) over the scans answered in it, and the answers per second; with the
+page, the frames per second each robot's card received. The verdict compares the medians over rounds:
+inference p50 with the page open must be within 10 % of without it.
+
+A last phase opens the page with four robots streaming, to see whether the page keeps up with every
+result the service publishes (page frames per second vs answers per second, per robot).
+A screenshot of the page with the two robots goes to docs/figures/operator_view.png.
+
+    .venv/bin/python bench/bench_ui.py              # ~3 minutes
+    .venv/bin/python bench/bench_ui.py --quick      # ~1 minute
+Run it under `flock /tmp/work/cpu.lock` on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the service launcher and the robots/browser helpers the tests use
+from operator_ui import RobotFleet, launch_chromium, load_scans, open_operator_page, robot_cards  # noqa: E402
+from service_proc import ServiceProcess  # noqa: E402
+
+KEY = "bench-ui-operator-key"
+AIM_RATIO = 1.10  # inference p50 with the page open / without
+
+
+class Answers:
+    """Every prediction the robots get back: (arrival time, robot, timing_ms)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.rows: list[tuple[float, str, dict[str, float]]] = []
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        att = json.loads(sample.attachment.to_bytes()) if sample.attachment is not None else {}
+        robot = str(sample.key_expr).split("/")[1]
+        with self.lock:
+            self.rows.append((time.monotonic(), robot, att.get("timing_ms", {})))
+
+    def between(self, t0: float, t1: float) -> list[tuple[float, str, dict[str, float]]]:
+        with self.lock:
+            return [r for r in self.rows if t0 <= r[0] < t1]
+
+
+def session_for(svc: ServiceProcess) -> zenoh.Session:
+    conf = {
+        "mode": "peer",
+        "connect": {"endpoints": [svc.zenoh_endpoint]},
+        "listen": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+
+
+def round_stats(rows: list[tuple[float, str, dict[str, float]]], duration_s: float) -> dict[str, Any]:
+    inf = [t["inference"] for _, _, t in rows if "inference" in t]
+    tot = [t["total"] for _, _, t in rows if "total" in t]
+    robots = sorted({r for _, r, _ in rows})
+    return {
+        "answers": len(rows),
+        "inference_p50_ms": float(np.percentile(inf, 50)) if inf else float("nan"),
+        "total_p50_ms": float(np.percentile(tot, 50)) if tot else float("nan"),
+        "answers_per_s_per_robot": {r: sum(1 for _, x, _ in rows if x == r) / duration_s for r in robots},
+    }
+
+
+def run_round(answers: Answers, page: Any, warmup_s: float, duration_s: float) -> dict[str, Any]:
+    time.sleep(warmup_s)  # the page connects, the caches settle
+    before = robot_cards(page) if page is not None else {}
+    t0 = time.monotonic()
+    time.sleep(duration_s)
+    t1 = time.monotonic()
+    stats = round_stats(answers.between(t0, t1), t1 - t0)
+    if page is not None:
+        after = robot_cards(page)
+        stats["page_frames_per_s_per_robot"] = {
+            s.split("/")[1]: (after[s]["frames"] - before.get(s, {"frames": 0})["frames"]) / (t1 - t0) for s in after
+        }
+        stats["page_shows"] = {s.split("/")[1]: after[s]["shown"] for s in after}
+    return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--store", type=Path, default=REPO / "model_store")
+    p.add_argument("--rounds", type=int, default=8, help="rounds in all, alternating without / with the page")
+    p.add_argument("--duration", type=float, default=12.0, help="seconds measured per round")
+    p.add_argument("--warmup", type=float, default=3.0, help="seconds before each round's measurement")
+    p.add_argument("--quick", action="store_true", help="4 rounds of 6 s")
+    p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "ui.json")
+    p.add_argument("--screenshot", type=Path, default=REPO / "docs" / "figures" / "operator_view.png")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.rounds, args.duration = 4, 6.0
+    from playwright.sync_api import sync_playwright
+
+    scans = load_scans()
+    results: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "settings": {
+            "robots": 2,
+            "rate_hz": 10.0,
+            "rounds": args.rounds,
+            "duration_s": args.duration,
+            "warmup_s": args.warmup,
+            "store": str(args.store),
+        },
+        "load_average_start": os.getloadavg(),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        svc = ServiceProcess(
+            args.store, Path(tmp) / "service.log", timeout_s=180, TERRAIN_API_KEY=KEY, TERRAIN_LOG_LEVEL="warning"
+        )
+        session = session_for(svc)
+        answers = Answers()
+        sub = session.declare_subscriber("robot/*/terrain/predicted", answers)
+        fleet = RobotFleet(session, ["r1", "r2"], scans, rate_hz=10.0).start()
+        rounds: list[dict[str, Any]] = []
+        try:
+            with sync_playwright() as pw:
+                browser = launch_chromium(pw)  # launched once: the rounds differ only by the open page
+                for i in range(args.rounds):
+                    with_page = i % 2 == 1
+                    page = open_operator_page(browser, svc.url, KEY) if with_page else None
+                    stats = {"round": i, "page_open": with_page, **run_round(answers, page, args.warmup, args.duration)}
+                    if page is not None:
+                        if i == args.rounds - 1 or i == args.rounds - 2:
+                            args.screenshot.parent.mkdir(parents=True, exist_ok=True)
+                            page.screenshot(path=str(args.screenshot))
+                        page.close()
+                    rounds.append(stats)
+                    print(
+                        f"round {i} page={'on ' if with_page else 'off'}: inference p50 "
+                        f"{stats['inference_p50_ms']:.1f} ms, total p50 {stats['total_p50_ms']:.1f} ms, "
+                        f"answers/s {stats['answers_per_s_per_robot']}"
+                        + (f", page frames/s {stats['page_frames_per_s_per_robot']}" if with_page else ""),
+                        flush=True,
+                    )
+                fleet.stop()
+                # four robots, page open: does the page keep up with what the service publishes?
+                fleet = RobotFleet(session, ["r1", "r2", "r3", "r4"], scans, rate_hz=10.0).start()
+                page = open_operator_page(browser, svc.url, KEY)
+                four = run_round(answers, page, args.warmup, args.duration)
+                page.close()
+                browser.close()
+        finally:
+            fleet.stop()
+            sub.undeclare()
+            session.close()
+            svc.stop()
+    off = [r for r in rounds if not r["page_open"]]
+    on = [r for r in rounds if r["page_open"]]
+    med = {k: float(np.median([r["inference_p50_ms"] for r in rs])) for k, rs in (("off", off), ("on", on))}
+    ratio = med["on"] / med["off"]
+    results["rounds"] = rounds
+    results["four_robots_page_open"] = four
+    results["load_average_end"] = os.getloadavg()
+    results["summary"] = {
+        "inference_p50_ms_page_off": round(med["off"], 2),
+        "inference_p50_ms_page_on": round(med["on"], 2),
+        "total_p50_ms_page_off": round(float(np.median([r["total_p50_ms"] for r in off])), 2),
+        "total_p50_ms_page_on": round(float(np.median([r["total_p50_ms"] for r in on])), 2),
+        "ratio_on_over_off": round(ratio, 3),
+        "aim_ratio_at_most": AIM_RATIO,
+        "within_aim": ratio <= AIM_RATIO,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(
+        f"four robots, page open: answers/s {four['answers_per_s_per_robot']}, "
+        f"page frames/s {four['page_frames_per_s_per_robot']}"
+    )
+    print(f"summary: {json.dumps(results['summary'])}\nwrote {args.out} and {args.screenshot}")
+    return 0 if ratio <= AIM_RATIO else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
