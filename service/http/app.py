@@ -29,7 +29,8 @@ DESCRIPTION = """Terrain extension as a service: POST a lidar scan, get the road
 Native binary API under `/v1` (float32 LE rows in and out), Open Inference Protocol v2 under `/v2`
 (works with `tritonclient.http`), Prometheus metrics at `/metrics`. Errors are JSON
 `{"code": ..., "detail": ...}` (v2 adds `error`). With `TERRAIN_API_KEY` set, every endpoint except
-`/v2/health/*`, `/metrics` and these docs needs `X-API-Key` or `Authorization: Bearer`.
+`/v2/health/*`, `/metrics`, these docs and the operator pages' files (`/ui`) needs `X-API-Key` or
+`Authorization: Bearer` (the pages' event stream `/ui/events` also takes it as `?key=`).
 """
 
 
