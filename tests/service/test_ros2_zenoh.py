@@ -313,3 +313,20 @@ def test_ros_settings_are_checked() -> None:
             Settings(**bad)
     single = Settings(ros_input_topic="/velodyne_points", ros_predicted_topic="/road", ros_extended_topic="/cloud")
     assert single.ros_input_topic == "/velodyne_points"
+
+
+def test_ros_answers_show_on_the_operator_page(service: ServiceProcess, robot1: Robot, real_scan: np.ndarray) -> None:
+    robot1.publish(cdr(make_cloud(real_scan, intensity=False, data_big_endian=False, point_step=12)))
+    assert robot1.wait_for(lambda a: len(a) >= 2), robot1.answers
+    predicted = next(m for topic, m, _ in robot1.answers if topic == "/robot1/terrain/predicted")
+    text = ""
+    with httpx.stream("GET", f"{service.url}/ui/events", timeout=30) as r:  # the operator page's event stream
+        assert r.status_code == 200
+        for chunk in r.iter_text():
+            text += chunk
+            if '"source":"/robot1/lidar/points"' in text and text.endswith("\n\n"):
+                break
+    frames = [json.loads(line[5:]) for line in text.splitlines() if line.startswith("data:")]
+    frame = next(f for f in frames if f["source"] == "/robot1/lidar/points")
+    assert frame["kind"] == "ros2" and frame["n_input"] == real_scan.shape[0]
+    assert frame["n_predicted"] == predicted.width and frame["model"] == FIXTURE_MODEL
