@@ -26,32 +26,41 @@ function bindKeyField(onChange) {
 }
 
 // Draw points (flat x, y pairs times `scale` metres) in bird's-eye view: x forward is up, y left is left.
+// Pixels are written into one ImageData and put once: thousands of fillRect calls per frame would cost
+// the browser (and, on a shared machine, the service) far more CPU.
 function drawBev(canvas, viewX, viewY, layers) {
   const ctx = canvas.getContext("2d");
   const w = canvas.width, h = canvas.height;
   const sx = w / (viewY[1] - viewY[0]), sy = h / (viewX[1] - viewX[0]);
-  ctx.fillStyle = "#ffffff";
-  ctx.fillRect(0, 0, w, h);
-  ctx.strokeStyle = "#e4e4e4"; // a 10 m grid
-  ctx.lineWidth = 1;
-  ctx.beginPath();
+  const img = ctx.createImageData(w, h);
+  const px = new Uint32Array(img.data.buffer); // little-endian RGBA: 0xAABBGGRR
+  px.fill(0xffffffff);
+  const GRID = 0xffe4e4e4; // a 10 m grid
   for (let x = Math.ceil(viewX[0] / 10) * 10; x <= viewX[1]; x += 10) {
-    const py = (viewX[1] - x) * sy;
-    ctx.moveTo(0, py); ctx.lineTo(w, py);
+    const row = Math.min(h - 1, Math.round((viewX[1] - x) * sy));
+    px.fill(GRID, row * w, row * w + w);
   }
   for (let y = Math.ceil(viewY[0] / 10) * 10; y <= viewY[1]; y += 10) {
-    const px = (viewY[1] - y) * sx;
-    ctx.moveTo(px, 0); ctx.lineTo(px, h);
+    const col = Math.min(w - 1, Math.round((viewY[1] - y) * sx));
+    for (let row = 0; row < h; row++) px[row * w + col] = GRID;
   }
-  ctx.stroke();
   for (const layer of layers) {
-    ctx.fillStyle = layer.color;
-    const p = layer.points, s = layer.scale, r = layer.size;
+    const c = parseInt(layer.color.slice(1), 16);
+    const abgr = (0xff000000 | ((c & 0xff) << 16) | (c & 0xff00) | (c >> 16)) >>> 0;
+    const p = layer.points, s = layer.scale, r = layer.size, half = r >> 1;
     for (let i = 0; i + 1 < p.length; i += 2) {
-      const px = (viewY[1] - p[i + 1] * s) * sx, py = (viewX[1] - p[i] * s) * sy;
-      ctx.fillRect(px - r / 2, py - r / 2, r, r);
+      const cx = Math.round((viewY[1] - p[i + 1] * s) * sx) - half, cy = Math.round((viewX[1] - p[i] * s) * sy) - half;
+      for (let dy = 0; dy < r; dy++) {
+        const yy = cy + dy;
+        if (yy < 0 || yy >= h) continue;
+        for (let dx = 0; dx < r; dx++) {
+          const xx = cx + dx;
+          if (xx >= 0 && xx < w) px[yy * w + xx] = abgr;
+        }
+      }
     }
   }
+  ctx.putImageData(img, 0, 0);
   const ox = viewY[1] * sx, oy = viewX[1] * sy; // the robot, pointing forward
   ctx.fillStyle = "#000000";
   ctx.beginPath();
@@ -110,7 +119,7 @@ function operatorPage() {
       if (!f || r.drawn === f.seq) continue;
       r.drawn = f.seq;
       drawBev(r.el.querySelector("canvas"), f.view_x_m, f.view_y_m, [
-        { points: int16s(f.input_cm), scale: 0.01, color: INPUT_COLOR, size: 1.5 },
+        { points: int16s(f.input_cm), scale: 0.01, color: INPUT_COLOR, size: 2 },
         { points: int16s(f.predicted_cm), scale: 0.01, color: PREDICTION_COLOR, size: 3 },
       ]);
       const set = (k, v) => { r.el.querySelector(`[data-f=${k}]`).textContent = v; };
@@ -186,7 +195,7 @@ async function uploadPage() {
     for (let i = 0; i < scan.length; i += 4 * step) inputXY.push(scan[i], scan[i + 1]);
     for (let i = 0; i < rows.length; i += 4) predXY.push(rows[i], rows[i + 1]);
     drawBev(canvas, view.view_x_m, view.view_y_m, [
-      { points: inputXY, scale: 1, color: INPUT_COLOR, size: 1.5 },
+      { points: inputXY, scale: 1, color: INPUT_COLOR, size: 2 },
       { points: predXY, scale: 1, color: PREDICTION_COLOR, size: 3 },
     ]);
     canvas.dataset.predicted = String(predXY.length / 2);
