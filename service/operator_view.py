@@ -175,7 +175,7 @@ class OperatorView:
                 loop.call_soon_threadsafe(event.set)
             except RuntimeError:
                 pass
-        self._builder.shutdown(wait=False, cancel_futures=True)
+        self._builder.shutdown(wait=False)  # a frame being built finishes (milliseconds); its page then ends
 
     def retained_bytes(self) -> int:
         """Bytes of scans and result rows the hub holds now (for tests and the docs' memory bound)."""
