@@ -9,11 +9,12 @@ p50 of inference (and total) over the scans answered in it, and the answers per 
 page, the frames per second each robot's card received. The verdict compares the medians over rounds:
 inference p50 with the page open must be within 10 % of without it.
 
-A last phase opens the page with four robots streaming, to see whether the page keeps up with every
-result the service publishes (page frames per second vs answers per second, per robot).
+A last phase checks that the page keeps up with four robots at 10 Hz: a second service with the tests'
+tiny TorchScript model (it answers every scan, so 40 results a second reach the hub), the page open,
+its frames per second per robot against the answers per second.
 A screenshot of the page with the two robots goes to docs/figures/operator_view.png.
 
-    .venv/bin/python bench/bench_ui.py              # ~3 minutes
+    .venv/bin/python bench/bench_ui.py              # ~4 minutes
     .venv/bin/python bench/bench_ui.py --quick      # ~1 minute
 Run it under `flock /tmp/work/cpu.lock` on a shared machine.
 """
@@ -21,6 +22,7 @@ Run it under `flock /tmp/work/cpu.lock` on a shared machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -28,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +41,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the service launcher and the robots/browser helpers the tests use
 from operator_ui import RobotFleet, launch_chromium, load_scans, open_operator_page, robot_cards  # noqa: E402
 from service_proc import ServiceProcess  # noqa: E402
+
+sys.path.insert(0, str(REPO / "tests" / "service"))
+from svc_testlib import write_version  # noqa: E402  (the tests' tiny model)
 
 KEY = "bench-ui-operator-key"
 AIM_RATIO = 1.10  # inference p50 with the page open / without
@@ -99,11 +105,30 @@ def run_round(answers: Answers, page: Any, warmup_s: float, duration_s: float) -
     return stats
 
 
+@contextlib.contextmanager
+def streaming(store: Path, log_path: Path, robot_ids: list[str], scans: list[bytes]) -> Iterator[tuple[Any, Answers]]:
+    """`python -m service` on `store` with `robot_ids` publishing at 10 Hz; every answer collected."""
+    svc = ServiceProcess(store, log_path, timeout_s=180, TERRAIN_API_KEY=KEY, TERRAIN_LOG_LEVEL="warning")
+    try:
+        session = session_for(svc)
+        answers = Answers()
+        sub = session.declare_subscriber("robot/*/terrain/predicted", answers)
+        fleet = RobotFleet(session, robot_ids, scans, rate_hz=10.0).start()
+        try:
+            yield svc, answers
+        finally:
+            fleet.stop()
+            sub.undeclare()
+            session.close()
+    finally:
+        svc.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--store", type=Path, default=REPO / "model_store")
-    p.add_argument("--rounds", type=int, default=8, help="rounds in all, alternating without / with the page")
-    p.add_argument("--duration", type=float, default=12.0, help="seconds measured per round")
+    p.add_argument("--rounds", type=int, default=12, help="rounds in all, alternating without / with the page")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds measured per round")
     p.add_argument("--warmup", type=float, default=3.0, help="seconds before each round's measurement")
     p.add_argument("--quick", action="store_true", help="4 rounds of 6 s")
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "ui.json")
@@ -126,24 +151,17 @@ def main(argv: list[str] | None = None) -> int:
         },
         "load_average_start": os.getloadavg(),
     }
-    with tempfile.TemporaryDirectory() as tmp:
-        svc = ServiceProcess(
-            args.store, Path(tmp) / "service.log", timeout_s=180, TERRAIN_API_KEY=KEY, TERRAIN_LOG_LEVEL="warning"
-        )
-        session = session_for(svc)
-        answers = Answers()
-        sub = session.declare_subscriber("robot/*/terrain/predicted", answers)
-        fleet = RobotFleet(session, ["r1", "r2"], scans, rate_hz=10.0).start()
-        rounds: list[dict[str, Any]] = []
+    rounds: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
+        browser = launch_chromium(pw)  # launched once: the rounds differ only by the open page
         try:
-            with sync_playwright() as pw:
-                browser = launch_chromium(pw)  # launched once: the rounds differ only by the open page
+            with streaming(args.store, Path(tmp) / "service.log", ["r1", "r2"], scans) as (svc, answers):
                 for i in range(args.rounds):
                     with_page = i % 2 == 1
                     page = open_operator_page(browser, svc.url, KEY) if with_page else None
                     stats = {"round": i, "page_open": with_page, **run_round(answers, page, args.warmup, args.duration)}
                     if page is not None:
-                        if i == args.rounds - 1 or i == args.rounds - 2:
+                        if i >= args.rounds - 2:
                             args.screenshot.parent.mkdir(parents=True, exist_ok=True)
                             page.screenshot(path=str(args.screenshot))
                         page.close()
@@ -155,22 +173,23 @@ def main(argv: list[str] | None = None) -> int:
                         + (f", page frames/s {stats['page_frames_per_s_per_robot']}" if with_page else ""),
                         flush=True,
                     )
-                fleet.stop()
-                # four robots, page open: does the page keep up with what the service publishes?
-                fleet = RobotFleet(session, ["r1", "r2", "r3", "r4"], scans, rate_hz=10.0).start()
-                page = open_operator_page(browser, svc.url, KEY)
-                four = run_round(answers, page, args.warmup, args.duration)
+            # does the page keep up with four robots at 10 Hz? A model fast enough to answer them all
+            write_version(Path(tmp) / "tiny_store", 1)
+            robots = ["r1", "r2", "r3", "r4"]
+            with streaming(Path(tmp) / "tiny_store", Path(tmp) / "tiny.log", robots, scans) as (svc, answers):
+                page = open_operator_page(browser, svc.url, KEY, viewport=(1440, 600))
+                four = {
+                    "model": "the tests' tiny TorchScript model",
+                    **run_round(answers, page, args.warmup, args.duration),
+                }
                 page.close()
-                browser.close()
         finally:
-            fleet.stop()
-            sub.undeclare()
-            session.close()
-            svc.stop()
+            browser.close()
     off = [r for r in rounds if not r["page_open"]]
     on = [r for r in rounds if r["page_open"]]
     med = {k: float(np.median([r["inference_p50_ms"] for r in rs])) for k, rs in (("off", off), ("on", on))}
     ratio = med["on"] / med["off"]
+    pair_ratios = [b["inference_p50_ms"] / a["inference_p50_ms"] for a, b in zip(off, on, strict=False)]
     results["rounds"] = rounds
     results["four_robots_page_open"] = four
     results["load_average_end"] = os.getloadavg()
@@ -180,13 +199,16 @@ def main(argv: list[str] | None = None) -> int:
         "total_p50_ms_page_off": round(float(np.median([r["total_p50_ms"] for r in off])), 2),
         "total_p50_ms_page_on": round(float(np.median([r["total_p50_ms"] for r in on])), 2),
         "ratio_on_over_off": round(ratio, 3),
+        "pair_ratios": [round(r, 3) for r in pair_ratios],  # each page-on round over the page-off round before it
+        "median_pair_ratio": round(float(np.median(pair_ratios)), 3),
+        "page_off_round_p50s_ms": [round(r["inference_p50_ms"], 1) for r in off],
         "aim_ratio_at_most": AIM_RATIO,
         "within_aim": ratio <= AIM_RATIO,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(
-        f"four robots, page open: answers/s {four['answers_per_s_per_robot']}, "
+        f"four robots (tiny model), page open: answers/s {four['answers_per_s_per_robot']}, "
         f"page frames/s {four['page_frames_per_s_per_robot']}"
     )
     print(f"summary: {json.dumps(results['summary'])}\nwrote {args.out} and {args.screenshot}")

@@ -103,9 +103,12 @@ function operatorPage() {
       "<dt>model</dt><dd data-f=model></dd><dt>rate</dt><dd data-f=rate></dd>" +
       "<dt>queue</dt><dd data-f=queue></dd><dt>preprocess</dt><dd data-f=preprocess></dd>" +
       "<dt>inference</dt><dd data-f=inference></dd><dt>total</dt><dd data-f=total></dd>" +
-      "<dt>points</dt><dd data-f=points></dd><dt>frames</dt><dd data-f=frames></dd></dl>";
+      "<dt>frames</dt><dd data-f=frames></dd><dt>age</dt><dd data-f=age></dd>" +
+      "<dt>points</dt><dd data-f=points></dd></dl>";
     el.querySelector("h2").textContent = name;
-    document.getElementById("robots").appendChild(el);
+    const main = document.getElementById("robots"); // cards in name order, wherever a robot joins
+    const after = [...main.children].find((c) => c.dataset.source > name);
+    main.insertBefore(el, after || null);
     document.getElementById("empty").hidden = true;
     r = { el, frame: null, frames: 0, drawn: -1 };
     robots.set(name, r);
@@ -127,6 +130,7 @@ function operatorPage() {
       set("rate", f.rate_hz.toFixed(1) + " Hz");
       for (const k of ["queue", "preprocess", "inference", "total"]) set(k, ms(f.timing_ms[k]));
       set("points", `${f.n_input} in, ${f.n_predicted} predicted`);
+      set("age", ((Date.now() / 1000 - f.published_s) * 1000).toFixed(0) + " ms"); // since it was published
       set("frames", String(r.frames));
       r.el.dataset.frames = String(r.frames);
       r.el.dataset.seq = String(f.seq);
