@@ -17,7 +17,10 @@ from client_testlib import API_KEY, MAX_BODY_BYTES, SCANS_DIR, RunningService, s
 
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningService]:
-    svc = start_service(tmp_path_factory.mktemp("service"), TERRAIN_MAX_BODY_BYTES=str(MAX_BODY_BYTES))
+    # no wait budget: on a loaded CI machine the budget may shed a load test's request, and these tests are
+    # about what the client does with answers (shedding has its own tests in tests/reliability/)
+    svc = start_service(tmp_path_factory.mktemp("service"), TERRAIN_MAX_BODY_BYTES=str(MAX_BODY_BYTES),
+                        TERRAIN_MAX_QUEUE_WAIT_MS="0")
     yield svc
     stop_service(svc)
 
