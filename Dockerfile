@@ -4,24 +4,54 @@
 #   docker run --rm -p 8000:8000 -v "$PWD/model_store:/models:ro" terrain-extension   # your own store
 #   docker run --rm -p 8000:8000 -p 7447:7447 -v "$PWD/zenoh-users.txt:/run/zenoh-users.txt:ro" \
 #     -e TERRAIN_ZENOH_DICTIONARY_FILE=/run/zenoh-users.txt terrain-extension   # Zenoh user/password required
-FROM python:3.11-slim
+# Build arguments (all optional; scripts/container-check.sh uses them where Docker Hub is out of reach):
+#   BASE           a Debian-based image with Python 3.11 and its venv module (python:3.11-slim, or a local one
+#                  made by scripts/container-base.sh)
+#   TORCH_INDEX    where the CPU torch wheel comes from: a package index URL, or a folder of wheels mounted
+#                  into the build (`podman build -v /opt/wheels:/wheels:ro --build-arg TORCH_INDEX=/wheels`)
+#   PIP_CA_BUNDLE  a CA bundle for pip, mounted read-only, where the index is reached through a TLS proxy
+ARG BASE=python:3.11-slim
 
-ENV PYTHONDONTWRITEBYTECODE=1 \
-    PYTHONUNBUFFERED=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+# ---- build: a venv in /opt/venv with torch and the service; the runtime stage takes only the venv.
+FROM ${BASE} AS build
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ARG PIP_CA_BUNDLE=
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+# A venv, not the system site-packages: Debian's python3 refuses `pip install` outside one (PEP 668).
+RUN python3 -m venv /opt/venv
+WORKDIR /src
 
-WORKDIR /app
-
-# The same install steps as scripts/dev.sh: the CPU-only torch wheel of the pinned version first (a plain
-# `torch` would pull a multi-GB CUDA build), then the project with its serving extra.
-RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+# The CPU-only torch wheel of the pinned version first (a plain `torch` would pull a multi-GB CUDA build):
+# from the index, or from the wheel folder (its dependencies then from the default index). The import
+# check fails the build if a CUDA build slipped in. DL3013 off: "$@" holds pip options, not packages.
+# hadolint ignore=DL3013
+RUN set -eu; \
+    case "$TORCH_INDEX" in /*) set -- --find-links "$TORCH_INDEX" ;; *) set -- --index-url "$TORCH_INDEX" ;; esac; \
+    if [ -n "$PIP_CA_BUNDLE" ]; then set -- "$@" --cert "$PIP_CA_BUNDLE"; fi; \
+    pip install --no-cache-dir torch==2.13.0 "$@"; \
+    python -c "import sys, torch; sys.exit('CUDA torch %s' % torch.__version__ if torch.version.cuda else 0)"
 
 COPY pyproject.toml README.md ./
 COPY terrain_spec/ terrain_spec/
 COPY service/ service/
-# The local project (its pins live in pyproject.toml), hence DL3013 off.
+# The local project (its pins live in pyproject.toml), hence DL3013 off. Then the C++ headers and CMake
+# files of torch go (only extension builds read them) and pip itself: the runtime installs nothing.
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir ".[serve]"
+RUN set -eu; \
+    if [ -n "$PIP_CA_BUNDLE" ]; then set -- --cert "$PIP_CA_BUNDLE"; fi; \
+    pip install --no-cache-dir ".[serve]" "$@"; \
+    site=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
+    rm -rf "$site/torch/include" "$site/torch/share/cmake"; \
+    pip uninstall --yes pip
+
+# ---- runtime: the base, the venv, the model store; no compilers, no pip caches, no sources.
+FROM ${BASE}
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+COPY --from=build /opt/venv /opt/venv
 
 # The shipped model store; mount another one over /models (read-only is fine: the service never writes).
 COPY model_store/ /models/
@@ -39,7 +69,7 @@ ENV TERRAIN_HTTP_HOST=0.0.0.0 \
 VOLUME ["/models"]
 EXPOSE 8000 7447
 
-# Ready = a model is loaded and warmed up (the slim image has no curl: use Python).
+# Ready = a model is loaded and warmed up (the image has no curl: use Python).
 HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
     CMD ["python", "-c", "import os, sys, urllib.request; u = 'http://127.0.0.1:%s/v2/health/ready' % os.environ.get('TERRAIN_HTTP_PORT', '8000'); sys.exit(0 if urllib.request.urlopen(u, timeout=2).status == 200 else 1)"]
 

@@ -6,7 +6,11 @@
 name: terrain
 
 x-service: &service
-  build: .
+  build:
+    context: .
+    args:  # the Dockerfile's build arguments (scripts/container-check.sh, docs/service.md "Container")
+      BASE: ${TERRAIN_BASE:-python:3.11-slim}
+      TORCH_INDEX: ${TERRAIN_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}
   image: terrain-extension:latest
   restart: unless-stopped
   depends_on:
