@@ -107,8 +107,8 @@ free_port() {
   fi
 }
 name=terrain-check-$$
-cleanup() { pm rm --force --ignore "$name" >/dev/null 2>&1 || true; }
-trap cleanup EXIT
+tmp=$(mktemp -d)
+trap 'pm rm --force --ignore "$name" >/dev/null 2>&1 || true; rm -rf "$tmp"' EXIT
 port=$(free_port)
 if [ "$network" = host ]; then
   zport=$(free_port)
@@ -117,7 +117,9 @@ if [ "$network" = host ]; then
 else
   run_args=(--publish "127.0.0.1:$port:8000")
 fi
-pm run --detach --name "$name" "${run_args[@]}" "$image" >/dev/null || fail "podman run $image failed"
+# Without systemd podman cannot schedule the HEALTHCHECK (it says so on stderr): this script runs it below.
+pm run --detach --name "$name" "${run_args[@]}" "$image" >/dev/null 2>"$tmp/run.err" ||
+  { cat "$tmp/run.err" >&2; fail "podman run $image failed"; }
 say "started $name (HTTP 127.0.0.1:$port, network $network)"
 
 dump_logs() { echo "---- podman logs $name" >&2; pm logs "$name" >&2 || true; echo "----" >&2; }
@@ -140,8 +142,6 @@ healthy_s=$(($(date +%s) - t0))
 say "healthy after ${healthy_s} s (podman inspect: $health)"
 
 # ---- a real scan
-tmp=$(mktemp -d)
-trap 'cleanup; rm -rf "$tmp"' EXIT
 url="http://127.0.0.1:$port/v1/models/pointr-terrain/predict"
 code=$(curl -sS --max-time 60 --data-binary @"$scan" -H 'Content-Type: application/octet-stream' \
   -D "$tmp/headers" -o "$tmp/body" -w '%{http_code}' "$url") || { dump_logs; fail "POST $url: curl failed"; }
@@ -162,7 +162,7 @@ say "scan $(basename "$scan") ($((scan_bytes / 16)) points) -> 200, $rows predic
 
 # ---- SIGTERM
 t0=$(date +%s)
-pm stop --time 40 "$name" >/dev/null || fail "podman stop $name failed"
+pm stop --time 40 "$name" >/dev/null 2>"$tmp/stop.err" || { cat "$tmp/stop.err" >&2; fail "podman stop $name failed"; }
 stop_s=$(($(date +%s) - t0))
 exit_code=$(pm inspect --format '{{.State.ExitCode}}' "$name")
 pm logs "$name" >"$tmp/log" 2>&1 || true
