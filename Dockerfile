@@ -29,19 +29,21 @@ WORKDIR /src
 # hadolint ignore=DL3013
 RUN set -eu; \
     case "$TORCH_INDEX" in /*) set -- --find-links "$TORCH_INDEX" ;; *) set -- --index-url "$TORCH_INDEX" ;; esac; \
-    if [ -n "$PIP_CA_BUNDLE" ]; then set -- "$@" --cert "$PIP_CA_BUNDLE"; fi; \
+    if [ -n "$PIP_CA_BUNDLE" ]; then export PIP_CERT="$PIP_CA_BUNDLE"; fi; \
     pip install --no-cache-dir torch==2.13.0 "$@"; \
-    python -c "import sys, torch; sys.exit('CUDA torch %s' % torch.__version__ if torch.version.cuda else 0)"
+    python -W ignore -c "import sys, torch; sys.exit('CUDA torch %s' % torch.__version__ if torch.version.cuda else 0)"
 
 COPY pyproject.toml README.md ./
 COPY terrain_spec/ terrain_spec/
 COPY service/ service/
-# The local project (its pins live in pyproject.toml), hence DL3013 off. Then the C++ headers and CMake
-# files of torch go (only extension builds read them) and pip itself: the runtime installs nothing.
+# The local project (its pins live in pyproject.toml), hence DL3013 off. PIP_CERT, not --cert: pip's
+# build-isolation subprocess (setuptools for the project) reads the environment, not the parent's options.
+# Then the C++ headers and CMake files of torch go (only extension builds read them) and pip itself: the
+# runtime installs nothing.
 # hadolint ignore=DL3013
 RUN set -eu; \
-    if [ -n "$PIP_CA_BUNDLE" ]; then set -- --cert "$PIP_CA_BUNDLE"; fi; \
-    pip install --no-cache-dir ".[serve]" "$@"; \
+    if [ -n "$PIP_CA_BUNDLE" ]; then export PIP_CERT="$PIP_CA_BUNDLE"; fi; \
+    pip install --no-cache-dir ".[serve]"; \
     site=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
     rm -rf "$site/torch/include" "$site/torch/share/cmake"; \
     pip uninstall --yes pip
