@@ -19,6 +19,16 @@ ARG PIP_CA_BUNDLE=
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
     PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+# A C++ compiler for this stage only: fpsample >= 1.0 is on PyPI as source only. Python's headers too
+# where the base lacks them (Debian's python3; python:3.11-slim has its own). The runtime stage has neither.
+# hadolint ignore=DL3008
+RUN set -eu; \
+    set -- g++; \
+    inc=$(python3 -c "import sysconfig; print(sysconfig.get_paths()['include'])"); \
+    if [ ! -f "$inc/Python.h" ]; then set -- "$@" python3-dev; fi; \
+    apt-get update; \
+    apt-get install -y --no-install-recommends "$@"; \
+    rm -rf /var/lib/apt/lists/*
 # A venv, not the system site-packages: Debian's python3 refuses `pip install` outside one (PEP 668).
 RUN python3 -m venv /opt/venv
 WORKDIR /src
@@ -48,7 +58,7 @@ RUN set -eu; \
     rm -rf "$site/torch/include" "$site/torch/share/cmake"; \
     pip uninstall --yes pip
 
-# ---- runtime: the base, the venv, the model store; no compilers, no pip caches, no sources.
+# ---- runtime: the base, the venv, the model store; no compilers, no pip, no caches, no sources.
 FROM ${BASE}
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

@@ -58,7 +58,7 @@ def test_dockerfile_takes_its_base_and_torch_source_as_build_arguments() -> None
     runtime = text[text.rindex("\nFROM ") :]
     assert f"COPY --from={stages[0][1]} /opt/venv /opt/venv" in runtime
     assert "pip install" not in runtime and "COPY service/" not in runtime
-    assert not re.search(r"\b(gcc|g\+\+|build-essential|apt-get install)\b", text)
+    assert not re.search(r"(gcc|g\+\+|build-essential|apt-get)", runtime)  # compilers: the build stage only
     assert "pip uninstall --yes pip" in text and 'rm -rf "$site/torch/include"' in text
 
 
