@@ -74,7 +74,8 @@ if [ "${TERRAIN_NO_BUILD:-0}" = 1 ]; then
   pm image exists "$image" || fail "TERRAIN_NO_BUILD=1 but no image $image"
   build_s=0
 else
-  args=(--network host --layers --file Dockerfile --tag "$image")
+  # --format docker: the OCI image format has no HEALTHCHECK; podman would drop it.
+  args=(--format docker --network host --layers --file Dockerfile --tag "$image")
   base=${TERRAIN_BASE:-}
   if [ -z "$base" ] && pm image exists localhost/terrain-base:bookworm; then base=localhost/terrain-base:bookworm; fi
   if [ -n "$base" ]; then args+=(--build-arg "BASE=$base"); fi
@@ -126,7 +127,8 @@ dump_logs() { echo "---- podman logs $name" >&2; pm logs "$name" >&2 || true; ec
 
 # The HEALTHCHECK itself, run by podman (no systemd timer runs it here), until it passes.
 t0=$(date +%s)
-until pm healthcheck run "$name" >/dev/null 2>&1; do
+until pm healthcheck run "$name" >"$tmp/health" 2>&1; do
+  if grep -q 'no defined healthcheck' "$tmp/health"; then fail "the image $image has no HEALTHCHECK"; fi
   state=$(pm inspect --format '{{.State.Status}}' "$name" 2>/dev/null || echo gone)
   if [ "$state" != running ]; then dump_logs; fail "the container is $state before it was healthy"; fi
   if [ $(($(date +%s) - t0)) -ge "$health_timeout_s" ]; then
