@@ -48,14 +48,15 @@ COPY terrain_spec/ terrain_spec/
 COPY service/ service/
 # The local project (its pins live in pyproject.toml), hence DL3013 off. PIP_CERT, not --cert: pip's
 # build-isolation subprocess (setuptools for the project) reads the environment, not the parent's options.
-# Then the C++ headers and CMake files of torch go (only extension builds read them) and pip itself: the
-# runtime installs nothing.
+# Then torch's C++ headers, CMake files, C++ test binaries and protoc go (~140 MB: only extension builds
+# and torch's own tests use them; torch_shm_manager stays), and pip itself: the runtime installs nothing.
 # hadolint ignore=DL3013
 RUN set -eu; \
     if [ -n "$PIP_CA_BUNDLE" ]; then export PIP_CERT="$PIP_CA_BUNDLE"; fi; \
     pip install --no-cache-dir ".[serve]"; \
     site=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
-    rm -rf "$site/torch/include" "$site/torch/share/cmake"; \
+    rm -rf "$site/torch/include" "$site/torch/share/cmake" "$site/torch/test" "$site"/torch/bin/test_* \
+        "$site"/torch/bin/*Test "$site"/torch/bin/protoc*; \
     pip uninstall --yes pip
 
 # ---- runtime: the base, the venv, the model store; no compilers, no pip, no caches, no sources.

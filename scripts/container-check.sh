@@ -171,6 +171,6 @@ pm logs "$name" >"$tmp/log" 2>&1 || true
 case "$exit_code" in 0 | 143) ;; *) cat "$tmp/log" >&2; fail "exit code $exit_code after SIGTERM; expected 0 or 143" ;; esac
 grep -q 'service stopped' "$tmp/log" || { cat "$tmp/log" >&2; fail "the log does not show the graceful shutdown ('service stopped')"; }
 if grep -q 'Traceback' "$tmp/log"; then cat "$tmp/log" >&2; fail "the log holds a traceback"; fi
-say "SIGTERM: stopped in ${stop_s} s, exit code $exit_code, log: $(grep -E 'Shutting down|service stopped' "$tmp/log" | sed 's/.*: //' | paste -sd ';' | sed 's/;/; /g')"
+say "SIGTERM: stopped in ${stop_s} s, exit code $exit_code, log: $(grep -E 'Shutting down|service stopped' "$tmp/log" | sed 's/.*: *//' | paste -sd ';' | sed 's/;/; /g')"
 
 say "PASS: image $image ${size_mb} MB, built in ${build_s} s, healthy after ${healthy_s} s, a real scan answered, stopped cleanly"
