@@ -72,7 +72,7 @@ find_wheels() {  # the first pip find-links folder that holds the pinned CPU whe
 
 if [ "${TERRAIN_NO_BUILD:-0}" = 1 ]; then
   pm image exists "$image" || fail "TERRAIN_NO_BUILD=1 but no image $image"
-  build_s=0
+  built="not rebuilt"
 else
   # --format docker: the OCI image format has no HEALTHCHECK; podman would drop it.
   args=(--format docker --network host --layers --file Dockerfile --tag "$image")
@@ -94,7 +94,8 @@ else
   t0=$(date +%s)
   pm build "${args[@]}" . || fail "podman build failed (output above)"
   build_s=$(($(date +%s) - t0))
-  say "built in ${build_s} s"
+  built="built in ${build_s} s"
+  say "$built"
 fi
 size_mb=$(pm image inspect --format '{{.Size}}' "$image" | awk '{printf "%.0f", $1 / 1e6}')
 say "image $image: ${size_mb} MB"
@@ -173,4 +174,4 @@ grep -q 'service stopped' "$tmp/log" || { cat "$tmp/log" >&2; fail "the log does
 if grep -q 'Traceback' "$tmp/log"; then cat "$tmp/log" >&2; fail "the log holds a traceback"; fi
 say "SIGTERM: stopped in ${stop_s} s, exit code $exit_code, log: $(grep -E 'Shutting down|service stopped' "$tmp/log" | sed 's/.*: *//' | paste -sd ';' | sed 's/;/; /g')"
 
-say "PASS: image $image ${size_mb} MB, built in ${build_s} s, healthy after ${healthy_s} s, a real scan answered, stopped cleanly"
+say "PASS: image $image ${size_mb} MB, $built, healthy after ${healthy_s} s, a real scan answered, stopped cleanly"
