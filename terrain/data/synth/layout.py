@@ -217,19 +217,9 @@ def random_world(rng: np.random.Generator, travel_m: float = 12.0, kind: str | N
     ground = _random_ground(rng)
     ego_offset = -hw * (0.5 if hw >= 3.5 else 0.3)
     ego = offset_polyline(main_pts, ego_offset)
-    ego_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))])
-    near = ego[(ego_arc > LEAD_IN_M - 6) & (ego_arc < LEAD_IN_M + travel_m + 6)]
-    placer = _Placer(code, EXTENT_XY, 0.2, ground, near)
+    placer = make_placer(code, 0.2, ground, ego, travel_m)
     if kind == "dead_end":
-        p, t = roads[0].at(1e9)
-        depth = rng.uniform(6, 15)
-        placer.box(
-            p + t * (roads[0].outer_m + 0.5 + depth / 2),
-            np.arctan2(t[1], t[0]),
-            (depth / 2, roads[0].outer_m + rng.uniform(3, 10)),
-            rng.uniform(3, 15),
-            L.BUILDING,
-        )
+        dead_end_wall(placer, roads[0], rng)
     for k, road in enumerate(roads):
         for side in (-1.0, 1.0):
             _line_road_side(placer, road, side, rng, junctions, main=(k == 0))
@@ -244,6 +234,26 @@ def random_world(rng: np.random.Generator, travel_m: float = 12.0, kind: str | N
         "ego_offset_m": ego_offset,
     }
     return World(ground, surface, placer.prims, ego, layout=kind, info=info)
+
+
+def make_placer(code: np.ndarray, res_m: float, ground: Ground, ego: np.ndarray, travel_m: float) -> _Placer:
+    """The placer of a world, kept clear of the ego path `ego` (K, 2) over the drive."""
+    ego_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))])
+    near = ego[(ego_arc > LEAD_IN_M - 6) & (ego_arc < LEAD_IN_M + travel_m + 6)]
+    return _Placer(code, EXTENT_XY, res_m, ground, near)
+
+
+def dead_end_wall(placer: _Placer, road: Road, rng: np.random.Generator) -> None:
+    """A building across the end of a dead-end road."""
+    p, t = road.at(1e9)
+    depth = rng.uniform(6, 15)
+    placer.box(
+        p + t * (road.outer_m + 0.5 + depth / 2),
+        np.arctan2(t[1], t[0]),
+        (depth / 2, road.outer_m + rng.uniform(3, 10)),
+        rng.uniform(3, 15),
+        L.BUILDING,
+    )
 
 
 def _random_ground(rng: np.random.Generator) -> Ground:

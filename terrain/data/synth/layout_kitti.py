@@ -22,6 +22,8 @@ from terrain.data.synth.layout import (
     _fill_lot,
     _main_road,
     _Placer,
+    dead_end_wall,
+    make_placer,
 )
 from terrain.data.synth.roads import Road, offset_polyline, polyline, rasterize_roads
 from terrain.data.synth.world import Ground, Relief, World
@@ -87,19 +89,9 @@ def random_world_kitti(rng: np.random.Generator, travel_m: float = 12.0, kind: s
     relief = kitti_relief(code, rng, curb_m, verge_lift_m=float(rng.uniform(0.03, 0.2)))
     ego_offset = -hw * (0.5 if hw >= 3.5 else 0.3)
     ego = offset_polyline(main_pts, ego_offset)
-    ego_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))])
-    near = ego[(ego_arc > LEAD_IN_M - 6) & (ego_arc < LEAD_IN_M + travel_m + 6)]
-    placer = _Placer(code, EXTENT_XY, RES_M, ground, near)
+    placer = make_placer(code, RES_M, ground, ego, travel_m)
     if kind == "dead_end":
-        p, t = roads[0].at(1e9)
-        depth = rng.uniform(6, 15)
-        placer.box(
-            p + t * (roads[0].outer_m + 0.5 + depth / 2),
-            np.arctan2(t[1], t[0]),
-            (depth / 2, roads[0].outer_m + rng.uniform(3, 10)),
-            rng.uniform(3, 15),
-            L.BUILDING,
-        )
+        dead_end_wall(placer, roads[0], rng)
     for r in roads:  # cars first: the kerb lane is on the road, trees and poles stay off it anyway
         for side in (-1.0, 1.0):
             _cars(placer, r, side, rng, junctions)
