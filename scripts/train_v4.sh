@@ -1,13 +1,21 @@
 #!/usr/bin/env bash
 # Reproduce pointr-terrain/4 from nothing but ../shared/data and the shipped v2: data, real pairs, the
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
-#   bash scripts/train_v3.sh            # resumable: rerun after an interruption and it continues
+#   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
+#   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
+# RUN, VERSION, DESCRIPTION and MODEL (ModelConfig overrides, space-separated KEY=VALUE) make it
+# another recipe on the same data: scripts/train_v5.sh is this with the free-space channel.
 # Every step skips what is already on disk (generated sequences, cache samples, training checkpoints,
 # finished folds). Two folds train at a time with one torch thread each: on two shared cores,
 # single-thread processes degrade gracefully when something else runs, 2-thread OpenMP does not.
 # v3's recipe with the KITTI-like synthetic worlds in place of the default ones (docs/model.md, v4).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+RUN=${RUN:-cv-v4-kitti}
+VERSION=${VERSION:-4}
+STAGES=${STAGES:-all}
+MODEL_ARGS=()
+for kv in ${MODEL:-}; do MODEL_ARGS+=(--model "$kv"); done
 B=.venv/bin
 [ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
 MINI=../shared/data/semantic-kitti-mini
@@ -33,17 +41,18 @@ cv() {
     --extra-train-cache cache/real:repeat=2 --extra-train-cache cache/real-long \
     --eval-cache cache/real --val-cache cache/synth-val \
     --init-from model_store/pointr-terrain/2 --steps 600 --batch-size 8 --lr 3e-4 \
-    --out runs/cv-v4-kitti --final --threads 1 "$@"
+    --out "runs/$RUN" --final --threads 1 "${MODEL_ARGS[@]}" "$@"
 }
-cv --only 0 > runs/cv-v4-kitti-fold0.log 2>&1 & cv --only 3 > runs/cv-v4-kitti-fold3.log 2>&1 & wait
-cv --only 1 > runs/cv-v4-kitti-fold1.log 2>&1 & cv --only 2 > runs/cv-v4-kitti-fold2.log 2>&1 & wait
+cv --only 0 > "runs/$RUN-fold0.log" 2>&1 & cv --only 3 > "runs/$RUN-fold3.log" 2>&1 & wait
+[ "$STAGES" = first ] && { cv --only 0,3 > /dev/null; exit 0; }  # the folds' table in runs/$RUN/crossval.md
+cv --only 1 > "runs/$RUN-fold1.log" 2>&1 & cv --only 2 > "runs/$RUN-fold2.log" 2>&1 & wait
 cv --only final --threads 2
-cv   # every fold finished: rewrites runs/cv-v4-kitti/crossval.md
+cv   # every fold finished: rewrites runs/$RUN/crossval.md
 
 # 3. export with the threshold the final run chose on its training sequences
-THR=$($B/python -c "import json; print(json.load(open('runs/cv-v4-kitti/crossval.json'))['runs']['final']['threshold'])")
-if [ ! -d model_store/pointr-terrain/4 ]; then
-  $B/terrain-model export --checkpoint runs/cv-v4-kitti/final/ckpt_last.pt --store model_store --version 4 \
-    --confidence-threshold "$THR" --metrics runs/cv-v4-kitti/summary.json \
-    --description "PoinTr-style terrain extension v4: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds (terrain-data synth --profile kitti: narrow streets, curbs, sidewalks, verges, parked cars, vegetation, the KITTI beam table) + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."
+THR=$($B/python -c "import json; print(json.load(open('runs/$RUN/crossval.json'))['runs']['final']['threshold'])")
+DESCRIPTION=${DESCRIPTION:-"PoinTr-style terrain extension v4: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds (terrain-data synth --profile kitti: narrow streets, curbs, sidewalks, verges, parked cars, vegetation, the KITTI beam table) + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."}
+if [ ! -d "model_store/pointr-terrain/$VERSION" ]; then
+  $B/terrain-model export --checkpoint "runs/$RUN/final/ckpt_last.pt" --store model_store --version "$VERSION" \
+    --confidence-threshold "$THR" --metrics "runs/$RUN/summary.json" --description "${DESCRIPTION//\$THR/$THR}"
 fi

@@ -48,6 +48,9 @@ class ModelConfig:
     bev_stride: int = 1  # BEV pillars on a grid bev_stride x finer than the anchors (1 or 2)
     bev_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)  # one residual 3x3 conv block per dilation (receptive field)
     bev_unet_levels: int = 0  # > 0: a U-Net with this many stride-2 levels after the dilated blocks
+    # one more BEV input channel: how many of the scan's rays pass over each cell (ray-traced free
+    # space), which tells "seen and empty" from "never seen" (queries.py, free_space_channel)
+    bev_free_space: bool = False
     n_queries: int = 768
     dec_depth: int = 0  # transformer decoder blocks over the queries (v1: 1)
     patch_size: int = 4  # points out of every query: M = n_queries * patch_size

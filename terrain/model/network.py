@@ -92,6 +92,7 @@ class TerrainNet(nn.Module):
                     cfg.bev_stride,
                     cfg.bev_dilations,
                     cfg.bev_unet_levels,
+                    cfg.bev_free_space,
                 ),
             )
             if self.use_anchors

@@ -15,6 +15,8 @@ Both return (centres (B, Q, 3) normalised, features (B, Q, d), query logit (B, Q
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -90,6 +92,48 @@ class BevUNet(nn.Module):
         return h
 
 
+class FreeSpace(nn.Module):
+    """Ray-traced free space on the BEV grid: for every cell, log(1 + the number of input rays that
+    pass over it), i.e. returns in the cell's azimuth bin that lie farther from the sensor than the
+    cell. A cell with rays over it was seen (and is empty up to the height the rays pass at); a cell
+    with none was never seen: behind a car, around a corner, beyond the last return. Max-pooled point
+    features cannot tell these apart (both cells are empty), and the CNN would need a receptive field
+    along every ray to infer it. Polar bins: `n_az` over the forward half-plane (the ROI has x >= 0),
+    range bins of one BEV cell. The sensor is the frame's origin. -> (B, 1, fine, fine)."""
+
+    def __init__(
+        self, fine: int, cell_n: float, x0_n: float, y0_n: float, origin_n: tuple[float, float], n_az: int = 256
+    ) -> None:
+        super().__init__()
+        self.fine = fine
+        self.n_az = n_az
+        self.cell_n = cell_n
+        self.ox, self.oy = origin_n
+        far = math.hypot(x0_n + fine * cell_n - self.ox, max(abs(y0_n - self.oy), abs(y0_n + fine * cell_n - self.oy)))
+        self.n_r = int(math.ceil(far / cell_n)) + 2
+        c = (torch.arange(fine, dtype=torch.float32) + 0.5) * cell_n
+        cu, cv = torch.meshgrid(x0_n + c, y0_n + c, indexing="ij")  # (fine, fine) cell centres, x-major
+        az, rb = self._bins(cu.reshape(-1), cv.reshape(-1))
+        self.register_buffer("cell_bin", az * self.n_r + rb, persistent=False)  # (fine * fine,) polar bin of a cell
+
+    def _bins(self, x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Polar (azimuth, range) bin indices of normalised points (any shape)."""
+        dx, dy = x - self.ox, y - self.oy
+        az = torch.floor((torch.atan2(dy, dx) / math.pi + 0.5) * self.n_az).long().clamp(0, self.n_az - 1)
+        rb = torch.floor(torch.sqrt(dx * dx + dy * dy) / self.cell_n).long().clamp(0, self.n_r - 1)
+        return az, rb
+
+    def forward(self, xyz: Tensor) -> Tensor:
+        b = xyz.shape[0]
+        az, rb = self._bins(xyz[..., 0], xyz[..., 1])  # (B, N)
+        hist = torch.zeros(b, self.n_az * self.n_r, dtype=xyz.dtype, device=xyz.device)
+        hist = hist.scatter_add(1, az * self.n_r + rb, torch.ones_like(xyz[..., 0])).reshape(b, self.n_az, self.n_r)
+        # rays ending strictly farther than range bin r: the suffix sum from r + 1
+        beyond = torch.flip(torch.cumsum(torch.flip(hist, [2]), 2), [2]) - hist
+        passing = beyond.reshape(b, -1).index_select(1, self.cell_bin)  # (B, fine * fine)
+        return torch.log1p(passing).reshape(b, 1, self.fine, self.fine)
+
+
 class BevEncoder(nn.Module):
     """Pillar features of the input points on a bird's-eye-view grid, then a small 2-D CNN (residual
     dilated blocks, then optionally a U-Net: `unet_levels`).
@@ -109,6 +153,7 @@ class BevEncoder(nn.Module):
         stride: int = 2,
         dilations: tuple[int, ...] = (1, 2, 4, 8),
         unet_levels: int = 0,
+        free_space: bool = False,
     ) -> None:
         super().__init__()
         if stride not in (1, 2):
@@ -122,8 +167,16 @@ class BevEncoder(nn.Module):
         # stride 2: pool on a grid twice as fine, then a strided conv; stride 1 (cheaper for fine
         # anchor grids): pool on the anchor grid itself, each point also given its offset in the cell
         self.point = nn.Sequential(nn.Linear(5 if self.with_offset else 3, c), nn.GELU(), nn.Linear(c, c))
+        self.with_free_space = free_space
+        origin_n = (-norm_center_m[0] / norm_scale_m, -norm_center_m[1] / norm_scale_m)
+        # nn.Identity when off, so v2-v4 files keep their module tree (and their state dict keys)
+        self.free_space = (
+            FreeSpace(self.fine, self.cell_n, self.x0_n, self.y0_n, origin_n) if free_space else nn.Identity()
+        )
         self.stem = nn.Sequential(
-            nn.Conv2d(c + 1, c, 3, padding=1), nn.GELU(), nn.Conv2d(c, c, 3, stride=stride, padding=1)
+            nn.Conv2d(c + (2 if free_space else 1), c, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(c, c, 3, stride=stride, padding=1),
         )
         self.blocks = nn.ModuleList([nn.Conv2d(c, c, 3, padding=dil, dilation=dil) for dil in dilations])
         self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in dilations])
@@ -147,6 +200,8 @@ class BevEncoder(nn.Module):
         count = torch.zeros(b, f * f, 1, dtype=xyz.dtype, device=xyz.device)
         count = count.scatter_add(1, cell, torch.ones(b, n, 1, dtype=xyz.dtype, device=xyz.device))
         img = torch.cat([pooled, torch.log1p(count)], dim=-1).transpose(1, 2).reshape(b, c + 1, f, f)
+        if self.with_free_space:
+            img = torch.cat([img, self.free_space(xyz)], dim=1)  # (B, c + 2, f, f)
         h = self.stem(img)  # (B, c, grid, grid)
         for conv, norm in zip(self.blocks, self.norms):  # noqa: B905 (TorchScript has no strict=)
             h = h + conv(F.gelu(norm(h)))

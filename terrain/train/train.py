@@ -208,6 +208,36 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
     return cfg, {k: v for k, v in weights.items() if k in expected}
 
 
+# Config keys a fine-tune may switch on over its initial weights: each adds input channels to one layer,
+# whose new weights start at zero, so the grown model starts out computing what the initial one did.
+GROWABLE_KEYS: dict[str, str] = {"bev_free_space": "queries.bev.stem.0.weight"}
+
+
+def grow_weights(
+    init_cfg: ModelConfig, weights: dict[str, torch.Tensor], model_cfg: ModelConfig, model: TerrainNet, source: str
+) -> dict[str, torch.Tensor]:
+    """`weights` (of a model shaped `init_cfg`) for `model`: equal configs load as they are; a config
+    that differs only by GROWABLE_KEYS switched on gets those layers' extra input channels as zeros."""
+    init_d, model_d = init_cfg.to_dict(), model_cfg.to_dict()
+    differ = sorted(k for k in model_d if init_d[k] != model_d[k])
+    grown = [k for k in differ if k in GROWABLE_KEYS and model_d[k] and not init_d[k]]
+    if differ != grown:
+        raise ValueError(
+            f"--init-from {source}: its model config differs from this run's in {differ} "
+            f"(only {sorted(GROWABLE_KEYS)} may be switched on over it); pass the same --model overrides "
+            f"(it has: {init_d})"
+        )
+    out = dict(weights)
+    target = model.state_dict()
+    for key in grown:
+        name = GROWABLE_KEYS[key]
+        old, new = weights[name], target[name]
+        w = torch.zeros_like(new)
+        w[:, : old.shape[1]] = old  # (out, in, kh, kw): the old channels first, as the forward concatenates
+        out[name] = w
+    return out
+
+
 @torch.no_grad()
 def validate(
     model: TerrainNet, ds: TerrainDataset, loss_cfg: LossConfig, cfg: TrainConfig, device: torch.device
@@ -320,12 +350,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     state = RunState()
     if resumed is None and cfg.init_from:
         init_cfg, init_weights = initial_weights(cfg.init_from)
-        if init_cfg != model_cfg:
-            raise ValueError(
-                f"--init-from {cfg.init_from}: its model config differs from this run's; "
-                f"pass the same --model overrides (it has: {init_cfg.to_dict()})"
-            )
-        model.load_state_dict(init_weights)
+        model.load_state_dict(grow_weights(init_cfg, init_weights, model_cfg, model, cfg.init_from))
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         opt.load_state_dict(resumed["optimizer"])

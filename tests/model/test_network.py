@@ -177,3 +177,38 @@ def test_grid_model_scripts_and_matches_eager(bev: dict) -> None:
     with torch.no_grad():
         e, s = net(x), scripted(x)
     assert torch.allclose(e[0], s[0], atol=1e-4) and torch.allclose(e[1], s[1], atol=1e-5)
+
+
+def test_free_space_counts_the_rays_that_pass_over_each_cell() -> None:
+    """FreeSpace: a cell nearer the sensor than a return in the same azimuth bin has that ray over it;
+    the return's own range bin, the cells behind it and the cells on other bearings have none."""
+    from terrain.model.queries import FreeSpace
+
+    cfg = ModelConfig()
+    scale, centre = cfg.norm_scale_m, torch.tensor(cfg.norm_center_m)
+    # 0.8 m cells; 255 azimuth bins put the 45-degree bearing inside a bin (256 put it on an edge)
+    fs = FreeSpace(
+        64, 0.8 / scale, -centre[0].item() / scale, -25.6 / scale, (-centre[0].item() / scale, 0.0), n_az=255
+    )
+    # cells (i, 32 + i) have their centres (0.8 i + 0.4) * (1, 1) on the 45-degree bearing
+    returns = torch.tensor([[[10.0, 10.0, -1.7], [20.0, 20.0, 0.5]]])  # ranges 14.1 m and 28.3 m
+    out = torch.expm1(fs((returns - centre) / scale))[0, 0].round()  # (64, 64) ray counts
+    diagonal = torch.stack([out[i, 32 + i] for i in range(32)])
+    # range bins floor(sqrt(2) (i + 0.5)): below 17 (the 10 m return's) for i <= 11, below 35 for i <= 24
+    assert diagonal.tolist() == [2.0] * 12 + [1.0] * 13 + [0.0] * 7
+    assert out.sum() == diagonal.sum()  # every other cell is on another bearing: never seen
+    assert fs(torch.zeros(2, 5, 3)).shape == (2, 1, 64, 64)
+
+
+def test_the_free_space_channel_scripts_and_keeps_batch_independence() -> None:
+    cfg = tiny_grid(n_queries=12, bev_free_space=True)
+    torch.manual_seed(0)
+    model = TerrainNet(cfg).eval()
+    x = probe_input(cfg.n_points, batch=2)
+    with torch.no_grad(), torchscript_warnings_silenced():
+        scripted = torch.jit.script(model)
+        pred, conf = model(x)
+        pred_s, conf_s = scripted(x)
+        pred_1, _ = model(x[1:])
+    assert torch.allclose(pred, pred_s, atol=1e-5) and torch.allclose(conf, conf_s, atol=1e-6)
+    assert torch.allclose(pred[1:], pred_1, atol=1e-5)
