@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import signal
 import socket
 import subprocess
@@ -70,6 +71,18 @@ def rss_mb(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used (/proc/PID/stat fields 14 and 15)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def children_cpu_s() -> float:
+    """CPU seconds of this process's waited-for children (the load generator subprocesses)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 class RssSampler:
@@ -169,24 +182,36 @@ def stall_phase(url: str, body: bytes, n_requests: int, n_attackers: int, prefix
             "attacker_connections_cut_off": att.cut_off, "attacker_refused_503": att.refused}
 
 
-def loadtest(args: list[str], out: Path) -> dict[str, Any]:
+def loadtest(args: list[str], out: Path, server_pid: int) -> dict[str, Any]:
+    """One `terrain-loadtest` run in another process; its report gains the CPU seconds the server and
+    the load generator used during it and the wall time (on 2 cores, the generator's CPU is the server's
+    loss: goodput per server CPU second tells shedding cost from a starved server)."""
+    t0, server0, gen0 = time.monotonic(), cpu_s(server_pid), children_cpu_s()
     cmd = [sys.executable, "-m", "terrain_client.loadtest.cli", *args, "--scans", str(SCANS_DIR), "--limit", "4",
            "--json", str(out), "--no-progress"]
     subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
     report = json.loads(out.read_text())
-    return report["runs"][0] if "runs" in report else report
+    run = report["runs"][0] if "runs" in report else report
+    wall = time.monotonic() - t0
+    server, gen = cpu_s(server_pid) - server0, children_cpu_s() - gen0
+    run["cpu"] = {
+        "wall_s": round(wall, 2), "server_cpu_s": round(server, 2), "loadgen_cpu_s": round(gen, 2),
+        "server_cores": round(server / wall, 3), "loadgen_cores": round(gen / wall, 3),
+        "server_cpu_ms_per_ok": round(1000 * server / max(int(run["ok"]), 1), 1),
+    }
+    return run
 
 
 def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload_s: float, tmp: Path) -> dict:
     closed = loadtest(["closed", "--url", svc.url, "--concurrency", "4", "--duration", str(capacity_s)],
-                      tmp / "closed.json")
+                      tmp / "closed.json", svc.proc.pid)
     capacity = float(closed["achieved_rps"])
     alone = good_client(svc.url, body, 20)
     rest_mb = rss_mb(svc.proc.pid)
     rate = round(3 * capacity, 1)
     with RssSampler(svc.proc.pid) as rss:
         opened = loadtest(["open", "--url", svc.url, "--rate", str(rate), "--duration", str(overload_s),
-                           "--max-inflight", "512", "--timeout", "30"], tmp / "open.json")
+                           "--max-inflight", "512", "--timeout", "30"], tmp / "open.json", svc.proc.pid)
     t_end = time.monotonic()
     recovery_s = None
     with httpx.Client(base_url=svc.url, timeout=30) as c:
@@ -205,6 +230,11 @@ def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload
         "error_statuses": opened["error_statuses"],
         "rss_rest_mb": round(rest_mb, 1), "rss_peak_mb": round(rss.peak_mb, 1),
         "rss_ratio": round(rss.peak_mb / rest_mb, 3), "recovery_s": recovery_s,
+        "cpu_closed_loop": closed["cpu"], "cpu_overload": opened["cpu"],
+        # answers per second of server CPU under overload against at capacity: < 1 is what shedding costs
+        "goodput_per_server_cpu_ratio": round(
+            closed["cpu"]["server_cpu_ms_per_ok"] / max(opened["cpu"]["server_cpu_ms_per_ok"], 1e-9), 3
+        ),
     }
 
 
