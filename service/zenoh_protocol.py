@@ -94,9 +94,12 @@ def error_payload(exc: ServiceError) -> bytes:
 
 
 def parse_error_payload(payload: bytes) -> ServiceError:
-    """Client side of `error_payload` (tests, bench, clients)."""
+    """Client side of `error_payload` (tests, bench, clients): the same status, code, detail and Retry-After."""
     d = json.loads(payload.decode())
-    return ServiceError(int(d["status"]), str(d["code"]), str(d["detail"]))
+    retry = d.get("retry_after_s")
+    return ServiceError(
+        int(d["status"]), str(d["code"]), str(d["detail"]), retry_after_s=float(retry) if retry is not None else None
+    )
 
 
 def result_attachment(result: PredictResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -77,6 +77,8 @@ def test_error_payload_round_trip_carries_http_status() -> None:
     assert d == {"status": 503, "code": "queue_full", "detail": "queue holds 64 requests", "retry_after_s": 1.0}
     back = parse_error_payload(error_payload(exc))
     assert (back.status, back.code, back.detail) == (503, "queue_full", "queue holds 64 requests")
+    assert back.retry_after_s == 1.0
+    assert parse_error_payload(error_payload(ServiceError(422, "bad_length", "x"))).retry_after_s is None
 
 
 def test_derived_keys() -> None:
