@@ -51,6 +51,9 @@ class ModelConfig:
     # one more BEV input channel: how many of the scan's rays pass over each cell (ray-traced free
     # space), which tells "seen and empty" from "never seen" (queries.py, free_space_channel)
     bev_free_space: bool = False
+    # one more BEV point input: its height above the lowest return within one cell around it, in
+    # metres, so that a road means the same on a slope as on the flat (queries.py, height_above_ground)
+    bev_ground_relative: bool = False
     n_queries: int = 768
     dec_depth: int = 0  # transformer decoder blocks over the queries (v1: 1)
     patch_size: int = 4  # points out of every query: M = n_queries * patch_size

@@ -93,6 +93,7 @@ class TerrainNet(nn.Module):
                     cfg.bev_dilations,
                     cfg.bev_unet_levels,
                     cfg.bev_free_space,
+                    cfg.bev_ground_relative,
                 ),
             )
             if self.use_anchors

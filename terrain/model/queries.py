@@ -154,6 +154,7 @@ class BevEncoder(nn.Module):
         dilations: tuple[int, ...] = (1, 2, 4, 8),
         unet_levels: int = 0,
         free_space: bool = False,
+        ground_relative: bool = False,
     ) -> None:
         super().__init__()
         if stride not in (1, 2):
@@ -166,7 +167,11 @@ class BevEncoder(nn.Module):
         self.y0_n = (VOLUME_MIN_M[1] - norm_center_m[1]) / norm_scale_m
         # stride 2: pool on a grid twice as fine, then a strided conv; stride 1 (cheaper for fine
         # anchor grids): pool on the anchor grid itself, each point also given its offset in the cell
-        self.point = nn.Sequential(nn.Linear(5 if self.with_offset else 3, c), nn.GELU(), nn.Linear(c, c))
+        # ground_relative: one more point input, its height above the lowest return nearby (metres)
+        self.with_ground = ground_relative
+        self.scale_m = norm_scale_m
+        n_in = (5 if self.with_offset else 3) + (1 if ground_relative else 0)
+        self.point = nn.Sequential(nn.Linear(n_in, c), nn.GELU(), nn.Linear(c, c))
         self.with_free_space = free_space
         origin_n = (-norm_center_m[0] / norm_scale_m, -norm_center_m[1] / norm_scale_m)
         # nn.Identity when off, so v2-v4 files keep their module tree (and their state dict keys)
@@ -182,6 +187,16 @@ class BevEncoder(nn.Module):
         self.norms = nn.ModuleList([nn.GroupNorm(4, c) for _ in dilations])
         self.unet = BevUNet(c, unet_levels) if unet_levels > 0 else nn.Identity()
 
+    def height_above_ground(self, z_n: Tensor, cell: Tensor) -> Tensor:
+        """(B, N, 1) metres of every point above the lowest point in its 3 x 3 cells (2.4 m square on the
+        64 grid): a height that means the same on a slope, a crest or a raised sensor, where raw z does not.
+        z_n (B, N) normalised heights, cell (B, N) fine-cell indices."""
+        b, f = z_n.shape[0], self.fine
+        lowest = torch.full((b, f * f), 1.0e4, dtype=z_n.dtype, device=z_n.device)
+        lowest = lowest.scatter_reduce(1, cell, z_n, reduce="amin", include_self=True)  # empty cells: 1e4
+        ground = -F.max_pool2d(-lowest.reshape(b, 1, f, f), 3, stride=1, padding=1)  # min over 3 x 3 cells
+        return ((z_n - ground.reshape(b, f * f).gather(1, cell)) * self.scale_m).unsqueeze(-1)
+
     def forward(self, xyz: Tensor) -> Tensor:
         b, n, _ = xyz.shape
         f = self.fine
@@ -190,10 +205,12 @@ class BevEncoder(nn.Module):
         i = torch.floor(u).long().clamp(0, f - 1)
         j = torch.floor(v).long().clamp(0, f - 1)
         cell = (i * f + j).unsqueeze(-1)  # (B, N, 1)
+        inputs = [xyz]
         if self.with_offset:
-            feat = self.point(torch.cat([xyz, (u - i).unsqueeze(-1) - 0.5, (v - j).unsqueeze(-1) - 0.5], dim=-1))
-        else:
-            feat = self.point(xyz)  # (B, N, c)
+            inputs += [(u - i).unsqueeze(-1) - 0.5, (v - j).unsqueeze(-1) - 0.5]
+        if self.with_ground:
+            inputs.append(self.height_above_ground(xyz[..., 2], cell.squeeze(-1)))
+        feat = self.point(torch.cat(inputs, dim=-1))  # (B, N, c)
         c = feat.shape[-1]
         pooled = torch.zeros(b, f * f, c, dtype=xyz.dtype, device=xyz.device)
         pooled = pooled.scatter_reduce(1, cell.expand(-1, -1, c), feat, reduce="amax", include_self=False)

@@ -210,7 +210,10 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
 
 # Config keys a fine-tune may switch on over its initial weights: each adds input channels to one layer,
 # whose new weights start at zero, so the grown model starts out computing what the initial one did.
-GROWABLE_KEYS: dict[str, str] = {"bev_free_space": "queries.bev.stem.0.weight"}
+GROWABLE_KEYS: dict[str, str] = {
+    "bev_free_space": "queries.bev.stem.0.weight",
+    "bev_ground_relative": "queries.bev.point.0.weight",
+}
 
 
 def grow_weights(
@@ -233,7 +236,7 @@ def grow_weights(
         name = GROWABLE_KEYS[key]
         old, new = weights[name], target[name]
         w = torch.zeros_like(new)
-        w[:, : old.shape[1]] = old  # (out, in, kh, kw): the old channels first, as the forward concatenates
+        w[:, : old.shape[1]] = old  # (out, in, ...): the old inputs first, as the forward concatenates
         out[name] = w
     return out
 

@@ -200,8 +200,8 @@ def test_free_space_counts_the_rays_that_pass_over_each_cell() -> None:
     assert fs(torch.zeros(2, 5, 3)).shape == (2, 1, 64, 64)
 
 
-def test_the_free_space_channel_scripts_and_keeps_batch_independence() -> None:
-    cfg = tiny_grid(n_queries=12, bev_free_space=True)
+def test_the_free_space_and_ground_inputs_script_and_keep_batch_independence() -> None:
+    cfg = tiny_grid(n_queries=12, bev_free_space=True, bev_ground_relative=True)
     torch.manual_seed(0)
     model = TerrainNet(cfg).eval()
     x = probe_input(cfg.n_points, batch=2)
@@ -212,3 +212,21 @@ def test_the_free_space_channel_scripts_and_keeps_batch_independence() -> None:
         pred_1, _ = model(x[1:])
     assert torch.allclose(pred, pred_s, atol=1e-5) and torch.allclose(conf, conf_s, atol=1e-6)
     assert torch.allclose(pred[1:], pred_1, atol=1e-5)
+
+
+def test_height_above_ground_is_measured_from_the_lowest_return_nearby() -> None:
+    """bev_ground_relative: a point's input height is metres above the lowest point within one cell
+    around it, so the same curb reads the same on a 2 m slope; cells two apart do not mix."""
+    from terrain.model.queries import BevEncoder
+
+    cfg = ModelConfig()
+    bev = BevEncoder(64, 8, cfg.norm_center_m, cfg.norm_scale_m, stride=1, ground_relative=True)
+    centre = torch.tensor(cfg.norm_center_m)
+    # a road at z = -1.7 with a 0.15 m curb beside it (next cell), and the same 2 m higher, 8 m away
+    pts_m = torch.tensor([[[10.1, 0.1, -1.7], [10.9, 0.1, -1.55], [18.1, 0.1, 0.3], [18.9, 0.1, 0.45]]])
+    xyz = (pts_m - centre) / cfg.norm_scale_m
+    f = bev.fine
+    i = torch.floor((xyz[..., 0] - bev.x0_n) / bev.cell_n).long()
+    j = torch.floor((xyz[..., 1] - bev.y0_n) / bev.cell_n).long()
+    h = bev.height_above_ground(xyz[..., 2], i * f + j)[0, :, 0]
+    assert torch.allclose(h, torch.tensor([0.0, 0.15, 0.0, 0.15]), atol=1e-5)

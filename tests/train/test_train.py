@@ -190,22 +190,24 @@ def test_extra_caches_are_mixed_in_and_init_from_starts_from_given_weights(
         train(_cfg(caches, tmp_path / "bad", steps=1, init_from=str(base / "ckpt_last.pt")), other)
 
 
-def test_init_from_may_switch_the_free_space_channel_on_and_starts_as_the_initial_model(
-    caches: tuple[Path, Path], tmp_path: Path
+@pytest.mark.parametrize("key", ["bev_free_space", "bev_ground_relative"])
+def test_init_from_may_switch_a_new_input_on_and_starts_as_the_initial_model(
+    key: str, caches: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    """bev_free_space=true over weights without it: the new input channel's weights start at zero,
-    so the grown model's first forward equals the initial model's; switching it off is refused."""
+    """A new input (free-space channel, ground-relative height) over weights without it: its weights
+    start at zero, so the grown model's first forward equals the initial model's; switching it off
+    again is refused."""
     base = tmp_path / "base"
     train(_cfg(caches, base, steps=2), TINY)
-    grown_cfg = ModelConfig.from_dict({**TINY.to_dict(), "bev_free_space": True})
+    grown_cfg = ModelConfig.from_dict({**TINY.to_dict(), key: True})
     train(_cfg(caches, tmp_path / "grown", steps=0, init_from=str(base / "ckpt_last.pt")), grown_cfg)
     a, _ = load_model(base / "ckpt_last.pt")
     b, _ = load_model(tmp_path / "grown" / "ckpt_last.pt")
-    assert b.cfg.bev_free_space and not a.cfg.bev_free_space
+    assert getattr(b.cfg, key) and not getattr(a.cfg, key)
     x = torch.rand(2, TINY.n_points, 3) * torch.tensor([51.2, 51.2, 3.0]) - torch.tensor([0.0, 25.6, 2.0])
     with torch.no_grad():
         (pa, ca), (pb, cb) = a.eval()(x), b.eval()(x)
     # equal up to float rounding (the convolution sums one more, zero-weighted, channel)
     assert torch.allclose(pa, pb, atol=1e-5) and torch.allclose(ca, cb, atol=1e-6)
-    with pytest.raises(ValueError, match=r"differs from this run's in \['bev_free_space'\]"):
+    with pytest.raises(ValueError, match=rf"differs from this run's in \['{key}'\]"):
         train(_cfg(caches, tmp_path / "shrunk", steps=1, init_from=str(tmp_path / "grown" / "ckpt_last.pt")), TINY)
