@@ -35,6 +35,10 @@ class PreprocessSpec:
     min_points: int = 256  # fewer points than this in the ROI -> PreprocessError (HTTP 422)
     sampler: str = "bucket_fps_kdline"  # fpsample's bucket FPS; "naive_fps" is the slow reference
     bucket_height: int = 7  # kd-tree height of the bucket sampler (fpsample's `h`)
+    # > 0: before sampling, keep the first point (in scan order) of every voxel of this edge, in metres.
+    # Far fewer points go into FPS (62,724 -> 26,108 at 0.1 m on a KITTI scan), which halves its time
+    # (docs/performance.md); 0 = off, the sampler sees every ROI point (v1-v4)
+    voxel_m: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)  # reserved for forward-compatible options
 
     def __post_init__(self) -> None:
@@ -49,6 +53,8 @@ class PreprocessSpec:
             )
         if any(lo >= hi for lo, hi in zip(self.roi_min_m, self.roi_max_m, strict=True)):
             raise ValueError(f"empty ROI: min {self.roi_min_m} max {self.roi_max_m}")
+        if not 0.0 <= self.voxel_m <= 10.0:
+            raise ValueError(f"voxel_m must be 0 (off) or a voxel edge up to 10 m, got {self.voxel_m}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,6 +111,17 @@ def naive_fps(points_xyz: np.ndarray, n_samples: int, start_idx: int = 0) -> np.
     return idx
 
 
+def voxel_first(points_xyz: np.ndarray, voxel_m: float, origin_m: tuple[float, float, float]) -> np.ndarray:
+    """(M,) int64 indices, increasing: the first of the (N, 3) points in every occupied voxel of edge
+    `voxel_m` on a grid anchored at `origin_m` (the ROI's minimum corner; points lie at or above it)."""
+    cells = np.floor((points_xyz - np.asarray(origin_m, dtype=np.float32)) / np.float32(voxel_m)).astype(np.int64)
+    cells -= cells.min(axis=0)  # the ROI crop bounds them; this keeps the key non-negative for any input
+    span = cells.max(axis=0) + 1
+    key = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    _, first = np.unique(key, return_index=True)  # a sort: first occurrence of every key
+    return np.sort(first)
+
+
 def fps_indices(points_xyz: np.ndarray, n_samples: int, spec: PreprocessSpec) -> np.ndarray:
     """Indices of `n_samples` farthest-point samples of (N, 3) points, N >= n_samples, deterministic."""
     if spec.sampler == "naive_fps":
@@ -120,7 +137,8 @@ def fps_indices(points_xyz: np.ndarray, n_samples: int, spec: PreprocessSpec) ->
 def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
     """Turn an (N, 3+) scan (x, y, z[, ...]) into the network's (spec.n_points, 3) float32 input.
 
-    Non-finite rows are dropped (and counted), the rest cropped to the ROI and farthest-point
+    Non-finite rows are dropped (and counted), the rest cropped to the ROI, thinned to one point per
+    voxel when `spec.voxel_m` > 0 (unless that leaves fewer than `n_points`), and farthest-point
     sampled. With fewer than `n_points` but at least `min_points` points in the ROI, the sampled
     set is padded by repeating points (cyclically, deterministic), which leaves the point set
     unchanged. Raises PreprocessError when fewer than `min_points` points remain.
@@ -138,7 +156,11 @@ def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
             f"{list(spec.roi_min_m)}..{list(spec.roi_max_m)} m; the model needs at least {spec.min_points}"
         )
     if n_roi > spec.n_points:
-        sampled = roi[fps_indices(roi, spec.n_points, spec)]
+        pool = roi
+        if spec.voxel_m > 0:
+            reduced = roi[voxel_first(roi, spec.voxel_m, spec.roi_min_m)]
+            pool = reduced if reduced.shape[0] >= spec.n_points else roi  # too sparse to reduce: all points
+        sampled = pool[fps_indices(pool, spec.n_points, spec)]
     else:
         sampled = roi[np.arange(spec.n_points) % n_roi]
     return Preprocessed(points_xyz=np.ascontiguousarray(sampled), n_in_roi=n_roi, n_nonfinite=n_nonfinite)

@@ -76,9 +76,12 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
     return {"thresholds": list(THRESHOLDS), "selection": "f_obs", "eval_cache_created": created}
 
 
-def threshold_sweep(checkpoint: Path, cache_root: str, sequences: list[str]) -> dict[str, dict[str, float]]:
+def threshold_sweep(
+    checkpoint: Path, cache_root: str, sequences: list[str], spec: Any = None
+) -> dict[str, dict[str, float]]:
     """Mean metrics of a checkpoint at every threshold of `THRESHOLDS` on some sequences of a real
-    cache: one forward pass per frame (run as the service runs it), then the confidence cut."""
+    cache: one forward pass per frame (run as the service runs it), then the confidence cut.
+    `spec`: the PreprocessSpec to feed it with (default: the training one, every ROI point into FPS)."""
     import torch
 
     from terrain.data.cache import TargetCache
@@ -87,7 +90,7 @@ def threshold_sweep(checkpoint: Path, cache_root: str, sequences: list[str]) -> 
     from terrain_spec import PreprocessError, PreprocessSpec, preprocess
 
     model, _ = load_model(checkpoint)
-    spec = PreprocessSpec(n_points=model.cfg.n_points)
+    spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
     cache = TargetCache(cache_root)
     rows: dict[float, list[dict[str, float]]] = {t: [] for t in THRESHOLDS}
     for i, entry in enumerate(cache.entries):

@@ -157,3 +157,36 @@ def test_the_reference_fps_compares_distances_in_float64():
     # candidate would win the tie; the truly farthest point is the second
     pts = np.array([[0, 0, 0], [4232, 0, 0], [4231, 92, 0]], np.float32)
     assert naive_fps(pts, 2).tolist() == [0, 2]
+
+
+def test_voxel_first_keeps_the_first_point_of_every_voxel_in_scan_order():
+    from terrain_spec.preprocess import voxel_first
+
+    pts = np.array(
+        [[0.05, 0.0, 0.0], [0.5, 0.5, 0.5], [0.01, 0.09, 0.02], [0.5, 0.55, 0.5], [0.15, 0.0, 0.0]], np.float32
+    )
+    # voxels of 0.1 m from the origin: points 0 and 2 share one, 1 and 3 share one, 4 is alone
+    assert voxel_first(pts, 0.1, (0.0, 0.0, 0.0)).tolist() == [0, 1, 4]
+    assert voxel_first(pts, 1.0, (0.0, 0.0, 0.0)).tolist() == [0]
+
+
+def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_too_sparse():
+    from terrain_spec.preprocess import voxel_first
+
+    rng = np.random.default_rng(3)
+    dense = rng.uniform([0, -5, -1], [10, 5, 1], size=(20_000, 3)).astype(np.float32)
+    spec = PreprocessSpec(n_points=256, voxel_m=0.5)
+    out = preprocess(dense, spec)
+    kept = dense[voxel_first(crop_roi(dense, spec), 0.5, spec.roi_min_m)]
+    assert 256 <= kept.shape[0] < 20_000
+    # every sampled point is a voxel's first point, and the ROI count is of the scan, not the voxels
+    assert {tuple(p) for p in out.points_xyz.tolist()} <= {tuple(p) for p in kept.tolist()}
+    assert out.n_in_roi == 20_000
+    assert np.array_equal(out.points_xyz, preprocess(dense, spec).points_xyz)  # deterministic
+    # 2 m voxels over 10 x 10 x 2 m leave 50 points: fewer than 256, so all points are sampled
+    coarse = PreprocessSpec(n_points=256, voxel_m=2.0)
+    assert np.array_equal(
+        preprocess(dense, coarse).points_xyz, preprocess(dense, PreprocessSpec(n_points=256)).points_xyz
+    )
+    with pytest.raises(ValueError, match="voxel_m must be 0"):
+        PreprocessSpec(voxel_m=-0.1)
