@@ -111,13 +111,23 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--metrics", default=None, help="JSON file of validation metrics to put in the manifest")
     p.add_argument("--description", default="")
+    p.add_argument(
+        "--preprocess",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PreprocessSpec override written to the manifest, e.g. voxel_m=0.1 (a model change: score it first)",
+    )
 
 
 def _run_export(args: argparse.Namespace) -> int:
     from terrain.train.export import export_model
+    from terrain.train.overrides import parse_overrides
     from terrain.train.train import load_model
+    from terrain_spec import PreprocessSpec
 
     model, ckpt = load_model(args.checkpoint)
+    spec = PreprocessSpec(n_points=model.cfg.n_points, **parse_overrides(args.preprocess, PreprocessSpec))
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
     thr = args.confidence_threshold
@@ -144,6 +154,7 @@ def _run_export(args: argparse.Namespace) -> int:
         model,
         Path(args.store),
         args.name,
+        preprocess=spec,
         confidence_threshold=thr,
         training=training,
         metrics=metrics,

@@ -73,3 +73,11 @@ def test_cli_export_from_a_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixt
     man = json.loads((vdir / "manifest.json").read_text())
     assert man["confidence_threshold"] == 0.6  # the validation's choice
     assert man["training"]["steps"] == 3 and man["metrics"]["periodic_validation"]["step"] == 3
+    assert man["preprocess"]["voxel_m"] == 0.0
+    # a preprocessing override goes into the manifest the service preprocesses with
+    argv = ["export", "--checkpoint", str(ckpt), "--store", str(tmp_path / "store"), "--name", "m"]
+    assert cli_main([*argv, "--preprocess", "voxel_m=0.1"]) == 0
+    man = json.loads((Path(capsys.readouterr().out.strip()) / "manifest.json").read_text())
+    assert man["preprocess"]["voxel_m"] == 0.1 and man["preprocess"]["n_points"] == SMALL.n_points
+    with pytest.raises(SystemExit, match="bad override 'voxel=0.1' for PreprocessSpec"):
+        cli_main([*argv, "--preprocess", "voxel=0.1"])
