@@ -3,8 +3,8 @@
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
 #   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
 #   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
-# RUN, VERSION, DESCRIPTION and MODEL (ModelConfig overrides, space-separated KEY=VALUE) make it
-# another recipe on the same data: scripts/train_v5.sh is this with the free-space channel.
+# RUN, VERSION, DESCRIPTION, MODEL (ModelConfig overrides, space-separated KEY=VALUE) and PREPROCESS
+# (PreprocessSpec overrides of the export) make it another recipe on the same data: scripts/train_v5.sh.
 # Every step skips what is already on disk (generated sequences, cache samples, training checkpoints,
 # finished folds). Two folds train at a time with one torch thread each: on two shared cores,
 # single-thread processes degrade gracefully when something else runs, 2-thread OpenMP does not.
@@ -16,6 +16,8 @@ VERSION=${VERSION:-4}
 STAGES=${STAGES:-all}
 MODEL_ARGS=()
 for kv in ${MODEL:-}; do MODEL_ARGS+=(--model "$kv"); done
+EXPORT_ARGS=()
+for kv in ${PREPROCESS:-}; do EXPORT_ARGS+=(--preprocess "$kv"); done
 B=.venv/bin
 [ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
 MINI=../shared/data/semantic-kitti-mini
@@ -54,5 +56,6 @@ THR=$($B/python -c "import json; print(json.load(open('runs/$RUN/crossval.json')
 DESCRIPTION=${DESCRIPTION:-"PoinTr-style terrain extension v4: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds (terrain-data synth --profile kitti: narrow streets, curbs, sidewalks, verges, parked cars, vegetation, the KITTI beam table) + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."}
 if [ ! -d "model_store/pointr-terrain/$VERSION" ]; then
   $B/terrain-model export --checkpoint "runs/$RUN/final/ckpt_last.pt" --store model_store --version "$VERSION" \
-    --confidence-threshold "$THR" --metrics "runs/$RUN/summary.json" --description "${DESCRIPTION//\$THR/$THR}"
+    --confidence-threshold "$THR" --metrics "runs/$RUN/summary.json" --description "${DESCRIPTION//\$THR/$THR}" \
+    "${EXPORT_ARGS[@]}"
 fi
