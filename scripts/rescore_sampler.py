@@ -1,8 +1,10 @@
 """Score a finished cross-validation's fold models again with another preprocessing, paired with the
 training one: does a cheaper sampler (PreprocessSpec.voxel_m) keep the real-sequence quality?
 
-    .venv/bin/python scripts/rescore_sampler.py runs/cv-v4-kitti --voxel-m 0.1
-    -> runs/cv-v4-kitti/rescore_voxel_0.1.json and a markdown table on stdout
+    .venv/bin/python scripts/rescore_sampler.py runs/cv-v4-kitti --voxel-m 0.1 [--summary OUT.json]
+    -> runs/cv-v4-kitti/rescore_voxel_0.1.json and a markdown table on stdout; --summary writes the
+       run's summary.json with the model's fold means as served with the new spec (for an export's
+       --metrics: a manifest states the quality of the preprocessing it ships)
 
 Every fold's checkpoint is scored on its own test sequences (never trained on) at the threshold the
 fold chose, once per spec, in one process (so the two columns differ only by the preprocessing).
@@ -29,6 +31,7 @@ def main() -> int:
     p.add_argument("run", type=Path, help="a crossval --out folder with crossval.json and foldN/ckpt_last.pt")
     p.add_argument("--voxel-m", type=float, required=True)
     p.add_argument("--n-points", type=int, default=4096)
+    p.add_argument("--summary", type=Path, default=None, help="also write summary.json rescored (see above)")
     args = p.parse_args()
     record = json.loads((args.run / "crossval.json").read_text())
     cv_args = record["args"]
@@ -55,6 +58,14 @@ def main() -> int:
     path.write_text(json.dumps(result, indent=1) + "\n")
     print("\n".join(table))
     print(f"wrote {path}")
+    if args.summary is not None:
+        summary = json.loads((args.run / "summary.json").read_text())
+        means = summary["crossval_real_mean"]
+        means["model_every_roi_point"] = means["model"]  # as trained and cross-validated
+        means["model"] = result[f"voxel {args.voxel_m:g} m"]["mean"]  # as served
+        summary["crossval_preprocess"] = {"voxel_m": args.voxel_m, "rescored_by": "scripts/rescore_sampler.py"}
+        args.summary.write_text(json.dumps(summary, indent=1) + "\n")
+        print(f"wrote {args.summary}")
     return 0
 
 

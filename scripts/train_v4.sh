@@ -3,8 +3,8 @@
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
 #   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
 #   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
-# RUN, VERSION, DESCRIPTION, MODEL (ModelConfig overrides, space-separated KEY=VALUE) and PREPROCESS
-# (PreprocessSpec overrides of the export) make it another recipe on the same data: scripts/train_v5.sh.
+# RUN and MODEL (ModelConfig overrides, space-separated KEY=VALUE) make it another recipe on the same
+# data, exported nothing: the input ablations in scripts/train_v5.sh's header.
 # Every step skips what is already on disk (generated sequences, cache samples, training checkpoints,
 # finished folds). Two folds train at a time with one torch thread each: on two shared cores,
 # single-thread processes degrade gracefully when something else runs, 2-thread OpenMP does not.
@@ -12,12 +12,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${RUN:-cv-v4-kitti}
-VERSION=${VERSION:-4}
 STAGES=${STAGES:-all}
 MODEL_ARGS=()
 for kv in ${MODEL:-}; do MODEL_ARGS+=(--model "$kv"); done
-EXPORT_ARGS=()
-for kv in ${PREPROCESS:-}; do EXPORT_ARGS+=(--preprocess "$kv"); done
 B=.venv/bin
 [ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
 MINI=../shared/data/semantic-kitti-mini
@@ -53,9 +50,8 @@ cv   # every fold finished: rewrites runs/$RUN/crossval.md
 
 # 3. export with the threshold the final run chose on its training sequences
 THR=$($B/python -c "import json; print(json.load(open('runs/$RUN/crossval.json'))['runs']['final']['threshold'])")
-DESCRIPTION=${DESCRIPTION:-"PoinTr-style terrain extension v4: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds (terrain-data synth --profile kitti: narrow streets, curbs, sidewalks, verges, parked cars, vegetation, the KITTI beam table) + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."}
-if [ ! -d "model_store/pointr-terrain/$VERSION" ]; then
-  $B/terrain-model export --checkpoint "runs/$RUN/final/ckpt_last.pt" --store model_store --version "$VERSION" \
-    --confidence-threshold "$THR" --metrics "runs/$RUN/summary.json" --description "${DESCRIPTION//\$THR/$THR}" \
-    "${EXPORT_ARGS[@]}"
+DESCRIPTION="PoinTr-style terrain extension v4: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds (terrain-data synth --profile kitti: narrow streets, curbs, sidewalks, verges, parked cars, vegetation, the KITTI beam table) + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."
+if [ "$RUN" = cv-v4-kitti ] && [ ! -d model_store/pointr-terrain/4 ]; then
+  $B/terrain-model export --checkpoint "runs/$RUN/final/ckpt_last.pt" --store model_store --version 4 \
+    --confidence-threshold "$THR" --metrics "runs/$RUN/summary.json" --description "$DESCRIPTION"
 fi
