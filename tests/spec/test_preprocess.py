@@ -166,8 +166,18 @@ def test_voxel_first_keeps_the_first_point_of_every_voxel_in_scan_order():
         [[0.05, 0.0, 0.0], [0.5, 0.5, 0.5], [0.01, 0.09, 0.02], [0.5, 0.55, 0.5], [0.15, 0.0, 0.0]], np.float32
     )
     # voxels of 0.1 m from the origin: points 0 and 2 share one, 1 and 3 share one, 4 is alone
-    assert voxel_first(pts, 0.1, (0.0, 0.0, 0.0)).tolist() == [0, 1, 4]
-    assert voxel_first(pts, 1.0, (0.0, 0.0, 0.0)).tolist() == [0]
+    roi = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    assert voxel_first(pts, 0.1, *roi).tolist() == [0, 1, 4]
+    assert voxel_first(pts, 1.0, *roi).tolist() == [0]
+    # the same set of keepers as a reference dedup of floor(p / v) in scan order, on a real-sized cloud
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform([0, -25.6, -2], [51.2, 25.6, 4.4], size=(50_000, 3)).astype(np.float32)
+    seen, expected = set(), []
+    for i, key in enumerate(map(tuple, np.floor((cloud - np.float32([0, -25.6, -2])) / np.float32(0.5)).astype(int))):
+        if key not in seen:
+            seen.add(key)
+            expected.append(i)
+    assert voxel_first(cloud, 0.5, (0.0, -25.6, -2.0), (51.2, 25.6, 4.4)).tolist() == expected
 
 
 def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_too_sparse():
@@ -177,7 +187,7 @@ def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_
     dense = rng.uniform([0, -5, -1], [10, 5, 1], size=(20_000, 3)).astype(np.float32)
     spec = PreprocessSpec(n_points=256, voxel_m=0.5)
     out = preprocess(dense, spec)
-    kept = dense[voxel_first(crop_roi(dense, spec), 0.5, spec.roi_min_m)]
+    kept = dense[voxel_first(crop_roi(dense, spec), 0.5, spec.roi_min_m, spec.roi_max_m)]
     assert 256 <= kept.shape[0] < 20_000
     # every sampled point is a voxel's first point, and the ROI count is of the scan, not the voxels
     assert {tuple(p) for p in out.points_xyz.tolist()} <= {tuple(p) for p in kept.tolist()}
@@ -188,5 +198,6 @@ def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_
     assert np.array_equal(
         preprocess(dense, coarse).points_xyz, preprocess(dense, PreprocessSpec(n_points=256)).points_xyz
     )
-    with pytest.raises(ValueError, match="voxel_m must be 0"):
-        PreprocessSpec(voxel_m=-0.1)
+    for bad in (-0.1, 0.001, 11.0):
+        with pytest.raises(ValueError, match="voxel_m must be 0"):
+            PreprocessSpec(voxel_m=bad)
