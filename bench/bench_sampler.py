@@ -1,0 +1,88 @@
+"""Preprocessing with and without voxel thinning, paired: is `PreprocessSpec.voxel_m` faster, by how much?
+
+    .venv/bin/python bench/bench_sampler.py [--voxel-m 0.1] [--rounds 5]
+
+On every 7th scan of ../shared/data/semantic-kitti-mini (12 real scans): `terrain_spec.preprocess` with
+the served default's spec as it is and with `voxel_m` set (0 against the given value), alternating
+A B A B per round so that drift of a shared machine falls on both. Per spec: the median over rounds of
+the per-round median ms over the scans, and the stages (ROI crop, thinning, FPS) of one scan. Writes
+bench/results/sampler.json. Run it alone (`flock /tmp/work/cpu.lock ...`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from terrain_spec import PreprocessSpec, preprocess  # noqa: E402
+from terrain_spec.preprocess import crop_roi, fps_indices, voxel_first  # noqa: E402
+
+MINI = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
+
+
+def ms(fn, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(1000 * (time.perf_counter() - t0))
+    return statistics.median(times)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--voxel-m", type=float, default=0.1)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "sampler.json")
+    args = p.parse_args()
+    files = sorted(MINI.glob("*/velodyne/*.bin"))[::7]
+    scans = [np.fromfile(f, dtype=np.float32).reshape(-1, 4) for f in files]
+    base = PreprocessSpec(n_points=4096)
+    specs = {"every ROI point": base, f"voxel {args.voxel_m:g} m": dataclasses.replace(base, voxel_m=args.voxel_m)}
+    for s in scans:  # warm: imports, caches
+        for spec in specs.values():
+            preprocess(s, spec)
+    per_round: dict[str, list[float]] = {k: [] for k in specs}
+    for _ in range(args.rounds):
+        for label, spec in specs.items():
+            per_round[label].append(statistics.median(ms(lambda s=s, spec=spec: preprocess(s, spec), 3) for s in scans))
+    roi = np.ascontiguousarray(crop_roi(scans[0][:, :3], base))
+    kept = roi[voxel_first(roi, args.voxel_m, base.roi_min_m, base.roi_max_m)]
+    stages = {
+        "roi_points": int(roi.shape[0]),
+        "kept_points": int(kept.shape[0]),
+        "crop_ms": ms(lambda: crop_roi(scans[0][:, :3], base), 9),
+        "voxel_ms": ms(lambda: voxel_first(roi, args.voxel_m, base.roi_min_m, base.roi_max_m), 9),
+        "fps_all_ms": ms(lambda: fps_indices(roi, 4096, base), 9),
+        "fps_kept_ms": ms(lambda: fps_indices(kept, 4096, base), 9),
+    }
+    med = {k: statistics.median(v) for k, v in per_round.items()}
+    a, b = med.values()
+    result = {
+        "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
+        "scans": [str(f.relative_to(REPO.parent)) for f in files],
+        "rounds": args.rounds,
+        "preprocess_ms_per_round": per_round,
+        "preprocess_ms_median": med,
+        "speedup": round(a / b, 3),
+        "one_scan_stages": stages,
+        "written": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps({"preprocess_ms_median": med, "speedup": result["speedup"], "stages": stages}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
