@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce pointr-terrain/5: v4's network and weights (scripts/train_v4.sh, resumable; it skips what is
-# done) served with voxel thinning before FPS (PreprocessSpec.voxel_m = 0.1). Thinning halves the
-# sampling time; its quality was scored on v4's fold models before shipping (scripts/rescore_sampler.py,
+# done) served with voxel thinning before FPS (PreprocessSpec.voxel_m = 0.1). Thinning makes
+# preprocessing 8 % faster (bench/bench_sampler.py); its quality was scored on v4's fold models before shipping (scripts/rescore_sampler.py,
 # docs/performance.md), and v5's manifest carries those scores.
 #   bash scripts/train_v5.sh
 # The two input ablations of docs/model.md (v5 section) are train_v4.sh runs that export nothing:
@@ -17,5 +17,5 @@ THR=$($B/python -c "import json; print(json.load(open('$RUN/crossval.json'))['ru
 if [ ! -d model_store/pointr-terrain/5 ]; then
   $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" --store model_store --version 5 \
     --confidence-threshold "$THR" --metrics "$RUN/summary_voxel_0.1.json" --preprocess voxel_m=0.1 \
-    --description "PoinTr-style terrain extension v5: v4's network and weights (v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and real future-frame targets of sequences 00-07; docs/model.md) served with voxel thinning (0.1 m) before farthest point sampling, which halves the sampling time; threshold $THR chosen on those sequences; cross-validation rescored with the thinning (docs/performance.md)."
+    --description "PoinTr-style terrain extension v5: v4's network and weights (v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and real future-frame targets of sequences 00-07; docs/model.md) served with voxel thinning (0.1 m) before farthest point sampling (8 % faster preprocessing); threshold $THR chosen on those sequences; cross-validation rescored with the thinning (docs/performance.md)."
 fi
