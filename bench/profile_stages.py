@@ -44,7 +44,7 @@ from service_proc import ServiceProcess  # noqa: E402
 from service.contract import FIELDS, PredictResult, decode_points  # noqa: E402
 from service.pipeline import format_rows  # noqa: E402
 from terrain_spec import ModelManifest, PreprocessSpec  # noqa: E402
-from terrain_spec.preprocess import count_nonfinite, crop_roi, fps_indices  # noqa: E402
+from terrain_spec.preprocess import count_nonfinite, crop_roi, fps_indices, preprocess, voxel_first  # noqa: E402
 from terrain_spec.store import latest_version  # noqa: E402
 
 SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
@@ -133,7 +133,12 @@ def in_process(model_dir: Path, repeats: int, threads: int) -> dict[str, Any]:
     points = decode_points(bytearray(body), "xyzi")
     xyz = points[:, :3]
     roi = np.ascontiguousarray(crop_roi(xyz, spec))
-    sampled = roi[fps_indices(roi, spec.n_points, spec)]
+    # what FPS samples from: the ROI, or its first point per voxel when the manifest thins (v5)
+    def thin(pts: np.ndarray) -> np.ndarray:
+        return voxel_first(pts, spec.voxel_m, spec.roi_min_m, spec.roi_max_m)
+
+    pool = roi[thin(roi)] if spec.voxel_m > 0 else roi
+    sampled = preprocess(xyz, spec).points_xyz
     batch = torch.from_numpy(np.stack([sampled]))
     with torch.inference_mode():
         pred, conf = model(batch)
@@ -149,7 +154,8 @@ def in_process(model_dir: Path, repeats: int, threads: int) -> dict[str, Any]:
         "decode body": median_ms(lambda: decode_points(bytearray(body), "xyzi"), repeats),
         "count non-finite rows": median_ms(lambda: count_nonfinite(xyz), repeats),
         "ROI crop": median_ms(lambda: np.ascontiguousarray(crop_roi(xyz, spec)), repeats),
-        "farthest point sampling": median_ms(lambda: fps_indices(roi, spec.n_points, spec), repeats),
+        **({"voxel thinning": median_ms(lambda: thin(roi), repeats)} if spec.voxel_m > 0 else {}),
+        "farthest point sampling": median_ms(lambda: fps_indices(pool, spec.n_points, spec), repeats),
         "collate": median_ms(lambda: torch.from_numpy(np.stack([roi[:spec.n_points]])), repeats),
         "forward (batch 1)": median_ms(forward, repeats),
         "threshold + rows": median_ms(
@@ -161,7 +167,8 @@ def in_process(model_dir: Path, repeats: int, threads: int) -> dict[str, Any]:
     forward_split = {k: round(v / total * stages["forward (batch 1)"], 3) for k, v in split.items()}
     return {
         "model": f"{manifest.name}/{manifest.version}", "threads": threads, "n_points_in": int(points.shape[0]),
-        "n_in_roi": int(roi.shape[0]), "n_sampled": spec.n_points, "n_out_rows": int(rows.shape[0]),
+        "n_in_roi": int(roi.shape[0]), "n_into_fps": int(pool.shape[0]), "n_sampled": spec.n_points,
+        "n_out_rows": int(rows.shape[0]),
         "stages_ms": stages, "forward_split_ms": forward_split,
     }
 
