@@ -38,6 +38,8 @@ class PredictRequest:
     fields: str = "xyzi"  # row layout of scan bytes: "xyzi" | "xyz"
     deadline: float | None = None  # absolute time.monotonic() seconds
     received_at: float = field(default_factory=time.monotonic)  # when the transport got it: latency start
+    # keep the points with confidence >= this, in [0, 1]; None = the model version's own threshold
+    threshold: float | None = None
 
 
 @dataclass
@@ -48,6 +50,7 @@ class PredictResult:
     version: int
     dropped_nonfinite: int
     timing_ms: dict[str, float] = field(default_factory=dict)  # keys: queue, preprocess, inference, total
+    threshold: float | None = None  # the confidence threshold the rows were cut at
 
     def encode(self) -> bytes:
         """The rows on the wire: little-endian float32, 4 per point (every transport's body/payload)."""

@@ -260,7 +260,7 @@ class Pipeline:
         self._check_deadline(deadline, "during preprocessing", t0)
         fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
         pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
-        thr = lm.manifest.confidence_threshold
+        thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
         rows = [format_rows(out, pred, conf, thr, prep.input_xyz) for out in req.outputs]
         timing_ms = {
             "queue": 1000 * queue_s,
@@ -269,6 +269,6 @@ class Pipeline:
             "total": 1000 * (time.monotonic() - t0),  # receipt to answer: the one total every transport reports
         }
         return [
-            PredictResult(r, FIELDS[out], lm.name, lm.version, prep.dropped_nonfinite, dict(timing_ms))
+            PredictResult(r, FIELDS[out], lm.name, lm.version, prep.dropped_nonfinite, dict(timing_ms), thr)
             for out, r in zip(req.outputs, rows, strict=True)
         ]

@@ -5,9 +5,9 @@ Kept apart from the transport so the selector parsing, the attachments and the k
 benchmark can import the same definitions:
 
 - queryable `<prefix>/<model>/predict`, selector parameters `output`, `fields`, `version`,
-  `deadline_ms` (all optional), payload = float32 LE scan rows;
+  `deadline_ms`, `threshold` (all optional), payload = float32 LE scan rows;
 - reply attachment = UTF-8 JSON `{"model", "version", "fields", "points", "dropped_nonfinite",
-  "timing_ms"}`; errors = `reply_err` with UTF-8 JSON `{"status", "code", "detail"}`;
+  "timing_ms", "threshold"}`; errors = `reply_err` with UTF-8 JSON `{"status", "code", "detail"}`;
 - streams: `robot/<id>/lidar/points` -> `robot/<id>/terrain/<output>`, attachment as the
   queryable's plus `seq`/`stamp` echoed and `source_key`.
 """
@@ -41,11 +41,14 @@ class QueryParams(BaseModel):
     fields: Literal["xyzi", "xyz"] = "xyzi"
     version: int | None = None  # HTTP: the /versions/{version}/ path segment
     deadline_ms: Annotated[float | None, Field(gt=0, le=MAX_DEADLINE_MS)] = None
+    threshold: Annotated[float | None, Field(ge=0, le=1)] = None  # None: the model version's threshold
 
     def request(self, model: str, received_at: float) -> PredictRequest:
         """The pipeline's request for a query on `<prefix>/<model>/predict` received at `received_at`."""
         deadline = deadline_at(self.deadline_ms, received_at)
-        return PredictRequest(model, self.version, (self.output,), self.fields, deadline, received_at)
+        return PredictRequest(
+            model, self.version, (self.output,), self.fields, deadline, received_at, threshold=self.threshold
+        )
 
 
 def parse_query_params(get: Callable[[str], str | None]) -> QueryParams:
@@ -112,6 +115,8 @@ def result_attachment(result: PredictResult, extra: dict[str, Any] | None = None
         "dropped_nonfinite": int(result.dropped_nonfinite),
         "timing_ms": {k: round(float(v), 3) for k, v in result.timing_ms.items()},
     }
+    if result.threshold is not None:
+        att["threshold"] = float(result.threshold)
     if extra:
         att.update(extra)
     return att

@@ -44,9 +44,12 @@ class BaseClient:
         version: int | None,
         output: str,
         deadline_ms: float | None,
+        threshold: float | None = None,
     ) -> PredictCall:
         arr = load_points(points)  # type: ignore[arg-type]
-        return make_call(arr, model=model or self.model, version=version, output=output, deadline_ms=deadline_ms)
+        return make_call(
+            arr, model=model or self.model, version=version, output=output, deadline_ms=deadline_ms, threshold=threshold
+        )
 
     def _plan_retry(self, error: TerrainError, attempt: int, started_s: float, call: PredictCall) -> float | None:
         """Seconds to sleep before the next attempt, or None to give up and raise `error`.

@@ -130,9 +130,12 @@ class HttpClient(_HttpBase):
         version: int | None = None,
         output: str = "predicted",
         deadline_ms: float | None = None,
+        threshold: float | None = None,
     ) -> Prediction:
         """Send one scan ((N, 3|4) array or a .bin/.npy/.pcd path) and return the prediction."""
-        call = self._prepare(points, model=model, version=version, output=output, deadline_ms=deadline_ms)
+        call = self._prepare(
+            points, model=model, version=version, output=output, deadline_ms=deadline_ms, threshold=threshold
+        )
         return self.predict_call(call)
 
     def predict_call(self, call: PredictCall) -> Prediction:
@@ -217,9 +220,12 @@ class AsyncHttpClient(_HttpBase):
         version: int | None = None,
         output: str = "predicted",
         deadline_ms: float | None = None,
+        threshold: float | None = None,
     ) -> Prediction:
         """Send one scan ((N, 3|4) array or a .bin/.npy/.pcd path) and return the prediction."""
-        call = self._prepare(points, model=model, version=version, output=output, deadline_ms=deadline_ms)
+        call = self._prepare(
+            points, model=model, version=version, output=output, deadline_ms=deadline_ms, threshold=threshold
+        )
         return await self.predict_call(call)
 
     async def predict_call(self, call: PredictCall) -> Prediction:

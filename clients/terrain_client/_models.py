@@ -64,6 +64,7 @@ class Prediction:
     latency_ms: float = 0.0
     transport: str = "http"
     attempts: int = 1
+    threshold: float | None = None  # the confidence threshold the server cut at (None: not reported)
 
     @property
     def n_predicted(self) -> int:

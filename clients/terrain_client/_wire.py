@@ -35,6 +35,7 @@ class PredictCall:
     fields: Literal["xyz", "xyzi"]
     body: bytes
     n_points: int
+    threshold: float | None = None  # confidence cut in [0, 1]; None = the model version's own
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,13 @@ class HttpRequest:
 
 
 def make_call(
-    points: object, *, model: str, version: int | None, output: str, deadline_ms: float | None
+    points: object,
+    *,
+    model: str,
+    version: int | None,
+    output: str,
+    deadline_ms: float | None,
+    threshold: float | None = None,
 ) -> PredictCall:
     """Check the options and encode `points` ((N, 3) or (N, 4) array-like) into a PredictCall."""
     if output not in OUTPUTS:
@@ -60,6 +67,8 @@ def make_call(
         raise InvalidInput(f"version must be a positive int or None (latest), got {version!r}")
     if deadline_ms is not None and not deadline_ms > 0:
         raise InvalidInput(f"deadline_ms must be > 0 or None, got {deadline_ms!r}")
+    if threshold is not None and (isinstance(threshold, bool) or not 0 <= threshold <= 1):
+        raise InvalidInput(f"threshold must be a confidence in [0, 1] or None (the model's own), got {threshold!r}")
     arr = as_scan_array(points)
     return PredictCall(
         model=model,
@@ -69,6 +78,7 @@ def make_call(
         fields="xyzi" if arr.shape[1] == 4 else "xyz",
         body=encode_rows(arr),
         n_points=int(arr.shape[0]),
+        threshold=threshold,
     )
 
 
@@ -90,6 +100,8 @@ def http_predict_request(call: PredictCall, *, api_key: str | None = None) -> Ht
     if call.deadline_ms is not None:
         params["deadline_ms"] = _fmt_ms(call.deadline_ms)
         headers["X-Deadline-Ms"] = _fmt_ms(call.deadline_ms)
+    if call.threshold is not None:
+        params["threshold"] = f"{call.threshold:g}"
     headers.update(_auth_headers(api_key))
     return HttpRequest("POST", path + "/predict", params=params, headers=headers, content=call.body)
 
@@ -190,6 +202,16 @@ def http_error(status: int, headers: Mapping[str, str], body: bytes) -> ServerEr
     )
 
 
+def _float_header(h: Mapping[str, str], name: str) -> float | None:
+    raw = h.get(name)
+    if raw is None:
+        return None
+    try:
+        return float(raw)
+    except ValueError as exc:
+        raise TerrainError(f"server sent a non-numeric {name} header: {raw!r}") from exc
+
+
 def _int_header(h: Mapping[str, str], name: str, default: int) -> int:
     raw = h.get(name)
     if raw is None:
@@ -212,6 +234,7 @@ def prediction_from_rows(
     transport: str,
     latency_ms: float = 0.0,
     attempts: int = 1,
+    threshold: float | None = None,
 ) -> Prediction:
     """Decode the answer's float32 rows according to its field list (`x,y,z,confidence` or `x,y,z,predicted`)."""
     try:
@@ -228,6 +251,7 @@ def prediction_from_rows(
         latency_ms=latency_ms,
         transport=transport,
         attempts=attempts,
+        threshold=threshold,
     )
     if fields == FIELDS_PREDICTED:
         return Prediction(predicted_xyz=rows[:, :3].copy(), confidence=rows[:, 3].copy(), **common)  # type: ignore[arg-type]
@@ -266,6 +290,7 @@ def parse_http_prediction(
         version=_int_header(h, "x-model-version", call.version or 0),
         timing=parse_server_timing(h.get("server-timing")),
         dropped_nonfinite=_int_header(h, "x-dropped-nonfinite", 0),
+        threshold=_float_header(h, "x-confidence-threshold"),
         transport="http",
         latency_ms=latency_ms,
         attempts=attempts,
@@ -282,6 +307,8 @@ def zenoh_selector(call: PredictCall, *, prefix: str = "terrain") -> str:
         params.append(f"version={call.version}")
     if call.deadline_ms is not None:
         params.append(f"deadline_ms={_fmt_ms(call.deadline_ms)}")
+    if call.threshold is not None:
+        params.append(f"threshold={call.threshold:g}")
     return f"{prefix.strip('/')}/{call.model}/predict?" + ";".join(params)
 
 
@@ -312,6 +339,7 @@ def parse_zenoh_prediction(
         version=int(meta.get("version", call.version or 0)),
         timing=_timing_from_dict(meta.get("timing_ms") or {}),
         dropped_nonfinite=int(meta.get("dropped_nonfinite", 0)),
+        threshold=float(meta["threshold"]) if isinstance(meta.get("threshold"), (int, float)) else None,
         transport="zenoh",
         latency_ms=latency_ms,
         attempts=attempts,

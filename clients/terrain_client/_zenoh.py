@@ -179,9 +179,12 @@ class ZenohClient(BaseClient):
         version: int | None = None,
         output: str = "predicted",
         deadline_ms: float | None = None,
+        threshold: float | None = None,
     ) -> Prediction:
         """Send one scan ((N, 3|4) array or a .bin/.npy/.pcd path) and return the prediction."""
-        call = self._prepare(points, model=model, version=version, output=output, deadline_ms=deadline_ms)
+        call = self._prepare(
+            points, model=model, version=version, output=output, deadline_ms=deadline_ms, threshold=threshold
+        )
         return self.predict_call(call)
 
     def close(self) -> None:

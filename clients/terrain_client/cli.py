@@ -47,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--output", choices=("predicted", "extended"), default="predicted",
                     help="predicted: (K,4) x,y,z,confidence; extended: (N+K,4) x,y,z,predicted-flag")
     pr.add_argument("--deadline-ms", type=float, default=None)
+    pr.add_argument("--threshold", type=float, default=None, help="confidence cut in [0, 1] (default: the model's)")
     pr.add_argument("--retries", type=int, default=3, help="attempts on 503 (default 3)")
     pr.add_argument("--plot", default=None, help="also write a bird's-eye PNG (input blue, prediction green)")
 
@@ -78,7 +79,7 @@ def _predict(args: argparse.Namespace) -> int:
         client = HttpClient(args.url, model=args.model, timeout_s=args.timeout, retry=retry, api_key=args.api_key)
     with client:  # type: ignore[attr-defined]
         pred = client.predict(scan, version=args.version, output=args.output,  # type: ignore[attr-defined]
-                              deadline_ms=args.deadline_ms)
+                              deadline_ms=args.deadline_ms, threshold=args.threshold)
     out = save_points(args.out, _rows(pred))
     summary = {
         "out": str(out),

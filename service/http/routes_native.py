@@ -76,18 +76,19 @@ def result_response(result: PredictResult) -> Response:
             "X-Model-Version": str(result.version),
             "X-Dropped-Nonfinite": str(result.dropped_nonfinite),
             "Server-Timing": server_timing(result.timing_ms),
+            **({"X-Confidence-Threshold": f"{result.threshold:g}"} if result.threshold is not None else {}),
         },
     )
 
 
 async def _predict(
     request: Request, pipeline: PipelineDep, name: str, version: int | None, fields: str, output: str,
-    deadline_ms: float | None, x_deadline_ms: str | None,
+    deadline_ms: float | None, x_deadline_ms: str | None, threshold: float | None,
 ) -> Response:
     t0 = time.monotonic()
     deadline = parse_deadline(deadline_ms, x_deadline_ms, t0)
     check_octet_stream(request)
-    req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0)
+    req = PredictRequest(name, version, (output,), fields, deadline, received_at=t0, threshold=threshold)
     pipeline.check(req)  # 404 before reading a body we could not use
     pipeline.refuse_early()  # 503 before reading a body we could not serve in time
     # the body is read before admission: a slow upload holds an upload place, not an inference place
@@ -101,15 +102,19 @@ FieldsQ = Annotated[Literal["xyzi", "xyz"], Query(description="row layout of the
 OutputQ = Annotated[Literal["predicted", "extended"], Query(description="predicted road points, or the extended cloud")]
 DeadlineQ = Annotated[float | None, Query(gt=0, le=MAX_DEADLINE_MS, description="relative deadline in ms (else 504)")]
 DeadlineH = Annotated[str | None, Header(description="relative deadline in ms, if not given as deadline_ms")]
+ThresholdQ = Annotated[
+    float | None,
+    Query(ge=0, le=1, description="keep points with confidence >= this (default: the model version's threshold)"),
+]
 
 
 @router.post("/models/{name}/predict", summary="Predict terrain (serving version)", openapi_extra=PREDICT_OPENAPI,
              response_class=Response)
 async def predict(
     request: Request, pipeline: PipelineDep, name: str, fields: FieldsQ = "xyzi", output: OutputQ = "predicted",
-    deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
+    deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None, threshold: ThresholdQ = None,
 ) -> Response:
-    return await _predict(request, pipeline, name, None, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, None, fields, output, deadline_ms, x_deadline_ms, threshold)
 
 
 @router.post("/models/{name}/versions/{version}/predict", summary="Predict terrain (pinned version)",
@@ -117,8 +122,9 @@ async def predict(
 async def predict_version(
     request: Request, pipeline: PipelineDep, name: str, version: int, fields: FieldsQ = "xyzi",
     output: OutputQ = "predicted", deadline_ms: DeadlineQ = None, x_deadline_ms: DeadlineH = None,
+    threshold: ThresholdQ = None,
 ) -> Response:
-    return await _predict(request, pipeline, name, version, fields, output, deadline_ms, x_deadline_ms)
+    return await _predict(request, pipeline, name, version, fields, output, deadline_ms, x_deadline_ms, threshold)
 
 
 @router.get("/models", summary="List loaded models and versions")

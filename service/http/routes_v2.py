@@ -211,6 +211,17 @@ def _deadline(req: dict[str, Any], request: Request, now: float) -> float | None
     return parse_deadline(ms, request.headers.get("x-deadline-ms"), now)
 
 
+def _threshold(req: dict[str, Any]) -> float | None:
+    """The request parameter `threshold` (confidence in [0, 1]); None = the model version's own."""
+    params = req.get("parameters") or {}
+    t = params.get("threshold") if isinstance(params, dict) else None
+    if t is None:
+        return None
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= 1:
+        raise ServiceError(422, "bad_parameter", f"threshold must be a number in [0, 1], got {t!r}")
+    return float(t)
+
+
 _OFFLOAD_BYTES = 256 * 1024  # JSON work above this size runs in a thread, not on the event loop
 
 
@@ -222,6 +233,7 @@ def encode_infer_response(
     if "id" in req:
         head["id"] = req["id"]
     head["parameters"] = {"dropped_nonfinite": results[0].dropped_nonfinite,
+                          **({"threshold": results[0].threshold} if results[0].threshold is not None else {}),
                           **{f"timing_{k}_ms": round(v, 3) for k, v in results[0].timing_ms.items()}}
     blobs = []
     for (out, binary), res in zip(outputs, results, strict=True):
@@ -259,7 +271,9 @@ async def _infer(request: Request, pipeline: PipelineDep, name: str, version: in
         del body
         outputs = _requested_outputs(req)
         deadline = _deadline(req, request, t0)
-        preq = PredictRequest(name, version, tuple(o for o, _ in outputs), deadline=deadline, received_at=t0)
+        preq = PredictRequest(
+            name, version, tuple(o for o, _ in outputs), deadline=deadline, received_at=t0, threshold=_threshold(req)
+        )
         results = await pipeline.predict(preq, points)
     pipeline.metrics.observe_result("v2", results[0])
     json_rows = sum(r.rows.shape[0] for (_, binary), r in zip(outputs, results, strict=True) if not binary)

@@ -14,6 +14,7 @@ from terrain_client import (
     BadRequest,
     DeadlineExceeded,
     HttpClient,
+    InvalidInput,
     NotFound,
     Overloaded,
     PayloadTooLarge,
@@ -186,3 +187,30 @@ def test_full_queue_is_overloaded_with_retry_after_and_retries_get_through(guard
     results = asyncio.run(burst(patient))
     assert all(not isinstance(r, Exception) for r in results), results
     assert max(r.attempts for r in results) > 1
+
+
+def test_a_request_threshold_replaces_the_models_and_is_reported(client, scan):
+    """`threshold=` cuts the same prediction elsewhere: lower keeps more points, every kept point is at
+    or above it, and the answer says which threshold it used; out of [0, 1] is refused on both sides."""
+    info = client.model_info()
+    default = client.predict(scan)
+    everything = client.predict(scan, threshold=0.0)
+    strict = client.predict(scan, threshold=0.9)
+    assert default.threshold == pytest.approx(info.confidence_threshold)
+    assert (everything.threshold, strict.threshold) == (0.0, 0.9)
+    assert everything.n_predicted == info.n_predicted  # nothing cut: all M points
+    assert everything.n_predicted >= default.n_predicted >= strict.n_predicted
+    assert np.all(strict.confidence >= 0.9)
+    # the kept points of a higher threshold are exactly the lower one's points above it
+    keep = everything.confidence >= 0.9
+    assert np.array_equal(np.sort(everything.confidence[keep]), np.sort(strict.confidence))
+    with pytest.raises(InvalidInput, match=r"threshold must be a confidence in \[0, 1\]"):
+        client.predict(scan, threshold=1.5)
+    r = httpx.post(
+        f"{client.url}/v1/models/pointr-terrain/predict",
+        params={"threshold": "2"},
+        content=np.asarray(scan, "<f4").tobytes(),
+        headers={"Content-Type": "application/octet-stream"},
+        timeout=30,
+    )
+    assert r.status_code == 422 and r.json()["code"] == "bad_parameter", r.text

@@ -98,3 +98,11 @@ def test_stream_publishes_scans_and_receives_predictions_with_seq_echoed(service
     assert res.seq == 41 and res.stamp == pytest.approx(stamp)
     assert res.key == "robot/test-robot/terrain/predicted" and res.source_key == "robot/test-robot/lidar/points"
     assert res.prediction.model == "pointr-terrain" and res.prediction.timing.total_ms is not None
+
+
+def test_zenoh_request_threshold_is_applied_and_reported(zclient, scan):
+    everything = zclient.predict(scan, threshold=0.0)
+    strict = zclient.predict(scan, threshold=0.9)
+    assert (everything.threshold, strict.threshold) == (0.0, 0.9)
+    assert everything.n_predicted >= strict.n_predicted and np.all(strict.confidence >= 0.9)
+    assert strict.n_predicted == int(np.count_nonzero(everything.confidence >= 0.9))

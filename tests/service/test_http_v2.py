@@ -130,3 +130,24 @@ def test_large_json_tensors_in_and_out(client, real_scan: np.ndarray) -> None:
     a, b = res_json.as_numpy("extended"), res_bin.as_numpy("extended")
     assert a.shape == b.shape and a.shape[0] > real_scan.shape[0]
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_a_threshold_parameter_replaces_the_manifests_and_is_answered(server, real_scan: np.ndarray) -> None:
+    """`parameters.threshold` (confidence in [0, 1]) cuts the rows; the response says which one was used."""
+    url = f"{server.url}/v2/models/{FIXTURE_MODEL}/infer"
+    pts = real_scan.astype(np.float32)
+
+    def infer(params: dict) -> httpx.Response:
+        req = {"inputs": [{"name": "points", "datatype": "FP32", "shape": list(pts.shape),
+                           "data": pts.reshape(-1).tolist()}], "parameters": params}  # fmt: skip
+        return httpx.post(url, content=json.dumps(req), timeout=60)
+
+    every, some = infer({"threshold": 0.0}).json(), infer({"threshold": 0.6}).json()
+    assert every["parameters"]["threshold"] == 0.0 and some["parameters"]["threshold"] == 0.6
+    conf_every = np.asarray(every["outputs"][0]["data"]).reshape(-1, 4)[:, 3]
+    conf_some = np.asarray(some["outputs"][0]["data"]).reshape(-1, 4)[:, 3]
+    assert len(conf_some) == int(np.count_nonzero(conf_every >= 0.6)) and np.all(conf_some >= 0.6)
+    for bad in (1.5, "0.5", True):
+        r = infer({"threshold": bad})
+        assert r.status_code == 422 and r.json()["code"] == "bad_parameter", r.text
+        assert "threshold must be a number in [0, 1]" in r.json()["detail"], r.text

@@ -35,6 +35,7 @@ def test_query_params_defaults_and_values() -> None:
     assert (p.output, p.fields, p.version, p.deadline_ms) == ("extended", "xyz", 2, 500.0)
     assert p.request("m", 10.0) == PredictRequest("m", 2, ("extended",), "xyz", pytest.approx(10.5), 10.0)
     assert _params(version="0").version == 0  # like HTTP's /versions/0/: a 404 unknown_version later, not a 422
+    assert _params(threshold="0.25").request("m", 10.0).threshold == 0.25  # None (absent): the model's own
 
 
 @pytest.mark.parametrize(
@@ -48,6 +49,7 @@ def test_query_params_defaults_and_values() -> None:
         ),
         ({"deadline_ms": "-1"}, "deadline_ms: Input should be greater than 0 (got '-1')"),
         ({"deadline_ms": "4000000"}, "deadline_ms: Input should be less than or equal to 3600000 (got '4000000')"),
+        ({"threshold": "1.5"}, "threshold: Input should be less than or equal to 1 (got '1.5')"),
         (
             {"output": "both", "deadline_ms": "soon"},
             "output: Input should be 'predicted' or 'extended' (got 'both'); "
