@@ -36,7 +36,7 @@ class PreprocessSpec:
     sampler: str = "bucket_fps_kdline"  # fpsample's bucket FPS; "naive_fps" is the slow reference
     bucket_height: int = 7  # kd-tree height of the bucket sampler (fpsample's `h`)
     # > 0: before sampling, keep the first point (in scan order) of every voxel of this edge, in metres.
-    # Far fewer points go into FPS (62,724 -> 26,108 at 0.1 m on a KITTI scan): preprocessing 8 % faster,
+    # Far fewer points go into FPS (62,724 -> 26,109 at 0.1 m on a KITTI scan): preprocessing 8 % faster,
     # thinning included (bench/results/sampler.json); 0 = off, the sampler sees every ROI point (v1-v4)
     voxel_m: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)  # reserved for forward-compatible options

@@ -49,7 +49,7 @@ class ModelConfig:
     bev_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)  # one residual 3x3 conv block per dilation (receptive field)
     bev_unet_levels: int = 0  # > 0: a U-Net with this many stride-2 levels after the dilated blocks
     # one more BEV input channel: how many of the scan's rays pass over each cell (ray-traced free
-    # space), which tells "seen and empty" from "never seen" (queries.py, free_space_channel)
+    # space), which tells "seen and empty" from "never seen" (queries.py, FreeSpace)
     bev_free_space: bool = False
     # one more BEV point input: its height above the lowest return within one cell around it, in
     # metres, so that a road means the same on a slope as on the flat (queries.py, height_above_ground)

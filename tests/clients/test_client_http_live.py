@@ -206,11 +206,12 @@ def test_a_request_threshold_replaces_the_models_and_is_reported(client, scan):
     assert np.array_equal(np.sort(everything.confidence[keep]), np.sort(strict.confidence))
     with pytest.raises(InvalidInput, match=r"threshold must be a confidence in \[0, 1\]"):
         client.predict(scan, threshold=1.5)
-    r = httpx.post(
-        f"{client.url}/v1/models/pointr-terrain/predict",
-        params={"threshold": "2"},
-        content=np.asarray(scan, "<f4").tobytes(),
-        headers={"Content-Type": "application/octet-stream"},
-        timeout=30,
-    )
-    assert r.status_code == 422 and r.json()["code"] == "bad_parameter", r.text
+    for bad in ("2", "-0.1", "nan", "high"):
+        r = httpx.post(
+            f"{client.url}/v1/models/pointr-terrain/predict",
+            params={"threshold": bad},
+            content=np.asarray(scan, "<f4").tobytes(),
+            headers={"Content-Type": "application/octet-stream"},
+            timeout=30,
+        )
+        assert r.status_code == 422 and r.json()["code"] == "bad_parameter", (bad, r.text)

@@ -12,9 +12,15 @@ from svc_testlib import FIXTURE_MODEL, make_settings, serve, wait_for, write_ver
 OCTET = {"Content-Type": "application/octet-stream"}
 
 
-def stage_version(store: Path, version: int, seed: int) -> Path:
-    """Write a version beside the store, then rename it in: it appears atomically, as a deploy would do it."""
+def stage_version(store: Path, version: int, seed: int, bad_sha256: bool = False) -> Path:
+    """Write a version beside the store, then rename it in: it appears atomically, as a deploy would do it.
+    `bad_sha256`: its manifest names another file hash, written before the rename (a poller that saw the
+    version in between would load a good one)."""
     staged = write_version(store.parent / "staging", version, seed=seed)
+    if bad_sha256:
+        m = json.loads((staged / "manifest.json").read_text())
+        m["sha256"] = "f" * 64
+        (staged / "manifest.json").write_text(json.dumps(m))
     dst = store / FIXTURE_MODEL / str(version)
     dst.parent.mkdir(parents=True, exist_ok=True)
     staged.rename(dst)
@@ -52,10 +58,7 @@ def test_hot_swap_under_load_and_broken_version_refused(store: Path, real_scan: 
             wait_for(lambda: served("1"), "requests served by version 1")
             stage_version(store, 2, seed=2)
             wait_for(lambda: served("2"), "requests served by version 2 after the swap")
-            broken = stage_version(store, 3, seed=3)
-            m = json.loads((broken / "manifest.json").read_text())
-            m["sha256"] = "f" * 64
-            (broken / "manifest.json").write_text(json.dumps(m))
+            stage_version(store, 3, seed=3, bad_sha256=True)
             wait_for(lambda: refused() == 1, "version 3 to be refused")
             with lock:
                 n_before = versions.count("2")
