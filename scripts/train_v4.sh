@@ -3,8 +3,9 @@
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
 #   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
 #   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
-# RUN and MODEL (ModelConfig overrides, space-separated KEY=VALUE) make it another recipe on the same
-# data, exported nothing: the input ablations in scripts/train_v5.sh's header.
+# RUN, MODEL (ModelConfig overrides, space-separated KEY=VALUE) and EXTRA (more training caches,
+# space-separated PATH[:seq=..][:repeat=N]) make it another recipe, exported nothing: the ablations in
+# scripts/train_v5.sh's header.
 # Every step skips what is already on disk (generated sequences, cache samples, training checkpoints,
 # finished folds). Two folds train at a time with one torch thread each: on two shared cores,
 # single-thread processes degrade gracefully when something else runs, 2-thread OpenMP does not.
@@ -15,6 +16,7 @@ RUN=${RUN:-cv-v4-kitti}
 STAGES=${STAGES:-all}
 MODEL_ARGS=()
 for kv in ${MODEL:-}; do MODEL_ARGS+=(--model "$kv"); done
+for c in ${EXTRA:-}; do MODEL_ARGS+=(--extra-train-cache "$c"); done
 B=.venv/bin
 [ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
 MINI=../shared/data/semantic-kitti-mini

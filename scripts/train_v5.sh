@@ -7,6 +7,8 @@
 # The two input ablations of docs/model.md (v5 section) are train_v4.sh runs that export nothing:
 #   RUN=cv-abl-freespace MODEL="bev_free_space=true" STAGES=first bash scripts/train_v4.sh
 #   RUN=cv-abl-ground MODEL="bev_free_space=true bev_ground_relative=true" bash scripts/train_v4.sh
+# and the default generator's worlds mixed back in (for synth-val):
+#   RUN=cv-abl-mixsynth EXTRA="cache/synth-train" STAGES=first bash scripts/train_v4.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=.venv/bin
