@@ -202,24 +202,16 @@ def http_error(status: int, headers: Mapping[str, str], body: bytes) -> ServerEr
     )
 
 
-def _float_header(h: Mapping[str, str], name: str) -> float | None:
-    raw = h.get(name)
-    if raw is None:
-        return None
-    try:
-        return float(raw)
-    except ValueError as exc:
-        raise TerrainError(f"server sent a non-numeric {name} header: {raw!r}") from exc
-
-
-def _int_header(h: Mapping[str, str], name: str, default: int) -> int:
+def _number_header(h: Mapping[str, str], name: str, kind: type[int] | type[float], default: Any) -> Any:
+    """Header `name` parsed as `kind` (int or float), `default` when absent; a malformed one is a TerrainError."""
     raw = h.get(name)
     if raw is None:
         return default
     try:
-        return int(raw)
+        return kind(raw)
     except ValueError as exc:
-        raise TerrainError(f"server sent a non-integer {name} header: {raw!r}") from exc
+        what = "an integer" if kind is int else "a number"
+        raise TerrainError(f"server sent a {name} header that is not {what}: {raw!r}") from exc
 
 
 def prediction_from_rows(
@@ -285,12 +277,12 @@ def parse_http_prediction(
     return prediction_from_rows(
         body,
         fields=_fields_tuple(h.get("x-fields"), call.output),
-        n_points=_int_header(h, "x-points", -1) if "x-points" in h else None,
+        n_points=_number_header(h, "x-points", int, -1) if "x-points" in h else None,
         model=h.get("x-model-name", call.model),
-        version=_int_header(h, "x-model-version", call.version or 0),
+        version=_number_header(h, "x-model-version", int, call.version or 0),
         timing=parse_server_timing(h.get("server-timing")),
-        dropped_nonfinite=_int_header(h, "x-dropped-nonfinite", 0),
-        threshold=_float_header(h, "x-confidence-threshold"),
+        dropped_nonfinite=_number_header(h, "x-dropped-nonfinite", int, 0),
+        threshold=_number_header(h, "x-confidence-threshold", float, None),
         transport="http",
         latency_ms=latency_ms,
         attempts=attempts,

@@ -108,6 +108,12 @@ def test_predicted_answer_becomes_points_and_confidence():
     assert pred.extended_xyz is None and pred.is_predicted is None
     assert (pred.model, pred.version, pred.dropped_nonfinite, pred.n_predicted) == ("m", 3, 2, 7)
     assert pred.timing.total_ms == 9.0 and pred.latency_ms == 12.5 and pred.transport == "http"
+    assert pred.threshold is None  # a server that does not say
+    said = parse_http_prediction(call, {**headers, "X-Confidence-Threshold": "0.35"}, _rows(xyz, conf))
+    assert said.threshold == 0.35
+    for name, bad, what in (("X-Confidence-Threshold", "high", "a number"), ("X-Model-Version", "3.5", "an integer")):
+        with pytest.raises(TerrainError, match=f"{name.lower()} header that is not {what}: '{bad}'"):
+            parse_http_prediction(call, {**headers, name: bad}, _rows(xyz, conf))
 
 
 def test_extended_answer_splits_measured_and_predicted_rows():
