@@ -14,9 +14,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${RUN:-cv-v4-kitti}
 STAGES=${STAGES:-all}
-MODEL_ARGS=()
-for kv in ${MODEL:-}; do MODEL_ARGS+=(--model "$kv"); done
-for c in ${EXTRA:-}; do MODEL_ARGS+=(--extra-train-cache "$c"); done
+CV_ARGS=()
+for kv in ${MODEL:-}; do CV_ARGS+=(--model "$kv"); done
+for c in ${EXTRA:-}; do CV_ARGS+=(--extra-train-cache "$c"); done
 B=.venv/bin
 [ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
 MINI=../shared/data/semantic-kitti-mini
@@ -42,7 +42,7 @@ cv() {
     --extra-train-cache cache/real:repeat=2 --extra-train-cache cache/real-long \
     --eval-cache cache/real --val-cache cache/synth-val \
     --init-from model_store/pointr-terrain/2 --steps 600 --batch-size 8 --lr 3e-4 \
-    --out "runs/$RUN" --final --threads 1 "${MODEL_ARGS[@]}" "$@"
+    --out "runs/$RUN" --final --threads 1 "${CV_ARGS[@]}" "$@"
 }
 cv --only 0 > "runs/$RUN-fold0.log" 2>&1 & cv --only 3 > "runs/$RUN-fold3.log" 2>&1 & wait
 [ "$STAGES" = first ] && { cv --only 0,3 > /dev/null; exit 0; }  # the folds' table in runs/$RUN/crossval.md
