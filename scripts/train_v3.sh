@@ -2,47 +2,21 @@
 # Reproduce pointr-terrain/3 from nothing but ../shared/data and the shipped v2: data, real pairs, the
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
 #   bash scripts/train_v3.sh            # resumable: rerun after an interruption and it continues
-# Every step skips what is already on disk (generated sequences, cache samples, training checkpoints,
-# finished folds). Two folds train at a time with one torch thread each: on two shared cores,
-# single-thread processes degrade gracefully when something else runs, 2-thread OpenMP does not.
+# The recipe's steps are scripts/real_mix.sh. Two folds train at a time with one torch thread each.
 # The whole run took about 50 min of this 2-core machine (docs/model.md gives the breakdown).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-B=.venv/bin
-[ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
-MINI=../shared/data/semantic-kitti-mini
-LONG=../shared/data/semantic-kitti-long
+source scripts/real_mix.sh
 
-# 1. data: synthetic worlds and their targets, the plain real targets, the real pairs (docs/data.md)
-$B/terrain-data synth --out data/synth-train --sequences 64 --frames 6 --seed 0
-$B/terrain-data synth --out data/synth-val --sequences 12 --frames 4 --seed 1000
-$B/terrain-data targets --root data/synth-train --out cache/synth-train
-$B/terrain-data targets --root data/synth-val --out cache/synth-val
-$B/terrain-data targets --root "$MINI" --out cache/real
-$B/terrain-data targets --root "$LONG" --out cache/real-long
-$B/terrain-data real-pairs --root "$MINI" --out cache/real-pairs --variants 6
-$B/terrain-data real-pairs --root "$LONG" --out cache/real-long-pairs --variants 4
+# 1. data: the default synthetic worlds and their targets, the real targets, the real pairs
+real_mix_data synth-train
 
-mkdir -p runs
 # 2. the recipe, on 4 folds of 2 real sequences and then on all 8 (runs/cv-v3/final)
-cv() {
-  $B/terrain-model crossval --folds 00,01/02,03/04,05/06,07 \
-    --train-cache cache/synth-train \
-    --extra-train-cache cache/real-pairs --extra-train-cache cache/real-long-pairs \
-    --extra-train-cache cache/real:repeat=2 --extra-train-cache cache/real-long \
-    --eval-cache cache/real --val-cache cache/synth-val \
-    --init-from model_store/pointr-terrain/2 --steps 600 --batch-size 8 --lr 3e-4 \
-    --out runs/cv-v3 --final --threads 1 "$@"
-}
+cv() { real_mix_cv cache/synth-train runs/cv-v3 "$@"; }
 cv --only 0 > runs/cv-v3-fold0.log 2>&1 & cv --only 1 > runs/cv-v3-fold1.log 2>&1 & wait
 cv --only 2 > runs/cv-v3-fold2.log 2>&1 & cv --only 3 > runs/cv-v3-fold3.log 2>&1 & wait
 cv --only final --threads 2
 cv   # every fold finished: rewrites runs/cv-v3/crossval.md
 
 # 3. export with the threshold the final run chose on its training sequences
-THR=$($B/python -c "import json; print(json.load(open('runs/cv-v3/crossval.json'))['runs']['final']['threshold'])")
-if [ ! -d model_store/pointr-terrain/3 ]; then
-  $B/terrain-model export --checkpoint runs/cv-v3/final/ckpt_last.pt --store model_store --version 3 \
-    --confidence-threshold "$THR" --metrics runs/cv-v3/summary.json \
-    --description "PoinTr-style terrain extension v3: v2 fine-tuned 600 steps x 8 on synthetic + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold $THR chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."
-fi
+real_mix_export runs/cv-v3 3 runs/cv-v3/summary.json "PoinTr-style terrain extension v3: v2 fine-tuned 600 steps x 8 on synthetic + real SemanticKITTI pairs (virtual occluders, range truncation, branch removal) and real future-frame targets of sequences 00-07; threshold THRESHOLD chosen on those sequences; cross-validated on whole held-out sequences (docs/model.md)."

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Reproduce pointr-terrain/5: v4's network and weights (scripts/train_v4.sh, resumable; it skips what is
 # done) served with voxel thinning before FPS (PreprocessSpec.voxel_m = 0.1). Thinning makes
-# preprocessing 8 % faster (bench/bench_sampler.py); its quality was scored on v4's fold models before shipping (scripts/rescore_sampler.py,
-# docs/performance.md), and v5's manifest carries those scores.
+# preprocessing 8 % faster (bench/bench_sampler.py); its quality was scored on v4's fold models before
+# shipping (scripts/rescore_sampler.py, docs/performance.md), and v5's manifest carries those scores.
 #   bash scripts/train_v5.sh
 # The two input ablations of docs/model.md (v5 section) are train_v4.sh runs that export nothing:
 #   RUN=cv-abl-freespace MODEL="bev_free_space=true" STAGES=first bash scripts/train_v4.sh
@@ -11,13 +11,9 @@
 #   RUN=cv-abl-mixsynth EXTRA="cache/synth-train" STAGES=first bash scripts/train_v4.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-B=.venv/bin
 bash scripts/train_v4.sh
+source scripts/real_mix.sh
 RUN=runs/cv-v4-kitti
 $B/python scripts/rescore_sampler.py "$RUN" --voxel-m 0.1 --summary "$RUN/summary_voxel_0.1.json"
-THR=$($B/python -c "import json; print(json.load(open('$RUN/crossval.json'))['runs']['final']['threshold'])")
-if [ ! -d model_store/pointr-terrain/5 ]; then
-  $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" --store model_store --version 5 \
-    --confidence-threshold "$THR" --metrics "$RUN/summary_voxel_0.1.json" --preprocess voxel_m=0.1 \
-    --description "PoinTr-style terrain extension v5: v4's network and weights (v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and real future-frame targets of sequences 00-07; docs/model.md) served with voxel thinning (0.1 m) before farthest point sampling (8 % faster preprocessing); threshold $THR chosen on those sequences; cross-validation rescored with the thinning (docs/performance.md)."
-fi
+real_mix_export "$RUN" 5 "$RUN/summary_voxel_0.1.json" "PoinTr-style terrain extension v5: v4's network and weights (v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and real future-frame targets of sequences 00-07; docs/model.md) served with voxel thinning (0.1 m) before farthest point sampling (8 % faster preprocessing); threshold THRESHOLD chosen on those sequences; cross-validation rescored with the thinning (docs/performance.md)." \
+  --preprocess voxel_m=0.1

@@ -1,0 +1,53 @@
+# The real-mix recipe that scripts/train_v3.sh and scripts/train_v4.sh share: the data both train on, the
+# cross-validation over real sequences and the export. Sourced by them after `set -euo pipefail` and a
+# `cd` to the repository. Every step skips what is already on disk (generated sequences, cache samples,
+# training checkpoints, finished folds), so a rerun resumes.
+B=.venv/bin
+[ -x "$B/terrain-model" ] || bash scripts/dev.sh setup
+MINI=../shared/data/semantic-kitti-mini
+LONG=../shared/data/semantic-kitti-long
+
+# real_mix_data NAME [terrain-data synth options]: the synthetic training worlds data/NAME and their
+# targets cache/NAME; the default worlds' held-out set (synth-val, which v2-v5 are all scored on); the
+# plain real targets and the real pairs (docs/data.md)
+real_mix_data() {
+  local name=$1
+  shift
+  $B/terrain-data synth --out "data/$name" --sequences 64 --frames 6 --seed 0 "$@"
+  $B/terrain-data synth --out data/synth-val --sequences 12 --frames 4 --seed 1000
+  $B/terrain-data targets --root "data/$name" --out "cache/$name"
+  $B/terrain-data targets --root data/synth-val --out cache/synth-val
+  $B/terrain-data targets --root "$MINI" --out cache/real
+  $B/terrain-data targets --root "$LONG" --out cache/real-long
+  $B/terrain-data real-pairs --root "$MINI" --out cache/real-pairs --variants 6
+  $B/terrain-data real-pairs --root "$LONG" --out cache/real-long-pairs --variants 4
+  mkdir -p runs
+}
+
+# real_mix_cv TRAIN_CACHE OUT [crossval options]: v2 fine-tuned 600 steps x 8 on TRAIN_CACHE + the real
+# pairs and targets, on 4 folds of 2 real sequences, then on all 8 (OUT/final); one torch thread per run
+# (two shared cores: single-thread processes degrade gracefully beside others, 2-thread OpenMP does not)
+real_mix_cv() {
+  local train=$1 out=$2
+  shift 2
+  $B/terrain-model crossval --folds 00,01/02,03/04,05/06,07 \
+    --train-cache "$train" \
+    --extra-train-cache cache/real-pairs --extra-train-cache cache/real-long-pairs \
+    --extra-train-cache cache/real:repeat=2 --extra-train-cache cache/real-long \
+    --eval-cache cache/real --val-cache cache/synth-val \
+    --init-from model_store/pointr-terrain/2 --steps 600 --batch-size 8 --lr 3e-4 \
+    --out "$out" --final --threads 1 "$@"
+}
+
+# real_mix_export OUT VERSION METRICS DESCRIPTION [export options]: OUT/final exported as
+# model_store/pointr-terrain/VERSION (unless that exists) with the threshold the final run chose on its
+# training sequences and METRICS (a JSON file) in its manifest; THRESHOLD in DESCRIPTION becomes that value
+real_mix_export() {
+  local out=$1 version=$2 metrics=$3 description=$4 thr
+  shift 4
+  thr=$($B/python -c "import json; print(json.load(open('$out/crossval.json'))['runs']['final']['threshold'])")
+  if [ ! -d "model_store/pointr-terrain/$version" ]; then
+    $B/terrain-model export --checkpoint "$out/final/ckpt_last.pt" --store model_store --version "$version" \
+      --confidence-threshold "$thr" --metrics "$metrics" --description "${description//THRESHOLD/$thr}" "$@"
+  fi
+}
