@@ -25,12 +25,15 @@ import argparse
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from terrain.model.metrics import aggregate
 from terrain.train.eval_report import better, fmt
+
+if TYPE_CHECKING:
+    from terrain_spec import PreprocessSpec
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 TABLE = (
@@ -77,7 +80,7 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def threshold_sweep(
-    checkpoint: Path, cache_root: str, sequences: list[str], spec: Any = None
+    checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None
 ) -> dict[str, dict[str, float]]:
     """Mean metrics of a checkpoint at every threshold of `THRESHOLDS` on some sequences of a real
     cache: one forward pass per frame (run as the service runs it), then the confidence cut.
