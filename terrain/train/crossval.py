@@ -80,11 +80,14 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def threshold_sweep(
-    checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None
+    checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, dict[str, float]]:
     """Mean metrics of a checkpoint at every threshold of `THRESHOLDS` on some sequences of a real
     cache: one forward pass per frame (run as the service runs it), then the confidence cut.
-    `spec`: the PreprocessSpec to feed it with (default: the training one, every ROI point into FPS)."""
+    `spec`: the PreprocessSpec to feed it with (default: the training one, every ROI point into FPS).
+    `overrides`: ModelConfig fields that leave the weights' shapes alone (n_points, k_group, ...), to
+    score the same weights computed another way (`with_overrides`)."""
     import torch
 
     from terrain.data.cache import TargetCache
@@ -93,6 +96,8 @@ def threshold_sweep(
     from terrain_spec import PreprocessError, PreprocessSpec, preprocess
 
     model, _ = load_model(checkpoint)
+    if overrides:
+        model = with_overrides(model, overrides)
     spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
     cache = TargetCache(cache_root)
     rows: dict[float, list[dict[str, float]]] = {t: [] for t in THRESHOLDS}
@@ -111,6 +116,22 @@ def threshold_sweep(
         for t in THRESHOLDS:
             rows[t].append(scene_metrics(pred[conf >= t], sample))
     return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
+
+
+def with_overrides(model: Any, overrides: dict[str, Any]) -> Any:
+    """The same weights in a TerrainNet whose config differs by `overrides` (eval mode); ValueError
+    naming the fields when a weight's shape would change (that is a new model, to be trained)."""
+    from dataclasses import replace
+
+    from terrain.model.network import TerrainNet
+
+    twin = TerrainNet(replace(model.cfg, **overrides))
+    ours, theirs = model.state_dict(), twin.state_dict()
+    bad = sorted(k for k in theirs if k not in ours or ours[k].shape != theirs[k].shape)
+    if bad or set(ours) - set(theirs):
+        raise ValueError(f"overrides {overrides} change the weights ({bad[:4] or sorted(set(ours) - set(theirs))[:4]})")
+    twin.load_state_dict(ours)
+    return twin.eval()
 
 
 def f_obs(agg: dict[str, float]) -> float:

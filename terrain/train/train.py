@@ -214,21 +214,24 @@ GROWABLE_KEYS: dict[str, str] = {
     "bev_free_space": "queries.bev.stem.0.weight",
     "bev_ground_relative": "queries.bev.point.0.weight",
 }
+# Config keys a fine-tune may change freely over its initial weights: they change how much is computed
+# (input points, neighbours per edge convolution or geometric branch), not the shape of any weight.
+SHAPE_FREE_KEYS = ("n_points", "k_group", "k_geo")
 
 
 def grow_weights(
     init_cfg: ModelConfig, weights: dict[str, torch.Tensor], model_cfg: ModelConfig, model: TerrainNet, source: str
 ) -> dict[str, torch.Tensor]:
-    """`weights` (of a model shaped `init_cfg`) for `model`: equal configs load as they are; a config
-    that differs only by GROWABLE_KEYS switched on gets those layers' extra input channels as zeros."""
+    """`weights` (of a model shaped `init_cfg`) for `model`: configs equal up to SHAPE_FREE_KEYS load as
+    they are; GROWABLE_KEYS switched on get those layers' extra input channels as zeros."""
     init_d, model_d = init_cfg.to_dict(), model_cfg.to_dict()
-    differ = sorted(k for k in model_d if init_d[k] != model_d[k])
+    differ = sorted(k for k in model_d if init_d[k] != model_d[k] and k not in SHAPE_FREE_KEYS)
     grown = [k for k in differ if k in GROWABLE_KEYS and model_d[k] and not init_d[k]]
     if differ != grown:
         raise ValueError(
             f"--init-from {source}: its model config differs from this run's in {differ} "
-            f"(only {sorted(GROWABLE_KEYS)} may be switched on over it); pass the same --model overrides "
-            f"(it has: {init_d})"
+            f"(only {sorted(GROWABLE_KEYS)} may be switched on over it, and {list(SHAPE_FREE_KEYS)} changed); "
+            f"pass the same --model overrides (it has: {init_d})"
         )
     out = dict(weights)
     target = model.state_dict()

@@ -211,3 +211,19 @@ def test_init_from_may_switch_a_new_input_on_and_starts_as_the_initial_model(
     assert torch.allclose(pa, pb, atol=1e-5) and torch.allclose(ca, cb, atol=1e-6)
     with pytest.raises(ValueError, match=rf"differs from this run's in \['{key}'\]"):
         train(_cfg(caches, tmp_path / "shrunk", steps=1, init_from=str(tmp_path / "grown" / "ckpt_last.pt")), TINY)
+
+
+def test_init_from_may_change_what_is_computed_but_not_a_weight(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    """Fewer input points or neighbours (SHAPE_FREE_KEYS) over the same weights start from them unchanged;
+    a width change is refused."""
+    base = tmp_path / "base"
+    train(_cfg(caches, base, steps=2), TINY)
+    cheaper = ModelConfig.from_dict({**TINY.to_dict(), "k_group": TINY.k_group // 2})
+    train(_cfg(caches, tmp_path / "cheaper", steps=0, init_from=str(base / "ckpt_last.pt")), cheaper)
+    a, _ = load_model(base / "ckpt_last.pt")
+    b, _ = load_model(tmp_path / "cheaper" / "ckpt_last.pt")
+    assert b.cfg.k_group == TINY.k_group // 2
+    assert all(torch.equal(v, b.state_dict()[k]) for k, v in a.state_dict().items())
+    wider = ModelConfig.from_dict({**TINY.to_dict(), "anchor_dim": TINY.anchor_dim * 2})
+    with pytest.raises(ValueError, match=r"differs from this run's in \['anchor_dim'\]"):
+        train(_cfg(caches, tmp_path / "wider", steps=1, init_from=str(base / "ckpt_last.pt")), wider)

@@ -1,0 +1,87 @@
+"""The operating curve of a finished cross-validation on its held-out sequences: every fold model at
+every threshold of the sweep, with the served preprocessing, beside the label-free baseline.
+
+    .venv/bin/python scripts/heldout_sweep.py runs/cv-v4-kitti --voxel-m 0.1
+    -> runs/cv-v4-kitti/heldout_sweep.json and a markdown table on stdout
+
+This is a diagnostic, not a selection: a threshold picked from this table would be tuned on the test
+sequences. The folds choose theirs on their training sequences (crossval.choose_threshold); the table
+shows what that choice leaves on the table, and where the model's curve passes the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
+from terrain.train.crossval import THRESHOLDS, threshold_sweep  # noqa: E402
+from terrain.train.eval_report import better  # noqa: E402
+from terrain_spec import PreprocessSpec  # noqa: E402
+
+METRICS = ("acc_obs", "cd_pt_obs_m", "acc", "cd_pt_m", "within_0.4_pct", "within_0.8_pct", "within_1.2_pct", "cd_m")
+
+
+def baseline_mean(cache_root: str, sequences: list[str], n_points: int) -> dict[str, float]:
+    """The label-free baseline's mean metrics on those sequences (as crossval scores it)."""
+    from terrain.data.cache import TargetCache
+    from terrain.train.evaluate import BaselinePredictor
+
+    cache, bl = TargetCache(cache_root), BaselinePredictor(privileged=False, n_points=n_points)
+    rows = []
+    for i, entry in enumerate(cache.entries):
+        if str(entry.get("sequence")) in sequences:
+            sample = cache.load(i)
+            rows.append(scene_metrics(bl.predict(sample), sample))
+    return aggregate(rows)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="a crossval --out folder with crossval.json and foldN/ckpt_last.pt")
+    p.add_argument("--voxel-m", type=float, default=0.0, help="PreprocessSpec.voxel_m as served (v5: 0.1)")
+    p.add_argument("--n-points", type=int, default=4096)
+    p.add_argument("--n-predicted", type=int, default=3072, help="the baseline gets the model's M")
+    args = p.parse_args()
+    record = json.loads((args.run / "crossval.json").read_text())
+    cache = record["args"]["eval_cache"]
+    spec = PreprocessSpec(n_points=args.n_points, voxel_m=args.voxel_m)
+    folds = {n: f for n, f in sorted(record["runs"].items()) if n != "final" and "test" in f}
+    sweeps, baselines = {}, {}
+    for name, fold in folds.items():
+        sweeps[name] = threshold_sweep(args.run / name / "ckpt_last.pt", cache, fold["test"], spec)
+        baselines[name] = baseline_mean(cache, fold["test"], args.n_predicted)
+        print(name, "scored", flush=True)
+
+    def mean(per_fold: list[dict[str, float]]) -> dict[str, float]:
+        return {k: sum(float(f[k]) for f in per_fold) / len(per_fold) for k in METRICS}
+
+    base = mean(list(baselines.values()))
+    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in THRESHOLDS}
+    chosen = mean([sweeps[n][f"{float(f['threshold']):g}"] for n, f in folds.items()])
+    table = ["| threshold | " + " | ".join(METRICS) + " | beats the baseline on |", "|---" * (len(METRICS) + 2) + "|"]
+
+    def line(label: str, m: dict[str, float]) -> str:
+        wins = sum(bool(better(k, m[k], base[k])) for k in METRICS)
+        return f"| {label} | " + " | ".join(f"{m[k]:.3f}" for k in METRICS) + f" | {wins}/{len(METRICS)} |"
+
+    table += [line(t, m) for t, m in curve.items()]
+    table.append(line("each fold's own (training sequences)", chosen))
+    table.append("| label-free baseline | " + " | ".join(f"{base[k]:.3f}" for k in METRICS) + " | |")
+    out = args.run / "heldout_sweep.json"
+    out.write_text(json.dumps({"voxel_m": args.voxel_m, "folds": {n: {"test": f["test"], "threshold": f["threshold"],
+                                                                       "sweep": sweeps[n], "baseline": baselines[n]}
+                                                                   for n, f in folds.items()},
+                               "mean": curve, "mean_chosen": chosen, "mean_baseline": base}, indent=1) + "\n")
+    print("\n".join(table))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
