@@ -67,6 +67,9 @@ class Settings(BaseSettings):
     # itself: it runs on this many threads (bench/results/service.json: 1-client latency). 0 = torch_threads
     torch_threads_idle: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
+    # Run those workers as processes (multiprocessing's fork server) instead of threads: fpsample
+    # holds the GIL, so threads preprocess on one core at most. Costs a copy of each scan to the worker.
+    preprocess_processes: bool = False
     default_deadline_ms: float | None = Field(default=None, gt=0, le=600_000)  # None = no deadline unless asked
 
     # --- input limits ---

@@ -6,7 +6,8 @@ every transport gives the same answers and the same errors; each transport recor
 its requests once, where it answers (the pipeline records only its stages: preprocess, queue,
 inference, batch size).
 
-Threads: preprocessing (crop + farthest point sampling) runs in a small thread pool, TorchScript
+Threads: preprocessing (crop + farthest point sampling) runs in a small thread pool (or, with
+`preprocess_processes`, a pool of worker processes: fpsample holds the GIL), TorchScript
 forwards run on the batcher's one inference thread; the event loop only awaits.
 
 Non-finite input rows (NaN/inf in x, y or z) are dropped before preprocessing and counted in
@@ -19,9 +20,11 @@ import asyncio
 import contextlib
 import contextvars
 import logging
+import multiprocessing
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +46,7 @@ from service.contract import (
 from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
-from terrain_spec import PreprocessError, preprocess
+from terrain_spec import Preprocessed, PreprocessError, PreprocessSpec, preprocess
 
 __all__ = ["Pipeline"]
 
@@ -59,17 +62,24 @@ class _Prepared:
     dropped_nonfinite: int
 
 
-def _prepare(points: np.ndarray, lm: LoadedModel, keep_input: bool) -> _Prepared:
-    """Worker-thread half of the request: preprocessing from the manifest."""
-    try:
-        pre = preprocess(points, lm.manifest.preprocess)
-    except PreprocessError as exc:
-        raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
+def _preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
+    """A preprocessing worker's job (thread or process: picklable, terrain_spec only)."""
+    return preprocess(points, spec)
+
+
+def _finish(points: np.ndarray, pre: Preprocessed, keep_input: bool) -> _Prepared:
     input_xyz = None
     if keep_input:
         xyz = points[:, :3]
         input_xyz = xyz[np.isfinite(xyz).all(axis=1)] if pre.n_nonfinite else xyz
     return _Prepared(pre.points_xyz, input_xyz, pre.n_nonfinite)
+
+
+def _warm() -> int:
+    """Submitted once per process worker at start, so none is started on a request's time -> its PID."""
+    import os
+
+    return os.getpid()
 
 
 def format_rows(output: str, pred_xyz: np.ndarray, conf: np.ndarray, threshold: float,
@@ -103,7 +113,7 @@ class Pipeline:
         )
         self._threads_now = 0  # torch threads of the inference thread, as last set
         self._threads_idle = settings.torch_threads_idle or settings.torch_threads
-        self._pool: ThreadPoolExecutor | None = None
+        self._pool: Executor | None = None
         # Requests between admission and answer (preprocessing, queued, running). The count bounds memory
         # (each holds a decoded scan); the wait budget keeps accepted requests answerable in time.
         self.admission_control = Admission(
@@ -153,8 +163,19 @@ class Pipeline:
 
     def start(self) -> None:
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.settings.preprocess_workers, thread_name_prefix="preprocess")
+            self._pool = self._new_pool()
         self.batcher.start()
+
+    def _new_pool(self) -> Executor:
+        n = self.settings.preprocess_workers
+        if not self.settings.preprocess_processes:
+            return ThreadPoolExecutor(n, thread_name_prefix="preprocess")
+        # Not fork: a forked child would inherit torch's threads and the event loop. Forked from a fork
+        # server instead, each worker imports the main module as multiprocessing does (torch with it).
+        pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("forkserver"))
+        for f in [pool.submit(_warm) for _ in range(n)]:
+            f.result()
+        return pool
 
     def stop(self) -> None:
         """Finish what was queued, then stop the threads (blocking: call via asyncio.to_thread)."""
@@ -254,7 +275,19 @@ class Pipeline:
             raise ServiceError(503, "not_ready", "the pipeline is not started", retry_after_s=1.0)
         loop = asyncio.get_running_loop()
         t_pre0 = time.monotonic()
-        prep: _Prepared = await loop.run_in_executor(self._pool, _prepare, points, lm, "extended" in req.outputs)
+        pool = self._pool
+        try:
+            pre: Preprocessed = await loop.run_in_executor(pool, _preprocess, points, lm.manifest.preprocess)
+        except PreprocessError as exc:
+            raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
+        except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
+            log.error("a preprocessing process died (%s); starting new ones", exc)
+            if self._pool is pool:
+                self._pool = await asyncio.to_thread(self._new_pool)
+                pool.shutdown(wait=False)
+            raise ServiceError(503, "preprocess_unavailable", "a preprocessing worker died; retry",
+                               retry_after_s=1.0) from exc
+        prep = _finish(points, pre, "extended" in req.outputs)
         t_pre = time.monotonic()
         self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
         self._check_deadline(deadline, "during preprocessing", t0)

@@ -17,6 +17,7 @@ one client sending sequentially (p50/p99); then 4 closed-loop clients for `--dur
 p50/p99, errors). The server's CPU time per answered scan is the user + system time of every process
 in its session, read from /proc before and after the 4-client phase. The clients run in this process
 (httpx, one connection each) and compete for the same two cores, equally for every system.
+`--systems service,service-processes` is an A/B of the service's own settings in the same way.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from statistics import median
 from typing import Any
@@ -138,6 +138,7 @@ class System:
 
 class Ours(System):
     name = "this service"
+    extra_env: dict[str, str] = {}
 
     def start(self) -> None:
         log = self.work / "service.log"
@@ -145,12 +146,19 @@ class Ours(System):
         env = {**os.environ, "TERRAIN_MODEL_STORE": str(self.model_dir.parent.parent), "TERRAIN_HTTP_HOST": "127.0.0.1",
                "TERRAIN_HTTP_PORT": str(port := free_port()),
                "TERRAIN_ZENOH_LISTEN": json.dumps([f"tcp/127.0.0.1:{free_port()}"]),
-               "TERRAIN_POLL_INTERVAL_S": "0", "TERRAIN_LOG_LEVEL": "warning"}
+               "TERRAIN_POLL_INTERVAL_S": "0", "TERRAIN_LOG_LEVEL": "warning", **self.extra_env}
         with log.open("wb") as f:
             self.proc = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO, env=env, stdout=f,
                                          stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f"http://127.0.0.1:{port}/v1/models/{MODEL}/versions/{self.model_dir.name}/predict"
         wait_for_answer(self.url, self.body, self.proc, log)
+
+
+class OursProcesses(Ours):
+    """The service with its preprocessing in worker processes (off the GIL), for an A/B with the default."""
+
+    name = "this service, preprocessing in processes"
+    extra_env = {"TERRAIN_PREPROCESS_PROCESSES": "true"}
 
 
 class TorchServe(System):
@@ -195,6 +203,10 @@ class LitServe(System):
                 cwd=REPO, env=peer_env(self.model_dir), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f"http://127.0.0.1:{port}/predict"
         wait_for_answer(self.url, self.body, self.proc, log)
+
+
+SYSTEMS: dict[str, type[System]] = {"service": Ours, "service-processes": OursProcesses, "torchserve": TorchServe,
+                                    "litserve": LitServe}
 
 
 def post(client: httpx.Client, url: str, body: bytes) -> tuple[float, int, bytes]:
@@ -304,7 +316,8 @@ def figure(summary: dict[str, dict[str, float]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(13, 3.2))
     for ax, (key, title) in zip(axes, panels, strict=True):
         vals = [summary[n][key] for n in names]
-        ax.bar(names, vals, color=["#2ecc40", "#888888", "#bbbbbb"][: len(names)])
+        colors = ["#2ecc40", "#888888", "#bbbbbb", "#555555"][: len(names)]
+        ax.bar([n.replace(", ", ",\n") for n in names], vals, color=colors)
         ax.set_title(title, fontsize=10)
         for i, v in enumerate(vals):
             ax.text(i, v, f"{v:.1f}", ha="center", va="bottom", fontsize=8)
@@ -322,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=20.0, help="the 4-client phase of each round")
     p.add_argument("--sequential", type=int, default=60, help="requests of the 1-client phase")
     p.add_argument("--quick", action="store_true", help="1 round, 8 s, 20 requests: a smoke run")
+    p.add_argument("--systems", default="service,torchserve,litserve",
+                   help=f"comma-separated, in round order, the service first: {', '.join(SYSTEMS)}")
     p.add_argument("--out", type=Path, default=RESULT)
     p.add_argument("--figure", type=Path, default=FIGURE)
     args = p.parse_args(argv)
@@ -334,7 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     paths = sorted(DATA.glob("*/velodyne/*.bin"), key=lambda q: (q.stem, q.parent.parent.name))[:N_SCANS]
     bodies = [q.read_bytes() for q in paths]
     work = Path(tempfile.mkdtemp(prefix="peers-"))
-    kinds: list[Callable[..., System]] = [Ours, TorchServe, LitServe]
+    kinds: list[type[System]] = [SYSTEMS[k] for k in args.systems.split(",")]
+    if kinds[0] is not Ours:
+        raise SystemExit("--systems: the service (its answers are the reference) comes first")
     rounds: list[dict[str, Any]] = []
     reference: list[bytes] | None = None  # the service's answers to `bodies`
     try:
@@ -371,22 +388,23 @@ def main(argv: list[str] | None = None) -> int:
             "errors": sum(x["loaded"]["errors"] for x in rows),
             "answers_equal_service": all(x["answers"]["equal"] for x in rows),
         }
-    ours, ts, lit = summary[Ours.name], summary[TorchServe.name], summary[LitServe.name]
+    ours = summary[Ours.name]
     rate = f"{CLIENTS}_clients_scans_per_s"
-    ratios = {
-        "throughput_vs_torchserve": round(ours[rate] / ts[rate], 3),
-        "p50_vs_torchserve": round(ours["one_client_p50_ms"] / ts["one_client_p50_ms"], 3),
-        "throughput_vs_litserve": round(ours[rate] / lit[rate], 3),
-    }
+    ratios = {}  # the service over each other system, in this run
+    for other in [k for k in kinds if k is not Ours]:
+        key = other.name.lower().replace(", ", "_").replace(" ", "_")
+        ratios[f"throughput_vs_{key}"] = round(ours[rate] / summary[other.name][rate], 3)
+        ratios[f"p50_vs_{key}"] = round(ours["one_client_p50_ms"] / summary[other.name]["one_client_p50_ms"], 3)
     met = {
         "cpu_ms_per_scan": ours["server_cpu_ms_per_scan"] <= AIMS["cpu_ms_per_scan_max"],
-        "throughput_vs_torchserve": ratios["throughput_vs_torchserve"] >= AIMS["throughput_vs_torchserve_min"],
-        "p50_vs_torchserve": ratios["p50_vs_torchserve"] <= AIMS["p50_vs_torchserve_max"],
         "p50_ms": ours["one_client_p50_ms"] <= AIMS["p50_ms_max"],
         "p99_ms": ours["one_client_p99_ms"] <= AIMS["p99_ms_max"],
-        "scans_per_s": ours[f"{CLIENTS}_clients_scans_per_s"] >= AIMS["scans_per_s_min"],
+        "scans_per_s": ours[rate] >= AIMS["scans_per_s_min"],
         "loaded_p99_ms": ours[f"{CLIENTS}_clients_p99_ms"] <= AIMS["loaded_p99_ms_max"],
     }
+    if "throughput_vs_torchserve" in ratios:
+        met["throughput_vs_torchserve"] = ratios["throughput_vs_torchserve"] >= AIMS["throughput_vs_torchserve_min"]
+        met["p50_vs_torchserve"] = ratios["p50_vs_torchserve"] <= AIMS["p50_vs_torchserve_max"]
     versions = subprocess.run([str(PEER_VENV / "bin" / "python"), "-c",
                                "import importlib.metadata as m; print({p: m.version(p) for p in "
                                "('torchserve', 'litserve', 'torch', 'fastapi', 'uvicorn')})"],
@@ -399,8 +417,10 @@ def main(argv: list[str] | None = None) -> int:
                      "peer_versions": versions,
                      "torchserve": "2 workers x 1 torch thread, batchSize 8, maxBatchDelay 5 ms",
                      "litserve": "2 workers x 1 torch thread, max_batch_size 8, batch_timeout 5 ms",
-                     "service": "python -m service, shipped defaults"},
-        "rounds": rounds, "summary": summary, "ratios": ratios, "aims": AIMS, "met": met,
+                     "service": "python -m service, shipped defaults",
+                     "service-processes": "the same with TERRAIN_PREPROCESS_PROCESSES=true"},
+        "systems": [k.name for k in kinds], "rounds": rounds, "summary": summary, "ratios": ratios, "aims": AIMS,
+        "met": met,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
