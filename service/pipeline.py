@@ -282,9 +282,10 @@ class Pipeline:
             raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
         except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
             log.error("a preprocessing process died (%s); starting new ones", exc)
-            if self._pool is pool:
-                self._pool = await asyncio.to_thread(self._new_pool)
+            if self._pool is pool:  # the first to notice replaces it; meanwhile others are told not_ready
+                self._pool = None
                 pool.shutdown(wait=False)
+                self._pool = await asyncio.to_thread(self._new_pool)
             raise ServiceError(503, "preprocess_unavailable", "a preprocessing worker died; retry",
                                retry_after_s=1.0) from exc
         prep = _finish(points, pre, "extended" in req.outputs)

@@ -46,5 +46,7 @@ def test_a_dead_worker_process_costs_a_retry_not_the_service(store: Path, real_s
                 break
             codes.append((r.status_code, r.json()["code"], r.headers.get("Retry-After")))
         assert r.status_code == 200, codes
-        assert codes and all(c == (503, "preprocess_unavailable", "1") for c in codes), codes
+        # the request that finds the pool broken is told so; one arriving while new workers start, not_ready
+        assert codes and codes[0] == (503, "preprocess_unavailable", "1"), codes
+        assert all(c in ((503, "preprocess_unavailable", "1"), (503, "not_ready", "1")) for c in codes), codes
         assert srv.runtime.pipeline._pool is not old
