@@ -4,7 +4,10 @@ Against `python -m service` in a subprocess with the shipped default model, on a
 SemanticKITTI scan. Attackers connect from 127.0.0.2, the good client from 127.0.0.1 (both are loopback).
 
 1. `stalled`:  p99 of a good client alone, then with 200 uploads that send headers and 1 kB of an
-   80 kB body and stall (reconnecting when cut off). Errors of the good client.
+   80 kB body and stall (reconnecting a second after they are cut off), for at least 15 s: past the
+   server's cut-off, so the good client meets the wave of cut-offs and reconnections. Errors of the
+   good client. The attackers run in a process of their own and wait on a selector: on one machine,
+   an attacker polling in the good client's interpreter would slow the client, not the server.
 2. `halfopen`: the same with 3,000 connections that send half a request line and stall.
 3. `overload`: closed-loop capacity (4 clients back to back), then an open-loop load generator (the
    project's `terrain-loadtest open`, another process) at 3x that rate for `--overload-s` seconds.
@@ -29,9 +32,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import resource
+import selectors
 import signal
 import socket
 import subprocess
@@ -39,7 +44,6 @@ import sys
 import tempfile
 import threading
 import time
-from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -106,11 +110,13 @@ class RssSampler:
         self._thread.join()
 
 
-def good_client(url: str, body: bytes, n: int) -> dict[str, Any]:
-    """`n` sequential predictions on one kept-alive connection: latency percentiles and errors."""
+def good_client(url: str, body: bytes, n: int, min_s: float = 0.0) -> dict[str, Any]:
+    """At least `n` sequential predictions on one kept-alive connection, and for at least `min_s` seconds:
+    latency percentiles and errors."""
     lat_ms, errors = [], 0
+    end = time.monotonic() + min_s
     with httpx.Client(base_url=url, timeout=30) as c:
-        for _ in range(n):
+        while len(lat_ms) + errors < n or time.monotonic() < end:
             t0 = time.perf_counter()
             try:
                 ok = c.post(PREDICT, content=body, headers=HEADERS).status_code == 200
@@ -120,63 +126,81 @@ def good_client(url: str, body: bytes, n: int) -> dict[str, Any]:
                 lat_ms.append(1000 * (time.perf_counter() - t0))
             else:
                 errors += 1
-    return {"n": n, "errors": errors, **{k: percentiles(lat_ms)[k] for k in ("p50", "p99", "max")}}
+    return {"n": len(lat_ms) + errors, "errors": errors, **{k: percentiles(lat_ms)[k] for k in ("p50", "p99", "max")}}
+
+
+def _attack(addr: tuple[str, int], n: int, prefix: bytes, reconnect_s: float, stop: Any, counts: Any) -> None:
+    """The attackers' process: `n` connections that send `prefix` and stall, watched with one selector (idle
+    sockets cost nothing); one the server cuts off (408) or refuses (503) is reopened `reconnect_s` later."""
+    sel = selectors.DefaultSelector()
+    reopen_at: list[float] = []
+    cut_off = refused = 0
+
+    def open_one() -> None:
+        try:
+            s = socket.create_connection(addr, timeout=30, source_address=(ATTACKER, 0))
+            s.sendall(prefix)
+        except OSError:
+            reopen_at.append(time.monotonic() + reconnect_s)
+            return
+        s.setblocking(False)
+        sel.register(s, selectors.EVENT_READ)
+
+    for _ in range(n):
+        open_one()
+    while not stop.is_set():
+        for key, _ in sel.select(timeout=0.05):
+            sock = key.fileobj
+            assert isinstance(sock, socket.socket)
+            try:
+                data = sock.recv(4096)
+            except OSError:
+                data = b""
+            cut_off += 1
+            refused += b" 503 " in data[:16]
+            sel.unregister(sock)
+            sock.close()
+            reopen_at.append(time.monotonic() + reconnect_s)
+        now = time.monotonic()
+        due = [t for t in reopen_at if t <= now]
+        reopen_at[:] = [t for t in reopen_at if t > now]
+        for _ in due:
+            open_one()
+    for key in list(sel.get_map().values()):
+        key.fileobj.close()  # type: ignore[union-attr]
+    counts.put((cut_off, refused))
 
 
 class Attackers:
-    """`n` connections from ATTACKER that each send `prefix` and stall; each reconnects `reconnect_s` after the
-    server cuts it off (408) or refuses it (503)."""
+    """`n` stalling connections from ATTACKER in a process of their own (`_attack`): an attacker is another
+    machine, so it must not share the good client's interpreter (its GIL) or poll in a busy loop."""
 
     def __init__(self, url: str, n: int, prefix: bytes, reconnect_s: float = 1.0) -> None:
         host, port = url.removeprefix("http://").split(":")
-        self.addr, self.n, self.prefix, self.reconnect_s = (host, int(port)), n, prefix, reconnect_s
-        self.cut_off, self.refused, self._stop = 0, 0, threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        with ExitStack() as stack:
-            socks: list[socket.socket | None] = [self._open(stack) for _ in range(self.n)]
-            closed_at = [0.0] * self.n
-            while not self._stop.is_set():  # a cut-off connection is reopened a second later, as an attacker would
-                now = time.monotonic()
-                for i, s in enumerate(socks):
-                    if s is None:
-                        if now - closed_at[i] >= self.reconnect_s:
-                            socks[i] = self._open(stack)
-                        continue
-                    s.setblocking(False)
-                    try:
-                        data = s.recv(4096)
-                    except BlockingIOError:
-                        continue
-                    except OSError:
-                        data = b""
-                    self.cut_off += 1
-                    if b" 503 " in data[:16]:
-                        self.refused += 1
-                    s.close()
-                    socks[i], closed_at[i] = None, now
-                self._stop.wait(0.05)
-
-    def _open(self, stack: ExitStack) -> socket.socket:
-        s = stack.enter_context(socket.create_connection(self.addr, timeout=30, source_address=(ATTACKER, 0)))
-        s.sendall(self.prefix)
-        return s
+        ctx = multiprocessing.get_context("spawn")
+        self._stop, self._counts = ctx.Event(), ctx.Queue()
+        self._proc = ctx.Process(target=_attack, args=((host, int(port)), n, prefix, reconnect_s, self._stop,
+                                                       self._counts), daemon=True)
+        self.cut_off = self.refused = 0
 
     def __enter__(self) -> Attackers:
-        self._thread.start()
+        self._proc.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
-        self._thread.join()
+        self.cut_off, self.refused = self._counts.get(timeout=60)
+        self._proc.join(timeout=30)
 
 
-def stall_phase(url: str, body: bytes, n_requests: int, n_attackers: int, prefix: bytes, settle_s: float) -> dict:
+def stall_phase(url: str, body: bytes, n_requests: int, n_attackers: int, prefix: bytes, settle_s: float,
+                span_s: float) -> dict:
+    """The good client alone, then beside the attackers for at least `span_s`: longer than the server's cut-off
+    (header or upload timeout) plus a reconnect, so its requests meet the wave of cut-offs and reconnections."""
     alone = good_client(url, body, n_requests)
     with Attackers(url, n_attackers, prefix) as att:
         time.sleep(settle_s)  # let every attacker connect: the load is what this phase measures
-        loaded = good_client(url, body, n_requests)
+        loaded = good_client(url, body, n_requests, min_s=span_s)
     return {"attackers": n_attackers, "alone": alone, "attacked": loaded,
             "p99_ratio": round(loaded["p99"] / alone["p99"], 3) if alone["p99"] and loaded["p99"] else None,
             "attacker_connections_cut_off": att.cut_off, "attacker_refused_503": att.refused}
@@ -331,6 +355,7 @@ def main() -> None:
     args = p.parse_args()
     quick = args.quick
     n_good = 40 if quick else 100
+    span_s = 15.0  # > TERRAIN_HEADER_TIMEOUT_S (10 s) + the attackers' 1 s reconnect
     overload_s = 20.0 if quick else 60.0
     sigterm_runs = 5 if quick else 20
     robots_s = 15.0 if quick else 60.0
@@ -352,10 +377,11 @@ def main() -> None:
                 if "stalled" in phases:
                     head = (f"POST {PREDICT} HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
                             "Content-Length: 80000\r\n\r\n").encode() + b"\0" * 1000
-                    results["stalled"] = stall_phase(svc.url, body, n_good, 200, head, settle_s=2.0)
+                    results["stalled"] = stall_phase(svc.url, body, n_good, 200, head, settle_s=2.0, span_s=span_s)
                     print("stalled:", json.dumps(results["stalled"]), flush=True)
                 if "halfopen" in phases:
-                    results["halfopen"] = stall_phase(svc.url, body, n_good, 3000, b"POST /v1/mod", settle_s=4.0)
+                    results["halfopen"] = stall_phase(svc.url, body, n_good, 3000, b"POST /v1/mod", settle_s=4.0,
+                                                      span_s=span_s)
                     print("halfopen:", json.dumps(results["halfopen"]), flush=True)
                 if "overload" in phases:
                     results["overload"] = overload_phase(svc, body, 10.0 if quick else 20.0, overload_s, tmp)
