@@ -21,6 +21,7 @@ import contextlib
 import contextvars
 import logging
 import multiprocessing
+import os
 import time
 from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
@@ -46,7 +47,7 @@ from service.contract import (
 from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
-from terrain_spec import Preprocessed, PreprocessError, PreprocessSpec, preprocess
+from terrain_spec import Preprocessed, PreprocessError, preprocess
 
 __all__ = ["Pipeline"]
 
@@ -62,24 +63,12 @@ class _Prepared:
     dropped_nonfinite: int
 
 
-def _preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
-    """A preprocessing worker's job (thread or process: picklable, terrain_spec only)."""
-    return preprocess(points, spec)
-
-
 def _finish(points: np.ndarray, pre: Preprocessed, keep_input: bool) -> _Prepared:
     input_xyz = None
     if keep_input:
         xyz = points[:, :3]
         input_xyz = xyz[np.isfinite(xyz).all(axis=1)] if pre.n_nonfinite else xyz
     return _Prepared(pre.points_xyz, input_xyz, pre.n_nonfinite)
-
-
-def _warm() -> int:
-    """Submitted once per process worker at start, so none is started on a request's time -> its PID."""
-    import os
-
-    return os.getpid()
 
 
 def format_rows(output: str, pred_xyz: np.ndarray, conf: np.ndarray, threshold: float,
@@ -173,7 +162,7 @@ class Pipeline:
         # Not fork: a forked child would inherit torch's threads and the event loop. Forked from a fork
         # server instead, each worker imports the main module as multiprocessing does (torch with it).
         pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("forkserver"))
-        for f in [pool.submit(_warm) for _ in range(n)]:
+        for f in [pool.submit(os.getpid) for _ in range(n)]:  # every worker started now, not on a request's time
             f.result()
         return pool
 
@@ -277,7 +266,7 @@ class Pipeline:
         t_pre0 = time.monotonic()
         pool = self._pool
         try:
-            pre: Preprocessed = await loop.run_in_executor(pool, _preprocess, points, lm.manifest.preprocess)
+            pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
         except PreprocessError as exc:
             raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
         except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
