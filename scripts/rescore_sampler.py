@@ -1,8 +1,8 @@
 """Score a finished cross-validation's fold models again with another preprocessing, paired with the
 training one: does a cheaper sampler (PreprocessSpec.voxel_m) keep the real-sequence quality?
 
-    .venv/bin/python scripts/rescore_sampler.py runs/cv-v4-kitti --voxel-m 0.1 [--summary OUT.json]
-    -> runs/cv-v4-kitti/rescore_voxel_0.1.json and a markdown table on stdout; --summary writes the
+    .venv/bin/python scripts/rescore_sampler.py runs/cv-v4-kitti --voxel-m 0.1 [--bucket-height 5] [--summary OUT]
+    -> runs/cv-v4-kitti/rescore_voxel_0.1[_h5].json and a markdown table on stdout; --summary writes the
        run's summary.json with the model's fold means as served with the new spec (for an export's
        --metrics: a manifest states the quality of the preprocessing it ships)
 
@@ -30,14 +30,18 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a crossval --out folder with crossval.json and foldN/ckpt_last.pt")
     p.add_argument("--voxel-m", type=float, required=True)
+    p.add_argument("--bucket-height", type=int, default=None, help="fpsample's kd-tree height (default: the spec's, 7)")
     p.add_argument("--n-points", type=int, default=4096)
     p.add_argument("--summary", type=Path, default=None, help="also write summary.json rescored (see above)")
     args = p.parse_args()
     record = json.loads((args.run / "crossval.json").read_text())
     cv_args = record["args"]
+    sampler = {} if args.bucket_height is None else {"bucket_height": args.bucket_height}
+    label = f"voxel {args.voxel_m:g} m" + ("" if args.bucket_height is None else f", h = {args.bucket_height}")
+    tag = f"{args.voxel_m:g}" + ("" if args.bucket_height is None else f"_h{args.bucket_height}")
     specs = {
         "every ROI point": PreprocessSpec(n_points=args.n_points),
-        f"voxel {args.voxel_m:g} m": PreprocessSpec(n_points=args.n_points, voxel_m=args.voxel_m),
+        label: PreprocessSpec(n_points=args.n_points, voxel_m=args.voxel_m, **sampler),
     }
     out: dict[str, dict] = {label: {} for label in specs}
     for name, fold in sorted(record["runs"].items()):
@@ -54,7 +58,7 @@ def main() -> int:
         mean = {k: sum(f[k] for f in folds.values()) / len(folds) for k in METRICS}
         result[label] = {"folds": folds, "mean": mean}
         table.append(f"| {label} | " + " | ".join(f"{mean[k]:.3f}" for k in METRICS) + " |")
-    path = args.run / f"rescore_voxel_{args.voxel_m:g}.json"
+    path = args.run / f"rescore_voxel_{tag}.json"
     path.write_text(json.dumps(result, indent=1) + "\n")
     print("\n".join(table))
     print(f"wrote {path}")
@@ -62,8 +66,9 @@ def main() -> int:
         summary = json.loads((args.run / "summary.json").read_text())
         means = summary["crossval_real_mean"]
         means["model_every_roi_point"] = means["model"]  # as trained and cross-validated
-        means["model"] = result[f"voxel {args.voxel_m:g} m"]["mean"]  # as served
-        summary["crossval_preprocess"] = {"voxel_m": args.voxel_m, "rescored_by": "scripts/rescore_sampler.py"}
+        means["model"] = result[label]["mean"]  # as served
+        rescored = {"voxel_m": args.voxel_m, **sampler, "rescored_by": "scripts/rescore_sampler.py"}
+        summary["crossval_preprocess"] = rescored
         args.summary.write_text(json.dumps(summary, indent=1) + "\n")
         print(f"wrote {args.summary}")
     return 0

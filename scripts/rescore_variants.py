@@ -6,7 +6,7 @@ held-out sequences and the time of the served path, paired, in one process.
         --variant v5=voxel_m:0.1 --variant k8=voxel_m:0.1,k_group:8 --variant p2048=voxel_m:0.1,n_points:2048
     -> runs/cv-v4-kitti/rescore_variants.json and a markdown table on stdout
 
-A variant is NAME=KEY:VALUE,...: `voxel_m` goes to the PreprocessSpec, `n_points` to both the spec and
+A variant is NAME=KEY:VALUE,...: `voxel_m` and `bucket_height` go to the PreprocessSpec, `n_points` to both the spec and
 the network, any other key to the network's ModelConfig (k_group, n_mid, k_geo, ...). Every fold is scored
 at the threshold it chose on its training sequences. The times are medians over interleaved rounds of
 the real scans the folds are scored on (1 torch thread, batch 1, TorchScript as the store ships it).
@@ -29,7 +29,7 @@ from terrain.train.crossval import threshold_sweep, with_overrides  # noqa: E402
 from terrain_spec import PreprocessSpec  # noqa: E402
 
 METRICS = ("acc_obs", "cd_pt_obs_m", "acc", "cd_pt_m", "within_0.4_pct", "within_0.8_pct", "within_1.2_pct", "cd_m")
-SPEC_KEYS = ("voxel_m",)
+SPEC_KEYS = ("voxel_m", "bucket_height")
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, float], dict[str, Any]]:
