@@ -352,6 +352,8 @@ def main() -> None:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--phases", default="stalled,halfopen,overload,robots,sigterm")
     p.add_argument("--out", default=str(REPO / "bench" / "results" / "soak.json"))
+    p.add_argument("--service-env", action="append", default=[], metavar="KEY=VALUE",
+                   help="more environment for the service (an A/B of a setting); recorded in the JSON")
     args = p.parse_args()
     quick = args.quick
     n_good = 40 if quick else 100
@@ -361,8 +363,10 @@ def main() -> None:
     robots_s = 15.0 if quick else 60.0
     body = np.fromfile(args.scan, dtype="<f4").tobytes()
     phases = args.phases.split(",")
-    env = {"TERRAIN_ZENOH_ENABLED": "false"}
+    extra_env = dict(kv.split("=", 1) for kv in args.service_env)
+    env = {"TERRAIN_ZENOH_ENABLED": "false", **extra_env}
     results: dict[str, Any] = {
+        "service_env": extra_env,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "scan": str(Path(args.scan).relative_to(REPO.parent)) if REPO.parent in Path(args.scan).parents else args.scan,
         "quick": quick, "aims": AIMS, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),

@@ -359,7 +359,11 @@ def main(argv: list[str] | None = None) -> int:
             for kind in kinds:
                 system = kind(model_dir, work, bodies[0])
                 t0 = time.perf_counter()
-                system.start()
+                try:
+                    system.start()
+                except BaseException:
+                    system.stop()  # a server that never answered is not left running
+                    raise
                 row: dict[str, Any] = {"round": r, "system": system.name, "start_s": round(time.perf_counter() - t0, 1)}
                 try:
                     got = answers(system.url, bodies)
