@@ -76,14 +76,21 @@ def test_operator_page_shows_two_robots_streaming(service: ServiceProcess, brows
 
     page = open_operator_page(browser, service.url, KEY)
     sources = [f"robot/{r}/lidar/points" for r in ROBOTS]
-    page.wait_for_function(
-        """(sources) => sources.every(s => {
-            const el = document.querySelector(`.robot[data-source="${s}"]`);
-            return el && Number(el.dataset.frames) >= 3;
-        })""",
-        arg=sources,
-        timeout=60_000,
-    )
+    try:
+        page.wait_for_function(
+            """(sources) => sources.every(s => {
+                const el = document.querySelector(`.robot[data-source="${s}"]`);
+                return el && Number(el.dataset.frames) >= 3;
+            })""",
+            arg=sources,
+            timeout=60_000,
+        )
+    except Exception as exc:  # a timeout: say what the page, the robots and the service saw
+        status = page.evaluate("document.getElementById('status').textContent")
+        raise AssertionError(
+            f"{exc}\npage status {status!r}, cards {robot_cards(page)}, scans sent {robots.sent}\n"
+            f"service log:\n{service.log_tail()}"
+        ) from exc
     first = robot_cards(page)
     assert set(first) == set(sources), first
     for source in sources:
