@@ -1,12 +1,13 @@
-"""Preprocessing with and without voxel thinning, paired: is `PreprocessSpec.voxel_m` faster, by how much?
+"""Preprocessing specs against each other, paired: is a sampler setting faster, by how much?
 
     .venv/bin/python bench/bench_sampler.py [--voxel-m 0.1] [--rounds 5]
+    .venv/bin/python bench/bench_sampler.py --spec voxel_m=0.1 --spec voxel_m=0.2,bucket_height=5 --out ...
 
 On every 7th scan of ../shared/data/semantic-kitti-mini (12 real scans): `terrain_spec.preprocess` with
-the served default's spec as it is and with `voxel_m` set (0 against the given value), alternating
-A B A B per round so that drift of a shared machine falls on both. Per spec: the median over rounds of
-the per-round median ms over the scans, and the stages (ROI crop, thinning, FPS) of one scan. Writes
-bench/results/sampler.json. Run it alone (`flock /tmp/work/cpu.lock ...`).
+each spec (default: every ROI point into FPS against `--voxel-m`; with `--spec`, PreprocessSpec fields
+over 4,096 points), in turn per round (A B A B ...) so that drift of a shared machine falls on all. Per
+spec: the median over rounds of the per-round median ms over the scans, and the stages (ROI crop,
+thinning, FPS) of one scan. Writes bench/results/sampler.json. Run it alone (`flock /tmp/work/cpu.lock ...`).
 """
 
 from __future__ import annotations
@@ -39,16 +40,30 @@ def ms(fn, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def parse_fields(text: str) -> dict[str, float]:
+    """KEY=VALUE,... -> PreprocessSpec fields (ints stay ints)."""
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        key, _, value = item.partition("=")
+        out[key] = float(value) if "." in value else int(value)
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--voxel-m", type=float, default=0.1)
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--spec", action="append", default=[], metavar="KEY=VALUE,...",
+                   help="a PreprocessSpec to time (repeat; replaces the default pair)")
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "sampler.json")
     args = p.parse_args()
     files = sorted(MINI.glob("*/velodyne/*.bin"))[::7]
     scans = [np.fromfile(f, dtype=np.float32).reshape(-1, 4) for f in files]
     base = PreprocessSpec(n_points=4096)
-    specs = {"every ROI point": base, f"voxel {args.voxel_m:g} m": dataclasses.replace(base, voxel_m=args.voxel_m)}
+    if args.spec:
+        specs = {text: dataclasses.replace(base, **parse_fields(text)) for text in args.spec}
+    else:
+        specs = {"every ROI point": base, f"voxel {args.voxel_m:g} m": dataclasses.replace(base, voxel_m=args.voxel_m)}
     for s in scans:  # warm: imports, caches
         for spec in specs.values():
             preprocess(s, spec)
@@ -57,24 +72,25 @@ def main() -> int:
         for label, spec in specs.items():
             per_round[label].append(statistics.median(ms(lambda s=s, spec=spec: preprocess(s, spec), 3) for s in scans))
     roi = np.ascontiguousarray(crop_roi(scans[0][:, :3], base))
-    kept = roi[voxel_first(roi, args.voxel_m, base.roi_min_m, base.roi_max_m)]
-    stages = {
-        "roi_points": int(roi.shape[0]),
-        "kept_points": int(kept.shape[0]),
-        "crop_ms": ms(lambda: crop_roi(scans[0][:, :3], base), 9),
-        "voxel_ms": ms(lambda: voxel_first(roi, args.voxel_m, base.roi_min_m, base.roi_max_m), 9),
-        "fps_all_ms": ms(lambda: fps_indices(roi, 4096, base), 9),
-        "fps_kept_ms": ms(lambda: fps_indices(kept, 4096, base), 9),
-    }
+    stages: dict[str, object] = {"roi_points": int(roi.shape[0])}
+    stages["crop_ms"] = ms(lambda: crop_roi(scans[0][:, :3], base), 9)
+    for label, spec in specs.items():  # one scan's thinning and FPS under each spec
+        kept = roi[voxel_first(roi, spec.voxel_m, spec.roi_min_m, spec.roi_max_m)] if spec.voxel_m > 0 else roi
+        stages[label] = {
+            "kept_points": int(kept.shape[0]),
+            "voxel_ms": ms(lambda spec=spec: voxel_first(roi, spec.voxel_m, spec.roi_min_m, spec.roi_max_m), 9)
+            if spec.voxel_m > 0 else 0.0,
+            "fps_ms": ms(lambda kept=kept, spec=spec: fps_indices(kept, 4096, spec), 9),
+        }
     med = {k: statistics.median(v) for k, v in per_round.items()}
-    a, b = med.values()
+    a, b = list(med.values())[:2]
     result = {
         "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
         "scans": [str(f.relative_to(REPO.parent)) for f in files],
         "rounds": args.rounds,
         "preprocess_ms_per_round": per_round,
         "preprocess_ms_median": med,
-        "speedup": round(a / b, 3),
+        "speedup": round(a / b, 3),  # the first spec over the second
         "one_scan_stages": stages,
         "written": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
     }

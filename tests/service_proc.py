@@ -29,7 +29,8 @@ class ServiceProcess:
     Raises RuntimeError with the log's tail when it exits or is not ready within `timeout_s`.
     """
 
-    def __init__(self, store: Path, log_path: Path, *, timeout_s: float = 90.0, **env: str) -> None:
+    def __init__(self, store: Path, log_path: Path, *, timeout_s: float = 90.0, new_session: bool = False,
+                 **env: str) -> None:
         self.http_port, zenoh_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.http_port}"
         self.zenoh_endpoint = f"tcp/127.0.0.1:{zenoh_port}"
@@ -45,8 +46,9 @@ class ServiceProcess:
             **env,
         }
         with self.log_path.open("wb") as log_file:
+            # new_session: the service leads a process session of its own (a benchmark reads its CPU by session)
             self.proc = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO, env=full_env, stdout=log_file,
-                                         stderr=subprocess.STDOUT)
+                                         stderr=subprocess.STDOUT, start_new_session=new_session)
         deadline = time.monotonic() + timeout_s
         while not self.ready():
             if self.proc.poll() is not None:

@@ -42,8 +42,8 @@ import numpy as np
 from terrain_client.loadtest import percentiles
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "tests"))  # free_port, shared with the tests
-from service_proc import free_port  # noqa: E402
+sys.path.insert(0, str(REPO / "tests"))  # the service launcher and free_port, shared with the tests
+from service_proc import ServiceProcess, free_port  # noqa: E402
 
 from terrain_spec.store import latest_version  # noqa: E402
 
@@ -142,15 +142,10 @@ class Ours(System):
 
     def start(self) -> None:
         log = self.work / "service.log"
-        # As tests/service_proc.py starts it, but in a session of its own: its CPU is read like the peers'.
-        env = {**os.environ, "TERRAIN_MODEL_STORE": str(self.model_dir.parent.parent), "TERRAIN_HTTP_HOST": "127.0.0.1",
-               "TERRAIN_HTTP_PORT": str(port := free_port()),
-               "TERRAIN_ZENOH_LISTEN": json.dumps([f"tcp/127.0.0.1:{free_port()}"]),
-               "TERRAIN_POLL_INTERVAL_S": "0", "TERRAIN_LOG_LEVEL": "warning", **self.extra_env}
-        with log.open("wb") as f:
-            self.proc = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO, env=env, stdout=f,
-                                         stderr=subprocess.STDOUT, start_new_session=True)
-        self.url = f"http://127.0.0.1:{port}/v1/models/{MODEL}/versions/{self.model_dir.name}/predict"
+        svc = ServiceProcess(self.model_dir.parent.parent, log, timeout_s=180.0, new_session=True,
+                             TERRAIN_LOG_LEVEL="warning", **self.extra_env)
+        self.proc = svc.proc
+        self.url = f"{svc.url}/v1/models/{MODEL}/versions/{self.model_dir.name}/predict"
         wait_for_answer(self.url, self.body, self.proc, log)
 
 
