@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import os
 import threading
 import time
 from collections import OrderedDict, deque
@@ -41,6 +42,8 @@ VIEW_X_M = (-12.8, VOLUME_MAX_M[0])  # forward (up on the page): the model's vol
 VIEW_Y_M = (VOLUME_MIN_M[1], VOLUME_MAX_M[1])  # left (left on the page)
 _RATE_WINDOW = 20  # results per source used for the rate
 _CM = 100.0  # int16 centimetres: +-327 m, far beyond the view
+_PRESTRIDE = 4  # rows kept per drawn point before the crop: a KITTI scan has about half its points in view
+_BUILDER_NICE = 10  # the hub's thread yields the CPU to inference (Linux: niceness per thread)
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,8 @@ class OperatorView:
         self._lock = threading.Lock()
         self._latest: OrderedDict[str, _Latest] = OrderedDict()
         self._waiters: set[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = set()
-        self._builder = ThreadPoolExecutor(1, thread_name_prefix="operator-view")  # page work off the loop
+        # page work off the loop, and below inference: a page must never slow the robots' answers
+        self._builder = ThreadPoolExecutor(1, thread_name_prefix="operator-view", initializer=_lower_priority)
         self._closed = False
         self.offered = 0  # results offered in all
         self.built = 0  # frames built (at most one per offered result, only while a page is open)
@@ -187,6 +191,14 @@ class OperatorView:
             return total
 
 
+def _lower_priority() -> None:
+    """Raise this thread's niceness to `_BUILDER_NICE` (always allowed); a no-op where threads have none."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), _BUILDER_NICE)
+    except (AttributeError, OSError):  # not Linux, or a sandbox without setpriority: run at normal priority
+        pass
+
+
 def _page_frame(source: str, kind: str, seq: int, *args: Any) -> PageFrame:
     """The hub thread's work: the frame and its event text (JSON encoding too stays off the loop)."""
     data = build_frame(source, kind, seq, *args)
@@ -206,7 +218,13 @@ def rate_hz(arrivals_s: list[float]) -> float:
 
 
 def bev_points(xy: np.ndarray, max_points: int) -> np.ndarray:
-    """(N, 2) float metres -> at most `max_points` rows inside the view, evenly strided, as (K, 2) int16 cm."""
+    """(N, 2) float metres -> at most `max_points` rows inside the view, evenly strided, as (K, 2) int16 cm.
+
+    A first even stride leaves about `_PRESTRIDE` x `max_points` rows (non-finite ones dropped after it),
+    so that a 120k-point scan costs the crop about 16k rows, not all of them (1.2 against 7.5 ms a frame here)."""
+    first = max(1, xy.shape[0] // (_PRESTRIDE * max_points))
+    xy = xy[::first]
+    xy = xy[np.isfinite(xy).all(axis=1)]
     x, y = xy[:, 0], xy[:, 1]
     inside = (x >= VIEW_X_M[0]) & (x <= VIEW_X_M[1]) & (y >= VIEW_Y_M[0]) & (y <= VIEW_Y_M[1])
     kept = xy[inside]
@@ -235,13 +253,11 @@ def build_frame(
         points = scan
     else:
         points = np.frombuffer(scan, dtype="<f4").reshape(-1, SCAN_FIELDS[fields])
-    xy = points[:, :2]
-    xy = xy[np.isfinite(xy).all(axis=1)]
     rows = result.rows
     if "predicted" in result.fields:  # extended rows: the measured points (0) then the predicted ones (1)
         rows = rows[rows[:, 3] >= 0.5]
     pred_cm = bev_points(rows[:, :2], MAX_PREDICTED_POINTS)
-    input_cm = bev_points(xy, MAX_INPUT_POINTS)
+    input_cm = bev_points(points[:, :2], MAX_INPUT_POINTS)
     return {
         "source": source,
         "kind": kind,

@@ -43,8 +43,10 @@ def scan() -> np.ndarray:
 
 
 def _reference_bev(xy: np.ndarray, max_points: int) -> np.ndarray:
-    """Slow reference: every in-view point one by one, then an even stride, in centimetres."""
-    inside = [p for p in xy if VIEW_X_M[0] <= p[0] <= VIEW_X_M[1] and VIEW_Y_M[0] <= p[1] <= VIEW_Y_M[1]]
+    """Slow reference: every `first`-th point (about 4 per drawn one), the in-view ones of those one by one,
+    then an even stride, in centimetres."""
+    first = max(1, len(xy) // (4 * max_points))
+    inside = [p for p in xy[::first] if VIEW_X_M[0] <= p[0] <= VIEW_X_M[1] and VIEW_Y_M[0] <= p[1] <= VIEW_Y_M[1]]
     step = max(1, -(-len(inside) // max_points))
     return np.array([[round(float(p[0]) * 100), round(float(p[1]) * 100)] for p in inside[::step]]).reshape(-1, 2)
 

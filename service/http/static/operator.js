@@ -6,6 +6,9 @@
 
 const INPUT_COLOR = "#1f4fd8";
 const PREDICTION_COLOR = "#2ecc40";
+// The page repaints at most this often (10 Hz, the lidar's rate): each repaint draws every robot's newest
+// frame, so N robots cost one repaint, not N, and a frame waits at most this long to be shown.
+const RENDER_INTERVAL_MS = 100;
 const KEY_STORE = "terrain_api_key"; // sessionStorage: the key is gone when the tab closes
 
 function storedKey() {
@@ -27,23 +30,34 @@ function bindKeyField(onChange) {
 
 // Draw points (flat x, y pairs times `scale` metres) in bird's-eye view: x forward is up, y left is left.
 // Pixels are written into one ImageData and put once: thousands of fillRect calls per frame would cost
-// the browser (and, on a shared machine, the service) far more CPU.
-function drawBev(canvas, viewX, viewY, layers) {
-  const ctx = canvas.getContext("2d");
+// the browser (and, on a shared machine, the service) far more CPU. The ImageData and the empty view
+// (white, a 10 m grid) are made once per canvas and view, then copied: no allocation per frame.
+function bevBuffer(canvas, viewX, viewY) {
+  const key = viewX.join() + "/" + viewY.join() + "/" + canvas.width + "x" + canvas.height;
+  if (canvas._bev && canvas._bev.key === key) return canvas._bev;
   const w = canvas.width, h = canvas.height;
   const sx = w / (viewY[1] - viewY[0]), sy = h / (viewX[1] - viewX[0]);
-  const img = ctx.createImageData(w, h);
-  const px = new Uint32Array(img.data.buffer); // little-endian RGBA: 0xAABBGGRR
-  px.fill(0xffffffff);
-  const GRID = 0xffe4e4e4; // a 10 m grid
+  const img = canvas.getContext("2d").createImageData(w, h);
+  const empty = new Uint32Array(w * h); // little-endian RGBA: 0xAABBGGRR
+  empty.fill(0xffffffff);
+  const GRID = 0xffe4e4e4;
   for (let x = Math.ceil(viewX[0] / 10) * 10; x <= viewX[1]; x += 10) {
     const row = Math.min(h - 1, Math.round((viewX[1] - x) * sy));
-    px.fill(GRID, row * w, row * w + w);
+    empty.fill(GRID, row * w, row * w + w);
   }
   for (let y = Math.ceil(viewY[0] / 10) * 10; y <= viewY[1]; y += 10) {
     const col = Math.min(w - 1, Math.round((viewY[1] - y) * sx));
-    for (let row = 0; row < h; row++) px[row * w + col] = GRID;
+    for (let row = 0; row < h; row++) empty[row * w + col] = GRID;
   }
+  canvas._bev = { key, img, px: new Uint32Array(img.data.buffer), empty, sx, sy };
+  return canvas._bev;
+}
+
+function drawBev(canvas, viewX, viewY, layers) {
+  const ctx = canvas.getContext("2d");
+  const w = canvas.width, h = canvas.height;
+  const { img, px, empty, sx, sy } = bevBuffer(canvas, viewX, viewY);
+  px.set(empty);
   for (const layer of layers) {
     const c = parseInt(layer.color.slice(1), 16);
     const abgr = (0xff000000 | ((c & 0xff) << 16) | (c & 0xff00) | (c >> 16)) >>> 0;
@@ -86,6 +100,7 @@ function operatorPage() {
   const status = document.getElementById("status");
   let source = null;
   let dirty = false;
+  let lastRender = -Infinity; // performance.now() of the last repaint
 
   function setStatus(text, bad) {
     status.textContent = text;
@@ -110,13 +125,14 @@ function operatorPage() {
     const after = [...main.children].find((c) => c.dataset.source > name);
     main.insertBefore(el, after || null);
     document.getElementById("empty").hidden = true;
-    r = { el, frame: null, frames: 0, drawn: -1 };
+    r = { el, fields: {}, frame: null, frames: 0, drawn: -1 };
     robots.set(name, r);
     return r;
   }
 
   function render() { // once per animation frame: only each robot's newest frame is drawn
     dirty = false;
+    lastRender = performance.now();
     for (const r of robots.values()) {
       const f = r.frame;
       if (!f || r.drawn === f.seq) continue;
@@ -125,7 +141,10 @@ function operatorPage() {
         { points: int16s(f.input_cm), scale: 0.01, color: INPUT_COLOR, size: 2 },
         { points: int16s(f.predicted_cm), scale: 0.01, color: PREDICTION_COLOR, size: 3 },
       ]);
-      const set = (k, v) => { r.el.querySelector(`[data-f=${k}]`).textContent = v; };
+      const set = (k, v) => { // a field that did not change is not written: no layout for it
+        const el = r.fields[k] || (r.fields[k] = r.el.querySelector(`[data-f=${k}]`));
+        if (el.textContent !== v) el.textContent = v;
+      };
       set("model", `${f.model} v${f.version}`);
       set("rate", f.rate_hz.toFixed(1) + " Hz");
       for (const k of ["queue", "preprocess", "inference", "total"]) set(k, ms(f.timing_ms[k]));
@@ -160,7 +179,12 @@ function operatorPage() {
       const r = card(f.source);
       r.frame = f;
       r.frames += 1;
-      if (!dirty) { dirty = true; requestAnimationFrame(render); }
+      if (!dirty) { // one repaint for all robots at most every RENDER_INTERVAL_MS: robots at 10 Hz share it
+        dirty = true;
+        const wait = lastRender + RENDER_INTERVAL_MS - performance.now();
+        if (wait > 0) setTimeout(() => requestAnimationFrame(render), wait);
+        else requestAnimationFrame(render);
+      }
     });
   }
 
