@@ -250,8 +250,13 @@ class Pipeline:
         unless the transport already did (to refuse with 503 before reading a body)."""
         lm = self.check(req)
         points = self.decode(req, scan)
+        # A caller that passes its only reference (HTTP's body) lets the scan go once it is preprocessed
+        # (output "predicted" needs only the sample): under load, queued requests then hold 48 kB, not 2 MB.
+        del scan
         with self.admission():
-            return await self._predict(req, lm, points)
+            pending = self._predict(req, lm, points)
+            del points
+            return await pending
 
     async def _predict(self, req: PredictRequest, lm: LoadedModel, points: np.ndarray) -> list[PredictResult]:
         t0 = req.received_at
@@ -278,6 +283,7 @@ class Pipeline:
             raise ServiceError(503, "preprocess_unavailable", "a preprocessing worker died; retry",
                                retry_after_s=1.0) from exc
         prep = _finish(points, pre, "extended" in req.outputs)
+        del points  # `prep` keeps the input only for "extended" (predict() explains why this matters)
         t_pre = time.monotonic()
         self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
         self._check_deadline(deadline, "during preprocessing", t0)

@@ -92,8 +92,8 @@ async def _predict(
     pipeline.check(req)  # 404 before reading a body we could not use
     pipeline.refuse_early()  # 503 before reading a body we could not serve in time
     # the body is read before admission: a slow upload holds an upload place, not an inference place
-    body = await receive_body(request, *pipeline.body_limit(fields))
-    (result,) = await pipeline.predict(req, body)
+    # no local name for the body: the pipeline holds the only reference and drops it once preprocessed
+    (result,) = await pipeline.predict(req, await receive_body(request, *pipeline.body_limit(fields)))
     pipeline.metrics.observe_result("http", result)
     return result_response(result)
 

@@ -184,3 +184,28 @@ def test_a_batch_alone_in_flight_runs_on_the_idle_threads(store: Path, real_scan
     assert seen == [2, 1] and now == 2
     seen, _ = run(store, go, torch_threads=1, torch_threads_idle=0, max_queue_wait_ms=0)  # 0: torch_threads
     assert seen == [1, 1]
+
+
+def test_a_scan_handed_over_is_released_once_preprocessed(store: Path, real_scan: np.ndarray) -> None:
+    """Queued requests hold their 4096-point sample, not the whole scan, unless the output needs the input."""
+    import gc
+    import weakref
+
+    async def go(rt: ServiceRuntime) -> list[tuple[str, bool]]:
+        seen: list[tuple[str, bool]] = []
+        submit = rt.pipeline.batcher.submit
+
+        def spy(key, item, deadline):  # the batcher's queue: preprocessing is done
+            gc.collect()
+            seen.append((output, ref() is None))
+            return submit(key, item, deadline)
+
+        rt.pipeline.batcher.submit = spy
+        for output in ("predicted", "extended"):
+            holder = [real_scan.copy()]
+            ref = weakref.ref(holder[0])
+            (result,) = await rt.pipeline.predict(PredictRequest(FIXTURE_MODEL, outputs=(output,)), holder.pop())
+            assert result.rows.shape[0] > 0
+        return seen
+
+    assert run(store, go) == [("predicted", True), ("extended", False)]
