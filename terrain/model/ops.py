@@ -30,7 +30,10 @@ def square_distance(query_xyz: Tensor, ref_xyz: Tensor) -> Tensor:
     return torch.bmm(q_aug, r_aug.transpose(1, 2)).clamp_min_(0.0)
 
 
-def knn(query_xyz: Tensor, ref_xyz: Tensor, k: int) -> tuple[Tensor, Tensor]:
+KNN_BLOCK = 64  # reference points per block of `_knn_in_blocks` (64 was fastest of 16-128 at 512 x 4096, k = 8)
+
+
+def knn(query_xyz: Tensor, ref_xyz: Tensor, k: int, block: int = KNN_BLOCK) -> tuple[Tensor, Tensor]:
     """The k nearest reference points of every query point.
 
     query_xyz (B, Q, D), ref_xyz (B, R, D), 1 <= k <= R.
@@ -40,7 +43,29 @@ def knn(query_xyz: Tensor, ref_xyz: Tensor, k: int) -> tuple[Tensor, Tensor]:
     if k < 1 or k > ref_xyz.shape[1]:
         raise ValueError(f"k must be in [1, {ref_xyz.shape[1]}] (the reference set size), got {k}")
     d = square_distance(query_xyz, ref_xyz)
+    r = d.shape[-1]
+    if r % block == 0 and r // block >= 4 * k:  # long rows: exact, about half the time (_knn_in_blocks)
+        return _knn_in_blocks(d, k, block)
     sq_dist, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
+    return sq_dist, idx
+
+
+def _knn_in_blocks(d: Tensor, k: int, block: int) -> tuple[Tensor, Tensor]:
+    """`knn`'s top-k of (B, Q, R) squared distances, exact, for long rows (R a multiple of `block`).
+
+    The k nearest always lie in the k blocks with the smallest minima: those k minima are k distances at
+    most the k-th smallest block minimum t, so the k-th nearest is <= t, and a block holding a distance
+    below t has a minimum below t, so it is one of the k. One top-k over the block minima and one over
+    the k x block distances of those blocks then replace a top-k over all R: half the time at
+    512 x 4096 (topk costs per element; docs/performance.md). Equal distances at the k-th place may pick
+    another of the tied points than a full top-k would, as a full top-k itself may.
+    """
+    b, q, r = d.shape
+    blocks = d.view(b, q, r // block, block)
+    _, block_idx = torch.topk(blocks.amin(dim=-1), k, dim=-1, largest=False, sorted=False)  # (B, Q, k)
+    cand = torch.gather(blocks, 2, block_idx.unsqueeze(-1).expand(b, q, k, block)).reshape(b, q, k * block)
+    sq_dist, j = torch.topk(cand, k, dim=-1, largest=False, sorted=True)  # j indexes cand
+    idx = torch.gather(block_idx, 2, torch.div(j, block, rounding_mode="floor")) * block + j % block
     return sq_dist, idx
 
 

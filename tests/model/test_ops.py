@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from terrain.model.ops import farthest_point_sample, group_points, index_points, knn, square_distance
+from terrain.model.ops import KNN_BLOCK, farthest_point_sample, group_points, index_points, knn, square_distance
 from terrain.train.export import torchscript_warnings_silenced
 from terrain_spec.preprocess import naive_fps
 
@@ -36,6 +36,22 @@ def test_knn_matches_brute_force(q: int, r: int, k: int) -> None:
             order = sorted(range(r), key=lambda j: d[j])[:k]
             assert idx[bi, qi].tolist() == order
             assert np.allclose(sq[bi, qi].numpy(), [d[j] for j in order], atol=1e-5)
+
+
+@pytest.mark.parametrize(("r", "k"), [(4096, 8), (4096, 16), (2048, 8), (256, 1)])
+def test_knn_in_blocks_equals_a_full_topk(r: int, k: int) -> None:
+    """Long rows take the block path (R / KNN_BLOCK >= 4k): the same distances and neighbours as one topk,
+    on clustered points too (near neighbours crowd into few blocks) and with far outliers."""
+    assert r % KNN_BLOCK == 0 and r // KNN_BLOCK >= 4 * k  # these cases do take the block path
+    g = torch.Generator().manual_seed(r + k)
+    ref = torch.randn(2, r, 3, generator=g)
+    ref[0, : r // 2] *= 0.01  # a tight cluster: the nearest of its points are all in its first blocks
+    ref[1, ::97] += 100.0
+    query = torch.cat([ref[:, :300], torch.randn(2, 20, 3, generator=g)], dim=1)
+    sq, idx = knn(query, ref, k)
+    full_sq, full_idx = torch.topk(square_distance(query, ref), k, dim=-1, largest=False, sorted=True)
+    assert torch.equal(sq, full_sq)
+    assert torch.equal(idx, full_idx)
 
 
 def test_knn_finds_itself_first_and_rejects_bad_k() -> None:
