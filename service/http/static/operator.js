@@ -130,7 +130,7 @@ function operatorPage() {
     return r;
   }
 
-  function render() { // once per animation frame: only each robot's newest frame is drawn
+  function render() { // at most once per RENDER_INTERVAL_MS: only each robot's newest frame is drawn
     dirty = false;
     lastRender = performance.now();
     for (const r of robots.values()) {
