@@ -130,3 +130,22 @@ def test_sweep_stops_at_the_first_rate_over_the_slo_and_reports_the_last_good_on
     assert sweep["max_sustainable_rps"] in (20, 40)
     assert sweep["steps"][-1]["sustainable"] is False
     assert sweep["steps"][-1]["latency_ms"]["p99"] > 60
+
+
+def test_http_target_splits_its_connections_into_small_pools() -> None:
+    """httpcore scans a whole pool on every event, so the HTTP target uses pools of at most 32."""
+    from terrain_client.loadtest._targets import POOL_SHARD, HttpTarget, shard_sizes
+
+    assert shard_sizes(1) == [1] and shard_sizes(32) == [32] and shard_sizes(33) == [17, 16]
+    assert shard_sizes(512) == [POOL_SHARD] * 16 and shard_sizes(70) == [24, 23, 23]
+    for total in range(1, 300):
+        sizes = shard_sizes(total)
+        assert sum(sizes) == total and max(sizes) <= POOL_SHARD and max(sizes) - min(sizes) <= 1
+    with pytest.raises(ValueError, match="total >= 1"):
+        shard_sizes(0)
+    target = HttpTarget("http://127.0.0.1:9", max_connections=70)
+    try:
+        assert len(target._clients) == 3
+        assert [next(target._turn) for _ in range(6)] == target._clients * 2  # taken in turn
+    finally:
+        asyncio.run(target.close())
