@@ -54,7 +54,9 @@ class Settings(BaseSettings):
     warmup: bool = True  # extra warm-up forwards at batch sizes 1 and max_batch_size before serving
 
     # --- batching / inference ---
-    max_batch_size: int = Field(default=8, ge=1, le=256)
+    # 4, not 8: under 3x overload batch 4 kept RSS at 1.13-1.25x of rest against 1.18-1.54x, with the same
+    # goodput and p99 (docs/service.md, limits); on a CPU a bigger batch buys ~4 % per scan at most
+    max_batch_size: int = Field(default=4, ge=1, le=256)
     max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
     # a request that would wait longer than this for the ones ahead of it is refused at admission (503
