@@ -41,6 +41,8 @@ import numpy as np
 import zenoh
 from terrain_client.loadtest import percentiles
 
+from service.config import Settings
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the one launcher of `python -m service`, shared with the tests
 from service_proc import ServiceProcess  # noqa: E402
@@ -312,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="latency runs per transport (the JSON gives medians)")
     p.add_argument("--duration", type=float, default=10.0, help="seconds per throughput run")
     p.add_argument("--clients", default="1,4,8")
-    p.add_argument("--batch-sizes", default="8,1", help="TERRAIN_MAX_BATCH_SIZE values (batching on, off)")
+    p.add_argument("--batch-sizes", default=f"{Settings().max_batch_size},1",
+                   help="TERRAIN_MAX_BATCH_SIZE values (batching on, off; default: the service's default, then 1)")
     p.add_argument("--throughput-transports", default="http,zenoh")
     p.add_argument("--stream-rates", default="10,30", help="robot scan rates (Hz) for the Zenoh stream runs")
     p.add_argument("--quick", action="store_true", help="20 requests x 1 run, 5 s throughput runs")

@@ -69,7 +69,8 @@ def paired_times(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs: list[
                 times[key].append(1000 * (time.perf_counter() - t0) / (len(batches) * batch))
     ratios = [tb / ta for ta, tb in zip(times["a"], times["b"], strict=True)]
     return {
-        "ms_per_scan_a": round(float(np.median(times["a"])), 2), "ms_per_scan_b": round(float(np.median(times["b"])), 2),
+        "ms_per_scan_a": round(float(np.median(times["a"])), 2),
+        "ms_per_scan_b": round(float(np.median(times["b"])), 2),
         "median_ratio_b_over_a": round(float(np.median(ratios)), 3), "paired_ratios": [round(v, 3) for v in ratios],
     }
 

@@ -25,8 +25,8 @@ def _manifest(version: int) -> dict:
 
 
 def test_v8_manifest_is_v7s() -> None:
-    v7, v8 = _manifest(7), _manifest(8)
-    assert {k: v for k, v in v7.items() if k not in SAME_EXCEPT} == {k: v for k, v in v8.items() if k not in SAME_EXCEPT}
+    v7, v8 = ({k: v for k, v in _manifest(n).items() if k not in SAME_EXCEPT} for n in (7, 8))
+    assert v7 == v8
 
 
 @pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
