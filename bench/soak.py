@@ -196,8 +196,9 @@ class Attackers:
 def stall_phase(url: str, body: bytes, n_requests: int, n_attackers: int, prefix: bytes, settle_s: float,
                 span_s: float) -> dict:
     """The good client alone, then beside the attackers for at least `span_s`: longer than the server's cut-off
-    (header or upload timeout) plus a reconnect, so its requests meet the wave of cut-offs and reconnections."""
-    alone = good_client(url, body, n_requests)
+    (header or upload timeout) plus a reconnect, so its requests meet the wave of cut-offs and reconnections.
+    Alone it runs as long, so that both p99s come from samples of about the same size."""
+    alone = good_client(url, body, n_requests, min_s=span_s)
     with Attackers(url, n_attackers, prefix) as att:
         time.sleep(settle_s)  # let every attacker connect: the load is what this phase measures
         loaded = good_client(url, body, n_requests, min_s=span_s)
