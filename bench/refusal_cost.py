@@ -29,15 +29,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "tests" / "service"))
 from service_proc import ServiceProcess  # noqa: E402
+from soak import cpu_s  # noqa: E402  (bench/ is the script's own folder)
 from svc_testlib import write_version  # noqa: E402  (the tests' tiny model)
 
 SCAN = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
-TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
 
 
 def measure(pid: int, send: Callable[[], httpx.Response], n: int) -> dict[str, object]:
