@@ -1,12 +1,15 @@
 """The operating curve of a finished cross-validation on its held-out sequences: every fold model at
 every threshold of the sweep, with the served preprocessing, beside the label-free baseline.
 
-    .venv/bin/python scripts/heldout_sweep.py runs/cv-v4-kitti --voxel-m 0.1
-    -> runs/cv-v4-kitti/heldout_sweep.json and a markdown table on stdout
+    .venv/bin/python scripts/heldout_sweep.py runs/cv-v4-kitti --voxel-m 0.1 [--bucket-height 5]
+        [--thresholds 0.05:0.3:0.01] [--out FILE]
+    -> runs/cv-v4-kitti/heldout_sweep.json (or FILE) and a markdown table on stdout
 
-This is a diagnostic, not a selection: a threshold picked from this table would be tuned on the test
-sequences. The folds choose theirs on their training sequences (crossval.choose_threshold); the table
-shows what that choice leaves on the table, and where the model's curve passes the baseline.
+On a run's outer folds this is a diagnostic, not a selection: a threshold picked from this table would
+be tuned on those folds' test sequences. The folds choose theirs on their training sequences
+(crossval.choose_threshold); the table shows what that choice leaves on the table, and where the
+model's curve passes the baseline. The curves of inner folds (scripts/train_v9.sh) and of the outer
+folds for the final model are what nested cross-validation chooses on (scripts/nested_threshold.py).
 """
 
 from __future__ import annotations
@@ -41,20 +44,47 @@ def baseline_mean(cache_root: str, sequences: list[str], n_points: int) -> dict[
     return aggregate(rows)
 
 
+def parse_thresholds(text: str) -> tuple[float, ...]:
+    """'0.05:0.3:0.01' (both ends included) or '0.1,0.15' -> thresholds rounded to 4 decimals."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            n = int(round((stop - start) / step)) + 1
+            values = [start + i * step for i in range(n)]
+        else:
+            values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma list of numbers, got {text!r}") from exc
+    if not values or any(not 0 <= v <= 1 for v in values):
+        raise argparse.ArgumentTypeError(f"thresholds must be confidences in [0, 1], got {text!r}")
+    return tuple(sorted({round(v, 4) for v in values}))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a crossval --out folder with crossval.json and foldN/ckpt_last.pt")
     p.add_argument("--voxel-m", type=float, default=0.0, help="PreprocessSpec.voxel_m as served (v5: 0.1)")
+    p.add_argument("--bucket-height", type=int, default=None, help="fpsample's kd-tree height as served (v7: 5)")
+    p.add_argument(
+        "--thresholds",
+        type=parse_thresholds,
+        default=THRESHOLDS,
+        help="START:STOP:STEP (STOP included) or a comma list; default: crossval's",
+    )
+    p.add_argument("--out", type=Path, default=None, help="default: RUN/heldout_sweep.json")
     p.add_argument("--n-points", type=int, default=4096)
     p.add_argument("--n-predicted", type=int, default=3072, help="the baseline gets the model's M")
     args = p.parse_args()
     record = json.loads((args.run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
-    spec = PreprocessSpec(n_points=args.n_points, voxel_m=args.voxel_m)
+    sampler = {} if args.bucket_height is None else {"bucket_height": args.bucket_height}
+    spec = PreprocessSpec(n_points=args.n_points, voxel_m=args.voxel_m, **sampler)
     folds = {n: f for n, f in sorted(record["runs"].items()) if n != "final" and "test" in f}
     sweeps, baselines = {}, {}
     for name, fold in folds.items():
-        sweeps[name] = threshold_sweep(args.run / name / "ckpt_last.pt", cache, fold["test"], spec)
+        sweeps[name] = threshold_sweep(
+            args.run / name / "ckpt_last.pt", cache, fold["test"], spec, thresholds=args.thresholds
+        )
         baselines[name] = baseline_mean(cache, fold["test"], args.n_predicted)
         print(name, "scored", flush=True)
 
@@ -62,8 +92,13 @@ def main() -> int:
         return {k: sum(float(f[k]) for f in per_fold) / len(per_fold) for k in METRICS}
 
     base = mean(list(baselines.values()))
-    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in THRESHOLDS}
-    chosen = mean([sweeps[n][f"{float(f['threshold']):g}"] for n, f in folds.items()])
+    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in args.thresholds}
+    chosen_at = {n: f"{float(f['threshold']):g}" for n, f in folds.items()}
+    chosen = (
+        mean([sweeps[n][t] for n, t in chosen_at.items()])
+        if all(t in sweeps[n] for n, t in chosen_at.items())
+        else None
+    )
     table = ["| threshold | " + " | ".join(METRICS) + " | beats the baseline on |", "|---" * (len(METRICS) + 2) + "|"]
 
     def line(label: str, m: dict[str, float]) -> str:
@@ -71,13 +106,27 @@ def main() -> int:
         return f"| {label} | " + " | ".join(f"{m[k]:.3f}" for k in METRICS) + f" | {wins}/{len(METRICS)} |"
 
     table += [line(t, m) for t, m in curve.items()]
-    table.append(line("each fold's own (training sequences)", chosen))
+    if chosen is not None:
+        table.append(line("each fold's own (training sequences)", chosen))
     table.append("| label-free baseline | " + " | ".join(f"{base[k]:.3f}" for k in METRICS) + " | |")
-    out = args.run / "heldout_sweep.json"
-    out.write_text(json.dumps({"voxel_m": args.voxel_m, "folds": {n: {"test": f["test"], "threshold": f["threshold"],
-                                                                       "sweep": sweeps[n], "baseline": baselines[n]}
-                                                                   for n, f in folds.items()},
-                               "mean": curve, "mean_chosen": chosen, "mean_baseline": base}, indent=1) + "\n")
+    out = args.out or args.run / "heldout_sweep.json"
+    out.write_text(
+        json.dumps(
+            {
+                "voxel_m": args.voxel_m,
+                **sampler,
+                "folds": {
+                    n: {"test": f["test"], "threshold": f["threshold"], "sweep": sweeps[n], "baseline": baselines[n]}
+                    for n, f in folds.items()
+                },
+                "mean": curve,
+                "mean_chosen": chosen,
+                "mean_baseline": base,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print("\n".join(table))
     print(f"wrote {out}")
     return 0

@@ -26,11 +26,13 @@ real_mix_data() {
 
 # real_mix_cv TRAIN_CACHE OUT [crossval options]: v2 fine-tuned 600 steps x 8 on TRAIN_CACHE + the real
 # pairs and targets, on 4 folds of 2 real sequences, then on all 8 (OUT/final); one torch thread per run
-# (two shared cores: single-thread processes degrade gracefully beside others, 2-thread OpenMP does not)
+# (two shared cores: single-thread processes degrade gracefully beside others, 2-thread OpenMP does not).
+# FOLDS (default the 4 outer folds) replaces the folds: the inner folds of scripts/train_v9.sh, which name
+# only an outer fold's 6 training sequences, so that its 2 test sequences reach no cache.
 real_mix_cv() {
   local train=$1 out=$2
   shift 2
-  $B/terrain-model crossval --folds 00,01/02,03/04,05/06,07 \
+  $B/terrain-model crossval --folds "${FOLDS:-00,01/02,03/04,05/06,07}" \
     --train-cache "$train" \
     --extra-train-cache cache/real-pairs --extra-train-cache cache/real-long-pairs \
     --extra-train-cache cache/real:repeat=2 --extra-train-cache cache/real-long \

@@ -81,9 +81,9 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
 
 def threshold_sweep(
     checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None,
-    overrides: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None, thresholds: tuple[float, ...] = THRESHOLDS,
 ) -> dict[str, dict[str, float]]:
-    """Mean metrics of a checkpoint at every threshold of `THRESHOLDS` on some sequences of a real
+    """Mean metrics of a checkpoint at every threshold of `thresholds` on some sequences of a real
     cache: one forward pass per frame (run as the service runs it), then the confidence cut.
     `spec`: the PreprocessSpec to feed it with (default: the training one, every ROI point into FPS).
     `overrides`: ModelConfig fields that leave the weights' shapes alone (n_points, k_group, ...), to
@@ -100,7 +100,7 @@ def threshold_sweep(
         model = with_overrides(model, overrides)
     spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
     cache = TargetCache(cache_root)
-    rows: dict[float, list[dict[str, float]]] = {t: [] for t in THRESHOLDS}
+    rows: dict[float, list[dict[str, float]]] = {t: [] for t in thresholds}
     for i, entry in enumerate(cache.entries):
         if str(entry.get("sequence")) not in sequences:
             continue
@@ -113,7 +113,7 @@ def threshold_sweep(
             with torch.inference_mode():
                 p, c = model(torch.from_numpy(points).unsqueeze(0))
             pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
-        for t in THRESHOLDS:
+        for t in thresholds:
             rows[t].append(scene_metrics(pred[conf >= t], sample))
     return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
 

@@ -1,0 +1,49 @@
+"""The confidence threshold chosen by nested cross-validation: the threshold at which a model's held-out
+operating curve beats the label-free baseline by the widest margin on its worst metric.
+
+A fold model scored on the sequences it trained on is overconfident there (docs/model.md, v6: it beats
+the baseline at every threshold from 0.05 to 0.2 on them), so a threshold chosen there is too low for
+sequences it never saw. Nested cross-validation chooses instead on held-out curves: outer fold i's
+threshold comes from models trained on part of fold i's training sequences and scored on the rest
+(its inner folds); the final model's from the outer folds' own held-out curves.
+
+The rule is maximin: for each threshold, the relative margin over the baseline on each of the eight
+judged metrics (positive: the model is better), and the threshold whose smallest margin is largest.
+It asks for a model that beats the baseline on every metric at once, as robustly as the curve allows,
+and trades no metric against another by a weight.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from terrain.model.metrics import HIGHER_IS_BETTER
+
+# the metrics a threshold must beat the baseline on (the cross-validation table's columns)
+JUDGED = ("acc_obs", "cd_pt_obs_m", "acc", "cd_pt_m", "within_0.4_pct", "within_0.8_pct", "within_1.2_pct", "cd_m")
+
+
+def margins(model: Mapping[str, float], baseline: Mapping[str, float]) -> dict[str, float]:
+    """Relative margin of the model over the baseline per judged metric: (model - base) / |base| where
+    higher is better, (base - model) / |base| where lower is; -inf where either is undefined or base is 0."""
+    out: dict[str, float] = {}
+    for key in JUDGED:
+        m, b = float(model[key]), float(baseline[key])
+        if not (math.isfinite(m) and math.isfinite(b)) or b == 0:
+            out[key] = -math.inf
+            continue
+        out[key] = (m - b) / abs(b) if HIGHER_IS_BETTER[key] else (b - m) / abs(b)
+    return out
+
+
+def maximin_threshold(
+    curve: Mapping[str, Mapping[str, float]], baseline: Mapping[str, float]
+) -> tuple[float, dict[str, float]]:
+    """The threshold (a key of `curve`, e.g. "0.12") whose worst relative margin over `baseline` is the
+    largest, and its margins. Ties go to the lower threshold (more coverage)."""
+    if not curve:
+        raise ValueError("an operating curve needs at least one threshold")
+    scored = [(float(t), margins(row, baseline)) for t, row in curve.items()]
+    best_t, best = max(scored, key=lambda tm: (min(tm[1].values()), -tm[0]))
+    return best_t, best
