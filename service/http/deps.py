@@ -16,9 +16,14 @@ _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="
 _bearer = HTTPBearer(auto_error=False, description="the configured TERRAIN_API_KEY as a bearer token")
 
 
-def get_pipeline(request: Request) -> Pipeline:
+def pipeline_of(request: Request) -> Pipeline:
     pipeline: Pipeline = request.app.state.pipeline
     return pipeline
+
+
+async def get_pipeline(request: Request) -> Pipeline:
+    # async on purpose: FastAPI runs a plain `def` dependency in its thread pool, a thread hop per request
+    return pipeline_of(request)
 
 
 async def require_api_key(
@@ -27,7 +32,7 @@ async def require_api_key(
     bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
 ) -> None:
     """401 unless the configured key comes as `X-API-Key` or `Authorization: Bearer` (no key configured: open)."""
-    expected = get_pipeline(request).settings.api_key
+    expected = pipeline_of(request).settings.api_key
     given = api_key if api_key is not None else (bearer.credentials if bearer is not None else None)
     if not key_matches(expected, given):
         raise ServiceError(401, "unauthorized", "missing or wrong API key (send X-API-Key or Authorization: Bearer)")

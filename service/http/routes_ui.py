@@ -23,7 +23,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, StreamingResponse
 
 from service.errors import ServiceError
-from service.http.deps import ApiKeyHeader, BearerToken, get_pipeline, key_matches
+from service.http.deps import ApiKeyHeader, BearerToken, key_matches, pipeline_of
 from service.operator_view import MAX_INPUT_POINTS, VIEW_X_M, VIEW_Y_M, OperatorView
 
 STATIC = Path(__file__).parent / "static"
@@ -67,7 +67,7 @@ async def events(
 ) -> StreamingResponse:
     """Server-sent events: `frame` (JSON of operator_view.build_frame) for each new robot result."""
     given = key if key is not None else api_key if api_key is not None else bearer.credentials if bearer else None
-    if not key_matches(get_pipeline(request).settings.api_key, given):
+    if not key_matches(pipeline_of(request).settings.api_key, given):
         raise ServiceError(401, "unauthorized", "missing or wrong API key (send ?key=, X-API-Key or Bearer)")
     view: OperatorView = request.app.state.operator_view
     if view.pages >= MAX_PAGES:
