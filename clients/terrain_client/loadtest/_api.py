@@ -19,6 +19,7 @@ from .._base import DEFAULT_MODEL
 from .._wire import PredictCall, make_call
 from .._zenoh_security import ZenohSecurity
 from ..io import load_points
+from ._raw_http import RawHttpTarget
 from ._runner import closed_loop, open_loop
 from ._schedule import intended_send_times
 from ._stats import Sample, summarize
@@ -29,7 +30,8 @@ SCAN_SUFFIXES = (".bin", ".npy", ".pcd")
 
 @dataclass(frozen=True, kw_only=True)
 class TargetSpec:
-    """Where to send: `transport` "http" (url) or "zenoh" (connect endpoints)."""
+    """Where to send: `transport` "http" (url, the package's httpx client), "http-raw" (url, plain asyncio
+    HTTP/1.1: the same requests at a fifth of the generator's CPU) or "zenoh" (connect endpoints)."""
 
     transport: str = "http"
     url: str = "http://127.0.0.1:8000"
@@ -44,16 +46,19 @@ class TargetSpec:
         if self.transport == "http":
             return HttpTarget(self.url, timeout_s=self.timeout_s, api_key=self.api_key,
                               max_connections=self.max_connections)
+        if self.transport == "http-raw":
+            return RawHttpTarget(self.url, timeout_s=self.timeout_s, api_key=self.api_key,
+                                 max_connections=self.max_connections)
         if self.transport == "zenoh":
             return ZenohTarget(self.zenoh_connect, prefix=self.zenoh_prefix, timeout_s=self.timeout_s,
                                security=self.zenoh_security)
-        raise ValueError(f"transport must be 'http' or 'zenoh', got {self.transport!r}")
+        raise ValueError(f"transport must be 'http', 'http-raw' or 'zenoh', got {self.transport!r}")
 
     def describe(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("api_key")
         d.pop("zenoh_security")  # credentials stay out of reports; the user name is enough to tell runs apart
-        if self.transport == "http":
+        if self.transport in ("http", "http-raw"):
             d.pop("zenoh_connect")
             d.pop("zenoh_prefix")
         elif self.zenoh_security is not None:

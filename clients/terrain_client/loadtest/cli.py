@@ -40,7 +40,9 @@ def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--scans", required=True, help="folder of scans (.bin/.npy/.pcd), e.g. sequences/00/velodyne")
     common.add_argument("--limit", type=int, default=10, help="use the first LIMIT scans, cycled (default 10)")
-    common.add_argument("--transport", choices=("http", "zenoh"), default="http")
+    common.add_argument("--transport", choices=("http", "http-raw", "zenoh"), default="http",
+                        help="http: the package's client (httpx); http-raw: the same requests over plain asyncio "
+                             "HTTP/1.1, a fifth of the generator's CPU per request; zenoh: Zenoh queries")
     common.add_argument("--url", default=os.environ.get("TERRAIN_URL", "http://127.0.0.1:8000"))
     common.add_argument("--zenoh-connect", action="append", default=None, help="default tcp/127.0.0.1:7447")
     common.add_argument("--zenoh-prefix", default="terrain")
