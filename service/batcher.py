@@ -1,4 +1,4 @@
-"""Dynamic batching: a pure batch collector, and the one inference thread that drives it.
+"""Dynamic batching: a pure batch collector, and the inference thread(s) that drive it.
 
 Triton's rule, per group of requests for the same model version: a full batch (`max_batch_size`)
 runs at once; otherwise the oldest waiting request waits at most `max_delay_s` and then runs with
@@ -73,7 +73,9 @@ RunBatch = Callable[[list[Pending]], Sequence[Any]]  # one result per request, i
 
 
 class Batcher:
-    """A bounded queue in front of one inference thread that runs `run_batch` on collected batches."""
+    """A bounded queue in front of `workers` inference threads that run `run_batch` on collected batches.
+
+    With several workers each takes the next due batch when it is free, so batches run side by side."""
 
     def __init__(
         self,
@@ -85,6 +87,7 @@ class Batcher:
         metrics: Metrics | None = None,
         on_thread_start: Callable[[], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        workers: int = 1,
     ) -> None:
         # `clock` (seconds) times enqueues, deadlines and the batch delay; a test passes a fake one so that
         # whether a batch waits is decided by the clock it sets, not by how fast the threads happen to run
@@ -98,7 +101,10 @@ class Batcher:
         self._pending: list[Pending] = []
         self._cond = threading.Condition()
         self._stopping = False
-        self._thread: threading.Thread | None = None
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = workers
+        self._threads: list[threading.Thread] = []
         self._last_batch_s = 0.05  # rough service time of one batch, for Retry-After
 
     @property
@@ -106,19 +112,22 @@ class Batcher:
         return len(self._pending)
 
     def start(self) -> None:
-        if self._thread is None:
+        if not self._threads:
             self._stopping = False
-            self._thread = threading.Thread(target=self._loop, name="inference", daemon=True)
-            self._thread.start()
+            names = ["inference"] if self.workers == 1 else [f"inference-{i}" for i in range(self.workers)]
+            self._threads = [threading.Thread(target=self._loop, name=n, daemon=True) for n in names]
+            for t in self._threads:
+                t.start()
 
     def stop(self, timeout_s: float = 30.0) -> None:
         """Refuse new requests, run what is queued (without waiting for batches to fill), join."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout=timeout_s)
-            self._thread = None
+        end = time.monotonic() + timeout_s
+        for t in self._threads:
+            t.join(timeout=max(0.0, end - time.monotonic()))
+        self._threads = []
 
     def retry_after_s(self) -> float:
         return max(1.0, round(self._last_batch_s * (1 + len(self._pending) / self.max_batch_size), 1))
@@ -127,7 +136,7 @@ class Batcher:
         """Queue one request (`deadline`: absolute seconds on the batcher's clock); its future gets run_batch's
         result, or a ServiceError (503 / 504 / 500)."""
         with self._cond:
-            if self._stopping or self._thread is None:
+            if self._stopping or not self._threads:
                 raise ServiceError(
                     503, "shutting_down", "the service is shutting down; retry on another instance", retry_after_s=1.0
                 )

@@ -69,6 +69,9 @@ class Settings(BaseSettings):
     # itself: it runs on this many threads (bench/results/service.json: 1-client latency). 0 = torch_threads
     torch_threads_idle: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
+    # Inference threads taking batches from the one queue. With more than one, each runs its batch on
+    # torch_threads (torch's thread count is process-wide, so it is not changed per batch: no idle rule)
+    inference_workers: int = Field(default=1, ge=1, le=16)
     # Run those workers as processes (multiprocessing's fork server) instead of threads: fpsample
     # holds the GIL, so threads preprocess on one core at most. Costs a copy of each scan to the worker.
     preprocess_processes: bool = False

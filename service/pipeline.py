@@ -99,6 +99,7 @@ class Pipeline:
             max_queue=settings.max_queue,
             metrics=metrics,
             on_thread_start=lambda: self._set_threads(settings.torch_threads),
+            workers=settings.inference_workers,
         )
         self._threads_now = 0  # torch threads of the inference thread, as last set
         self._threads_idle = settings.torch_threads_idle or settings.torch_threads
@@ -106,7 +107,7 @@ class Pipeline:
         # Requests between admission and answer (preprocessing, queued, running). The count bounds memory
         # (each holds a decoded scan); the wait budget keeps accepted requests answerable in time.
         self.admission_control = Admission(
-            settings.max_queue + settings.max_batch_size + settings.preprocess_workers,
+            settings.max_queue + settings.inference_workers * settings.max_batch_size + settings.preprocess_workers,
             settings.max_queue_wait_s,
             # enough in flight to keep every preprocessing worker and the inference thread busy; above
             # that, a request waits for others and the budget decides
@@ -183,6 +184,8 @@ class Pipeline:
         """Torch threads for a batch: all of `torch_threads_idle` when nothing else is in flight (no request
         preprocessing or waiting needs a core), else `torch_threads`. Read from the inference thread: the
         count it reads may be a request old, which only picks the other setting for one batch."""
+        if self.settings.inference_workers > 1:  # torch's count is process-wide: another batch may be running
+            return self.settings.torch_threads
         alone = self.admission_control.inflight <= batch_size
         return self._threads_idle if alone else self.settings.torch_threads
 

@@ -402,3 +402,26 @@ def test_with_no_delay_a_partial_batch_runs_at_once_and_with_one_it_waits_out_th
     assert now.batch == pending and now.wait_s is None
     later = collect_batch(pending, now=10.1, max_batch_size=8, max_delay_s=0.25)
     assert later.batch == [] and later.remaining == pending and later.wait_s == pytest.approx(0.15)
+
+
+def test_two_workers_run_two_batches_side_by_side_and_stop_drains_both() -> None:
+    both_inside = threading.Barrier(2, timeout=10)  # passes only when two batches run at the same moment
+    names: list[str] = []
+
+    def run(batch: list[Pending]) -> list[int]:
+        both_inside.wait()
+        names.append(threading.current_thread().name)
+        return [x.payload for x in batch]
+
+    b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=8, workers=2)
+    b.start()
+    try:
+        futures = [b.submit("k", i) for i in range(4)]
+        assert [f.result(10) for f in futures] == [0, 1, 2, 3]
+    finally:
+        b.stop()
+    assert sorted(set(names)) == ["inference-0", "inference-1"]
+    with pytest.raises(ServiceError, match="shutting down"):
+        b.submit("k", 9)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=1, workers=0)
