@@ -41,3 +41,29 @@ def test_concurrent_http_requests_share_batches_and_equal_single_calls(store: Pa
         b = np.frombuffer(results[i].content, "<f4").reshape(-1, 4)
         assert a.shape == b.shape
         np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5)
+
+
+def test_two_inference_workers_answer_concurrent_requests_as_one_does(store: Path, real_scan: np.ndarray) -> None:
+    scans = [real_scan[i::6].copy() for i in range(6)]
+    with serve(make_settings(store, max_batch_size=1)) as srv:
+        url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
+        singles = [httpx.post(url, content=s.tobytes(), headers=OCTET, timeout=60).content for s in scans]
+    with serve(make_settings(store, max_batch_size=1, inference_workers=2)) as srv:
+        assert srv.runtime.pipeline.threads_for(1) == srv.runtime.pipeline.settings.torch_threads
+        url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
+        results: dict[int, httpx.Response] = {}
+
+        def send(i: int) -> None:
+            results[i] = httpx.post(url, content=scans[i].tobytes(), headers=OCTET, timeout=60)
+
+        threads = [threading.Thread(target=send, args=(i,)) for i in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        names = sorted(t.name for t in threading.enumerate() if t.name.startswith("inference"))
+    assert names == ["inference-0", "inference-1"]
+    assert {i: r.status_code for i, r in results.items()} == {i: 200 for i in range(6)}
+    for i, single in enumerate(singles):
+        np.testing.assert_allclose(np.frombuffer(results[i].content, "<f4"), np.frombuffer(single, "<f4"),
+                                   rtol=1e-5, atol=1e-5)
