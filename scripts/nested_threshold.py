@@ -64,6 +64,7 @@ def nested(run: Path, sweep_name: str) -> dict[str, Any]:
         },
         "final_threshold": t_final,
         "final_margins": m_final,
+        "outer_curve_at_final": {k: outer["mean"][f"{t_final:g}"][k] for k in JUDGED},
         "preprocess": {k: outer[k] for k in ("voxel_m", "bucket_height") if k in outer},
     }
 
@@ -103,6 +104,8 @@ def main() -> int:
             },
             "crossval_real_mean": res["mean"],
             "final_threshold": res["final_threshold"],
+            # what the final threshold was chosen on (not an estimate for unseen sequences: the nested mean is)
+            "crossval_real_outer_curve_at_final": res["outer_curve_at_final"],
             "threshold_rule": "nested cross-validation, maximin relative margin over the label-free baseline "
             "on the eight judged means (terrain/train/nested.py)",
             "crossval_preprocess": {**res["preprocess"], "rescored_by": "scripts/heldout_sweep.py"},

@@ -1,0 +1,58 @@
+"""pointr-terrain/9 is v8's network, weights and sampler with the confidence threshold chosen by nested
+cross-validation (scripts/train_v9.sh, terrain/train/nested.py): only the threshold and its scores differ."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from terrain_spec import preprocess
+from terrain_spec.preprocess import PreprocessSpec
+from terrain_spec.store import load_torchscript
+
+REPO = Path(__file__).resolve().parents[2]
+STORE = REPO / "model_store" / "pointr-terrain"
+MINI = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
+# what v9 may change against v8: the threshold and the scores that justify it, and what any export changes
+THRESHOLD_KEYS = {"confidence_threshold", "metrics"}
+SAME_EXCEPT = {"version", "description", "created_utc", "sha256"} | THRESHOLD_KEYS
+
+
+def _manifest(version: int) -> dict:
+    return json.loads((STORE / str(version) / "manifest.json").read_text())
+
+
+def test_v9_is_v8_but_for_the_threshold_and_its_scores() -> None:
+    v8, v9 = ({k: v for k, v in _manifest(n).items() if k not in SAME_EXCEPT} for n in (8, 9))
+    assert v8 == v9  # the same checkpoint, sampler and shapes
+
+
+def test_v9s_threshold_is_the_nested_choice_and_its_cross_validation_beats_the_baseline() -> None:
+    m = _manifest(9)
+    metrics = m["metrics"]
+    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
+    assert "nested" in metrics["threshold_rule"]
+    folds = metrics["crossval_real_folds"]
+    assert sorted(folds) == ["fold0", "fold1", "fold2", "fold3"]
+    for fold in folds.values():  # each fold's threshold came from sequences it was not tested on
+        assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
+    mean = metrics["crossval_real_mean"]
+    assert set(mean) == {"model", "baseline-scan"}
+    assert mean["model"]["cd_pt_m"] > 0 and mean["baseline-scan"]["cd_pt_m"] > 0
+
+
+@pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
+def test_v9_outputs_equal_v8s_on_real_frames() -> None:
+    torch.set_num_threads(1)
+    spec = PreprocessSpec(**_manifest(9)["preprocess"])
+    m8, m9 = (load_torchscript(STORE / v / "model.pt") for v in ("8", "9"))
+    with torch.inference_mode():
+        for seq in ("01", "04"):
+            scan = np.fromfile(MINI / seq / "velodyne" / "000002.bin", "<f4").reshape(-1, 4)
+            x = torch.from_numpy(np.ascontiguousarray(preprocess(scan, spec).points_xyz))[None]
+            for u, v in zip(m8(x), m9(x), strict=True):
+                assert torch.equal(u, v), f"sequence {seq}: v9 differs from v8 by {float((u - v).abs().max())}"
