@@ -54,9 +54,10 @@ class Settings(BaseSettings):
     warmup: bool = True  # extra warm-up forwards at batch sizes 1 and max_batch_size before serving
 
     # --- batching / inference ---
-    # 4, not 8: under 3x overload batch 4 kept RSS at 1.13-1.25x of rest against 1.18-1.54x, with the same
-    # goodput and p99 (docs/service.md, limits); on a CPU a bigger batch buys ~4 % per scan at most
-    max_batch_size: int = Field(default=4, ge=1, le=256)
+    # 2 with two inference workers: two batches of 2 hold the activations one batch of 4 held. Under 3x
+    # overload RSS stayed at 1.13-1.15x of rest (two workers with batch 4: 1.22-1.33x); on a CPU a bigger
+    # batch buys ~4 % per scan at most (docs/service.md, limits)
+    max_batch_size: int = Field(default=2, ge=1, le=256)
     max_queue_delay_ms: float = Field(default=1.0, ge=0, le=10_000)  # 0 = batch only what queued meanwhile
     max_queue: int = Field(default=64, ge=1, le=10_000)  # bounded: beyond this -> 503 queue_full
     # a request that would wait longer than this for the ones ahead of it is refused at admission (503
@@ -69,9 +70,10 @@ class Settings(BaseSettings):
     # itself: it runs on this many threads (bench/results/service.json: 1-client latency). 0 = torch_threads
     torch_threads_idle: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
-    # Inference threads taking batches from the one queue. With more than one, each runs its batch on
-    # torch_threads (torch's thread count is process-wide, so it is not changed per batch: no idle rule)
-    inference_workers: int = Field(default=1, ge=1, le=16)
+    # Inference threads taking batches from the one queue (each sets its own torch thread count, by the
+    # rule above). 2: one core computes while the other preprocesses and answers, and either may take the
+    # next batch; under 3x overload goodput rose by a quarter at the same memory with batch 2 (docs/service.md)
+    inference_workers: int = Field(default=2, ge=1, le=16)
     # Run those workers as processes (multiprocessing's fork server) instead of threads: fpsample
     # holds the GIL, so threads preprocess on one core at most. Costs a copy of each scan to the worker.
     preprocess_processes: bool = False

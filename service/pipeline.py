@@ -22,6 +22,7 @@ import contextvars
 import logging
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
@@ -101,7 +102,7 @@ class Pipeline:
             on_thread_start=lambda: self._set_threads(settings.torch_threads),
             workers=settings.inference_workers,
         )
-        self._threads_now = 0  # torch threads of the inference thread, as last set
+        self._threads_now = threading.local()  # .n: torch threads of this inference thread, as last set
         self._threads_idle = settings.torch_threads_idle or settings.torch_threads
         self._pool: Executor | None = None
         # Requests between admission and answer (preprocessing, queued, running). The count bounds memory
@@ -176,16 +177,15 @@ class Pipeline:
 
     # --- inference thread ---
     def _set_threads(self, n: int) -> None:
-        if n != self._threads_now:
+        # per inference thread: ATen keeps OpenMP's thread count per calling thread once it has run an op
+        if n != getattr(self._threads_now, "n", 0):
             torch.set_num_threads(n)
-            self._threads_now = n
+            self._threads_now.n = n
 
     def threads_for(self, batch_size: int) -> int:
         """Torch threads for a batch: all of `torch_threads_idle` when nothing else is in flight (no request
         preprocessing or waiting needs a core), else `torch_threads`. Read from the inference thread: the
         count it reads may be a request old, which only picks the other setting for one batch."""
-        if self.settings.inference_workers > 1:  # torch's count is process-wide: another batch may be running
-            return self.settings.torch_threads
         alone = self.admission_control.inflight <= batch_size
         return self._threads_idle if alone else self.settings.torch_threads
 

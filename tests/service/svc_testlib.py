@@ -116,6 +116,7 @@ def make_settings(store: Path, **overrides: Any) -> Settings:
         warmup=False,
         http_port=0,
         torch_threads=1,
+        inference_workers=1,  # one inference thread: tests that hold it (gate_inference) know what queues
         preprocess_workers=2,
         max_queue_delay_ms=2,
     )

@@ -49,7 +49,6 @@ def test_two_inference_workers_answer_concurrent_requests_as_one_does(store: Pat
         url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
         singles = [httpx.post(url, content=s.tobytes(), headers=OCTET, timeout=60).content for s in scans]
     with serve(make_settings(store, max_batch_size=1, inference_workers=2)) as srv:
-        assert srv.runtime.pipeline.threads_for(1) == srv.runtime.pipeline.settings.torch_threads
         url = f"{srv.url}/v1/models/{FIXTURE_MODEL}/predict"
         results: dict[int, httpx.Response] = {}
 

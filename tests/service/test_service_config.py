@@ -18,7 +18,7 @@ def test_defaults_run_without_configuration(monkeypatch: pytest.MonkeyPatch) -> 
     assert s.zenoh_connect == [] and s.zenoh_multicast_scouting is False
     assert (s.zenoh_prefix, s.zenoh_stream_key) == ("terrain", "robot/*/lidar/points")
     assert s.zenoh_stream_outputs == ["predicted", "extended"]
-    assert s.max_batch_size == 4 and s.api_key is None and s.version_policy == "latest"
+    assert s.max_batch_size == 2 and s.inference_workers == 2 and s.api_key is None and s.version_policy == "latest"
 
 
 def test_environment_with_prefix_and_json_lists(monkeypatch: pytest.MonkeyPatch) -> None:
