@@ -132,7 +132,8 @@ def test_concurrent_requests_are_batched_and_equal_single_calls(store: Path, rea
 def test_admission_bounds_requests_in_flight(store: Path, real_scan: np.ndarray) -> None:
     async def go(rt: ServiceRuntime):
         p = rt.pipeline
-        assert p.max_inflight == 64 + 4 + 2  # max_queue + max_batch_size + preprocess_workers
+        # max_queue + inference_workers x max_batch_size + preprocess_workers (the tests' one worker)
+        assert p.max_inflight == 64 + 1 * 2 + 2
         with p.admission():
             assert p.inflight == 1
             await p.predict(PredictRequest(FIXTURE_MODEL), real_scan)  # admitted once, not twice
