@@ -75,7 +75,9 @@ RunBatch = Callable[[list[Pending]], Sequence[Any]]  # one result per request, i
 class Batcher:
     """A bounded queue in front of `workers` inference threads that run `run_batch` on collected batches.
 
-    With several workers each takes the next due batch when it is free, so batches run side by side."""
+    The first worker takes every due batch it can. The others take one only when a backlog waits (at least
+    two full batches queued): under overload batches then run side by side on all cores, while at moderate
+    load one worker runs them alone, without two forwards slowing each other (docs/service.md, limits)."""
 
     def __init__(
         self,
@@ -115,7 +117,8 @@ class Batcher:
         if not self._threads:
             self._stopping = False
             names = ["inference"] if self.workers == 1 else [f"inference-{i}" for i in range(self.workers)]
-            self._threads = [threading.Thread(target=self._loop, name=n, daemon=True) for n in names]
+            self._threads = [threading.Thread(target=self._loop, args=(i,), name=n, daemon=True)
+                             for i, n in enumerate(names)]
             for t in self._threads:
                 t.start()
 
@@ -150,15 +153,18 @@ class Batcher:
             p = Pending(key=key, payload=payload, enqueued_at=self._clock(), deadline=deadline)
             self._pending.append(p)
             self.metrics.queue_depth.set(len(self._pending))
-            self._cond.notify()
+            self._cond.notify_all()  # every worker: the one that can take it may not be the one woken
         return p.future
 
-    def _next(self) -> tuple[list[Pending], list[Pending]] | None:
-        """Block until a batch is due; None when stopping and drained."""
+    def _next(self, worker: int = 0) -> tuple[list[Pending], list[Pending]] | None:
+        """Block until a batch is due for this worker; None when stopping and drained."""
         with self._cond:
             while True:
                 if self._stopping and not self._pending:
                     return None
+                if worker > 0 and not self._stopping and len(self._pending) < 2 * self.max_batch_size:
+                    self._cond.wait()  # no backlog: the first worker keeps up
+                    continue
                 delay = 0.0 if self._stopping else self.max_delay_s
                 col = collect_batch(self._pending, self._clock(), self.max_batch_size, delay)
                 self._pending = col.remaining
@@ -167,10 +173,10 @@ class Batcher:
                     return col.batch, col.expired
                 self._cond.wait(col.wait_s)
 
-    def _loop(self) -> None:
+    def _loop(self, worker: int = 0) -> None:
         if self._on_thread_start is not None:
             self._on_thread_start()
-        while (nxt := self._next()) is not None:
+        while (nxt := self._next(worker)) is not None:
             batch, expired = nxt
             for p in expired:
                 if p.future.set_running_or_notify_cancel():

@@ -404,23 +404,28 @@ def test_with_no_delay_a_partial_batch_runs_at_once_and_with_one_it_waits_out_th
     assert later.batch == [] and later.remaining == pending and later.wait_s == pytest.approx(0.15)
 
 
-def test_two_workers_run_two_batches_side_by_side_and_stop_drains_both() -> None:
+def test_a_second_worker_runs_batches_beside_the_first_only_when_a_backlog_waits() -> None:
     both_inside = threading.Barrier(2, timeout=10)  # passes only when two batches run at the same moment
-    names: list[str] = []
+    names: list[tuple[int, str]] = []
 
     def run(batch: list[Pending]) -> list[int]:
-        both_inside.wait()
-        names.append(threading.current_thread().name)
+        if batch[0].payload in (0, 1):  # the first two batches must run side by side
+            both_inside.wait()
+        names.append((batch[0].payload, threading.current_thread().name))
         return [x.payload for x in batch]
 
     b = Batcher(run, max_batch_size=1, max_delay_s=0.0, max_queue=8, workers=2)
     b.start()
     try:
-        futures = [b.submit("k", i) for i in range(4)]
-        assert [f.result(10) for f in futures] == [0, 1, 2, 3]
+        futures = [b.submit("k", i) for i in range(6)]  # a backlog: the second worker joins in
+        assert [f.result(10) for f in futures] == list(range(6))
+        assert {n for i, n in names if i in (0, 1)} == {"inference-0", "inference-1"}
+        names.clear()
+        for i in range(10, 15):  # one at a time: no backlog, the first worker alone keeps up
+            assert b.submit("k", i).result(10) == i
+        assert {n for _, n in names} == {"inference-0"}
     finally:
         b.stop()
-    assert sorted(set(names)) == ["inference-0", "inference-1"]
     with pytest.raises(ServiceError, match="shutting down"):
         b.submit("k", 9)
     with pytest.raises(ValueError, match="workers must be >= 1"):
