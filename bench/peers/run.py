@@ -17,7 +17,8 @@ one client sending sequentially (p50/p99); then 4 closed-loop clients for `--dur
 p50/p99, errors). The server's CPU time per answered scan is the user + system time of every process
 in its session, read from /proc before and after the 4-client phase. The clients run in this process
 (httpx, one connection each) and compete for the same two cores, equally for every system.
-`--systems service,service-processes` is an A/B of the service's own settings in the same way.
+`--systems service,service-processes` (or `service-1worker`: the defaults before two inference workers) is
+an A/B of the service's own settings in the same way.
 """
 
 from __future__ import annotations
@@ -156,6 +157,13 @@ class OursProcesses(Ours):
     extra_env = {"TERRAIN_PREPROCESS_PROCESSES": "true"}
 
 
+class OursOneWorker(Ours):
+    """The service with one inference worker and batch 4 (its defaults before 2026-12-15 12:30 UTC), for an A/B."""
+
+    name = "this service, 1 inference worker x batch 4"
+    extra_env = {"TERRAIN_INFERENCE_WORKERS": "1", "TERRAIN_MAX_BATCH_SIZE": "4"}
+
+
 class TorchServe(System):
     name = "TorchServe"
 
@@ -200,8 +208,8 @@ class LitServe(System):
         wait_for_answer(self.url, self.body, self.proc, log)
 
 
-SYSTEMS: dict[str, type[System]] = {"service": Ours, "service-processes": OursProcesses, "torchserve": TorchServe,
-                                    "litserve": LitServe}
+SYSTEMS: dict[str, type[System]] = {"service": Ours, "service-processes": OursProcesses,
+                                    "service-1worker": OursOneWorker, "torchserve": TorchServe, "litserve": LitServe}
 
 
 def post(client: httpx.Client, url: str, body: bytes) -> tuple[float, int, bytes]:
@@ -417,7 +425,8 @@ def main(argv: list[str] | None = None) -> int:
                      "torchserve": "2 workers x 1 torch thread, batchSize 8, maxBatchDelay 5 ms",
                      "litserve": "2 workers x 1 torch thread, max_batch_size 8, batch_timeout 5 ms",
                      "service": "python -m service, shipped defaults",
-                     "service-processes": "the same with TERRAIN_PREPROCESS_PROCESSES=true"},
+                     "service-processes": "the same with TERRAIN_PREPROCESS_PROCESSES=true",
+                     "service-1worker": "the same with TERRAIN_INFERENCE_WORKERS=1 TERRAIN_MAX_BATCH_SIZE=4"},
         "systems": [k.name for k in kinds], "rounds": rounds, "summary": summary, "ratios": ratios, "aims": AIMS,
         "met": met,
     }
