@@ -9,9 +9,10 @@ SemanticKITTI scan. Attackers connect from 127.0.0.2, the good client from 127.0
    good client. The attackers run in a process of their own and wait on a selector: on one machine,
    an attacker polling in the good client's interpreter would slow the client, not the server.
 2. `halfopen`: the same with 3,000 connections that send half a request line and stall.
-3. `overload`: closed-loop capacity (4 clients back to back), then an open-loop load generator (the
-   project's `terrain-loadtest open`, another process) at 3x that rate for `--overload-s` seconds. Both
-   use `--loadgen-transport` (default http-raw: on 2 shared cores the generator's CPU is the server's loss).
+3. `overload`: closed-loop capacity (`--capacity-clients`, default 8, back to back), then an open-loop
+   load generator (the project's `terrain-loadtest open`, another process) at 3x that rate for
+   `--overload-s` seconds. Both use `--loadgen-transport` (default http-raw: on 2 shared cores the
+   generator's CPU is the server's loss).
    Goodput (answered with 200 per second) against capacity, accepted p99, errors by type
    (connections closed without an answer are `RemoteProtocolError` / `ReadError`), server RSS at rest
    and at peak, and how long after the end a lone request is back to its unloaded latency.
@@ -229,9 +230,9 @@ def loadtest(args: list[str], out: Path, server_pid: int) -> dict[str, Any]:
 
 
 def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload_s: float, tmp: Path,
-                   transport: str = "http-raw") -> dict:
+                   transport: str = "http-raw", capacity_clients: int = 8) -> dict:
     via = ["--transport", transport, "--url", svc.url]
-    closed = loadtest(["closed", *via, "--concurrency", "4", "--duration", str(capacity_s)],
+    closed = loadtest(["closed", *via, "--concurrency", str(capacity_clients), "--duration", str(capacity_s)],
                       tmp / "closed.json", svc.proc.pid)
     capacity = float(closed["achieved_rps"])
     alone = good_client(svc.url, body, 20)
@@ -250,7 +251,7 @@ def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload
                 recovery_s = round(time.monotonic() - t_end, 3)
                 break
     return {
-        "loadgen_transport": transport,
+        "loadgen_transport": transport, "capacity_clients": capacity_clients,
         "capacity_scans_per_s": capacity, "closed_loop": {k: closed[k] for k in ("ok", "latency_ms", "errors")},
         "offered_rate": rate, "goodput_scans_per_s": opened["achieved_rps"],
         "goodput_share": round(float(opened["achieved_rps"]) / capacity, 3),
@@ -359,6 +360,9 @@ def main() -> None:
     p.add_argument("--out", default=str(REPO / "bench" / "results" / "soak.json"))
     p.add_argument("--service-env", action="append", default=[], metavar="KEY=VALUE",
                    help="more environment for the service (an A/B of a setting); recorded in the JSON")
+    p.add_argument("--capacity-clients", type=int, default=8,
+                   help="closed-loop clients that measure the capacity the overload is 3x of (8: enough to keep "
+                        "both inference workers busy; 4 leaves the second one mostly idle)")
     p.add_argument("--loadgen-transport", choices=("http-raw", "http"), default="http-raw",
                    help="the overload phase's generator: http-raw (plain asyncio HTTP/1.1, a fifth of the CPU per "
                         "request, so it takes less from the server it shares the cores with) or http (httpx)")
@@ -397,7 +401,7 @@ def main() -> None:
                     print("halfopen:", json.dumps(results["halfopen"]), flush=True)
                 if "overload" in phases:
                     results["overload"] = overload_phase(svc, body, 10.0 if quick else 20.0, overload_s, tmp,
-                                                         args.loadgen_transport)
+                                                         args.loadgen_transport, args.capacity_clients)
                     print("overload:", json.dumps(results["overload"]), flush=True)
                 if "robots" in phases:
                     scan = np.fromfile(args.scan, dtype="<f4").reshape(-1, 4)
