@@ -71,8 +71,8 @@ class Settings(BaseSettings):
     torch_threads_idle: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256)
     preprocess_workers: int = Field(default=2, ge=1, le=64)
     # Inference threads taking batches from the one queue (each sets its own torch thread count, by the
-    # rule above). 2: one core computes while the other preprocesses and answers, and either may take the
-    # next batch; under 3x overload goodput rose by a quarter at the same memory with batch 2 (docs/service.md)
+    # rule above). The second joins only when two full batches wait (service/batcher.py): level with one
+    # worker at 4 clients, a quarter more answers under 3x overload at the same memory (docs/service.md)
     inference_workers: int = Field(default=2, ge=1, le=16)
     # Run those workers as processes (multiprocessing's fork server) instead of threads: fpsample
     # holds the GIL, so threads preprocess on one core at most. Costs a copy of each scan to the worker.
