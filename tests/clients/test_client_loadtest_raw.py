@@ -99,7 +99,7 @@ def send_twice(timeout_s: float = 5.0) -> Callable[[str], Awaitable[list]]:
     return client
 
 
-def test_a_connection_closed_while_idle_is_replaced_and_the_request_sent_once_more():
+def test_a_connection_the_server_closed_while_idle_is_dropped_before_it_is_used():
     async def handler(reader, writer, n):  # answers one request per connection, then closes (a keep-alive timeout)
         await read_request(reader)
         writer.write(OK_HEAD.encode() + f"Content-Length: {ROWS.nbytes}\r\n\r\n".encode() + ROWS.tobytes())

@@ -9,9 +9,10 @@ docs/clients.md). On a 2-core machine that shares the cores with the service und
 generator's CPU is taken from the service, so a cheaper generator measures the service more fairly.
 
 Plain `http://` only (no TLS), keep-alive connections up to `max_connections`, answers with a
-Content-Length, chunked, or read to the close. A reused connection that the server had closed while
-idle (its keep-alive timeout) and that gave no byte of an answer is retried once on a new one: the
-server never saw that request.
+Content-Length, chunked, or read to the close. A kept-alive connection that the server has closed while
+it was idle (its keep-alive timeout) is dropped before it is used. A request is never sent twice: a
+connection that closes before its answer is an error, so a load test counts every request the server
+left unanswered (bench/soak.py checks that there are none).
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ _MAX_HEAD_BYTES = 64 * 1024  # status line + headers of one answer
 _Conn = tuple[asyncio.StreamReader, asyncio.StreamWriter]
 
 
-class _StaleConnection(Exception):
-    """A kept-alive connection gave no byte of an answer: the server had closed it while it was idle."""
+class _Unanswered(Exception):
+    """The connection closed before any byte of an answer."""
 
 
 class RawHttpTarget:
@@ -70,7 +71,7 @@ class RawHttpTarget:
             except builtins.TimeoutError:  # what wait_for raises (the name TimeoutError is the client's)
                 raise TimeoutError(f"no answer from {self.description} within {self._timeout_s:g} s",
                                    transport="http") from None
-            except (OSError, asyncio.IncompleteReadError, _StaleConnection, ValueError) as exc:
+            except (OSError, asyncio.IncompleteReadError, _Unanswered, ValueError) as exc:
                 raise TransportError(f"cannot reach {self.description}: {exc!r}", transport="http") from exc
         done_s = time.perf_counter()
         if status >= 400:
@@ -79,12 +80,12 @@ class RawHttpTarget:
         return parse_http_prediction(call, headers, content, latency_ms=latency_ms), done_s
 
     async def _exchange(self, head: bytes, body: bytes) -> tuple[int, dict[str, str], bytes]:
-        conn = self._idle.pop() if self._idle else None
-        if conn is not None:
-            try:
-                return await self._on(conn, head, body)
-            except _StaleConnection:
-                pass  # closed by the server while idle: it never saw the request, so send it once more
+        while self._idle:
+            reader, writer = conn = self._idle.pop()
+            if reader.at_eof() or writer.is_closing():  # the server closed it while it was idle
+                writer.close()
+                continue
+            return await self._on(conn, head, body)
         return await self._on(await asyncio.open_connection(self._host, self._port), head, body)
 
     async def _on(self, conn: _Conn, head: bytes, body: bytes) -> tuple[int, dict[str, str], bytes]:
@@ -96,10 +97,10 @@ class RawHttpTarget:
                 writer.write(body)
                 await writer.drain()
                 status_line = await reader.readline()
-            except (ConnectionResetError, BrokenPipeError) as exc:  # before any byte of an answer
-                raise _StaleConnection(repr(exc)) from exc
+            except (ConnectionResetError, BrokenPipeError) as exc:
+                raise _Unanswered(f"the connection closed before an answer ({exc!r})") from exc
             if not status_line:
-                raise _StaleConnection("the connection closed before an answer")
+                raise _Unanswered("the connection closed before an answer")
             status, headers, content, keep = await _read_answer(status_line, reader)
             return status, headers, content
         finally:
