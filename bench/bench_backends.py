@@ -32,14 +32,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from terrain_spec import PreprocessSpec, preprocess  # noqa: E402
-from terrain_spec.store import load_torchscript  # noqa: E402
+from terrain_spec.store import latest_version, load_torchscript  # noqa: E402
 
 MINI = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
 Runner = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-def latest_version(store: Path) -> Path:
-    return max((p for p in store.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
 
 
 def backends(version_dir: Path, onnx_path: Path) -> dict[str, Runner | str]:
@@ -102,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=8)
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "backends.json")
     args = p.parse_args(argv)
-    version_dir = latest_version(args.store)
+    version_dir = args.store / str(latest_version(args.store))
     manifest = json.loads((version_dir / "manifest.json").read_text())
     spec = PreprocessSpec(**manifest["preprocess"])
     scans = [np.fromfile(MINI / s / "velodyne" / "000004.bin", "<f4").reshape(-1, 4) for s in ("00", "03", "05", "07")]

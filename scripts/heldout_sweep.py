@@ -25,9 +25,10 @@ sys.path.insert(0, str(REPO))
 from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
 from terrain.train.crossval import THRESHOLDS, threshold_sweep  # noqa: E402
 from terrain.train.eval_report import better  # noqa: E402
+from terrain.train.nested import JUDGED  # noqa: E402
 from terrain_spec import PreprocessSpec  # noqa: E402
 
-METRICS = ("acc_obs", "cd_pt_obs_m", "acc", "cd_pt_m", "within_0.4_pct", "within_0.8_pct", "within_1.2_pct", "cd_m")
+METRICS = JUDGED  # the cross-validation table's columns
 
 
 def baseline_mean(cache_root: str, sequences: list[str], n_points: int) -> dict[str, float]:

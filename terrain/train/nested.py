@@ -19,9 +19,10 @@ import math
 from collections.abc import Mapping
 
 from terrain.model.metrics import HIGHER_IS_BETTER
+from terrain.train.crossval import TABLE
 
-# the metrics a threshold must beat the baseline on (the cross-validation table's columns)
-JUDGED = ("acc_obs", "cd_pt_obs_m", "acc", "cd_pt_m", "within_0.4_pct", "within_0.8_pct", "within_1.2_pct", "cd_m")
+# the metrics a threshold must beat the baseline on: the cross-validation table's columns
+JUDGED = tuple(key for key, _, _ in TABLE)
 
 
 def margins(model: Mapping[str, float], baseline: Mapping[str, float]) -> dict[str, float]:
