@@ -113,11 +113,22 @@ def test_operator_page_shows_two_robots_streaming(service: ServiceProcess, brows
 
 def test_upload_page_draws_the_prediction_of_one_scan(service: ServiceProcess, browser: Any, tmp_path: Path) -> None:
     page = browser.new_page()
+    # The view settings are held back until the key and the file are in: an operator who picks a file
+    # while the page is still loading must get the prediction (the listeners once waited for /ui/view).
+    held: list[Any] = []
+    page.route("**/ui/view", held.append)
     page.goto(service.url + "/ui/upload")
     page.fill("#key", KEY)
     page.dispatch_event("#key", "change")
     page.set_input_files("#file", str(SCANS / "000000.bin"))
-    page.wait_for_function("Number(document.getElementById('bev').dataset.predicted || 0) > 0", timeout=30_000)
+    page.wait_for_timeout(200)
+    assert len(held) == 1, held
+    held[0].continue_()
+    try:
+        page.wait_for_function("Number(document.getElementById('bev').dataset.predicted || 0) > 0", timeout=30_000)
+    except Exception as exc:  # a timeout: say what the page and the service saw
+        shown = page.inner_text("#result")
+        raise AssertionError(f"{exc}\npage result {shown!r}\nservice log:\n{service.log_tail()}") from exc
     assert green_pixels(page, "#bev") > 0
     text = page.inner_text("#result")
     assert f"{FIXTURE_MODEL} v1" in text and "inference;dur=" in text, text

@@ -195,16 +195,18 @@ function operatorPage() {
 // ---------------------------------------------------------------- /ui/upload
 
 async function uploadPage() {
-  const view = await (await fetch("/ui/view")).json();
+  // The listeners are bound before the view settings arrive: a file picked while /ui/view is still
+  // loading must not be dropped; predict() waits for the settings itself.
+  const viewReady = fetch("/ui/view").then((r) => r.json());
   const canvas = document.getElementById("bev");
   const result = document.getElementById("result");
   const drop = document.getElementById("drop");
   bindKeyField(null);
-  drawBev(canvas, view.view_x_m, view.view_y_m, []);
 
   async function predict(file) {
     result.className = "";
     result.textContent = `sending ${file.name} (${file.size} bytes)…`;
+    const view = await viewReady;
     const body = await file.arrayBuffer();
     const headers = { "Content-Type": "application/octet-stream" };
     if (storedKey()) headers["X-API-Key"] = storedKey();
@@ -231,16 +233,22 @@ async function uploadPage() {
       `${scan.length / 4} points in, ${rows.length / 4} predicted\n${r.headers.get("Server-Timing")}`;
   }
 
+  const send = (file) => predict(file).catch((err) => { // a network failure: say so, never stay silent
+    result.className = "bad";
+    result.textContent = `request failed: ${err}`;
+  });
   document.getElementById("file").addEventListener("change", (e) => {
-    if (e.target.files.length) predict(e.target.files[0]);
+    if (e.target.files.length) send(e.target.files[0]);
   });
   drop.addEventListener("dragover", (e) => { e.preventDefault(); drop.classList.add("over"); });
   drop.addEventListener("dragleave", () => drop.classList.remove("over"));
   drop.addEventListener("drop", (e) => {
     e.preventDefault();
     drop.classList.remove("over");
-    if (e.dataTransfer.files.length) predict(e.dataTransfer.files[0]);
+    if (e.dataTransfer.files.length) send(e.dataTransfer.files[0]);
   });
+  const view = await viewReady;
+  drawBev(canvas, view.view_x_m, view.view_y_m, []);
 }
 
 if (document.body.dataset.page === "operator") operatorPage();
