@@ -23,6 +23,7 @@ import uvicorn
 from service.config import Settings
 from service.http import routes_ui
 from service.http.app import create_app
+from service.http.door import Door
 from service.http.server import DrainingServer, guarded_protocol
 from service.metrics import Metrics
 from service.model_store import ModelStore
@@ -50,7 +51,9 @@ class ServiceRuntime:
         self.http = DrainingServer(uvicorn.Config(
             create_app(self.pipeline, self.view), host=s.http_host, port=s.http_port, log_level=s.log_level,
             lifespan="off", timeout_graceful_shutdown=int(s.graceful_timeout_s), access_log=False,
-            http=guarded_protocol(s.header_timeout_s, frozenset({routes_ui.EVENTS_PATH})),
+            http=guarded_protocol(
+                s.header_timeout_s, frozenset({routes_ui.EVENTS_PATH}), door=Door(self.pipeline).refusal
+            ),
         ), drain_s=s.drain_s, on_shutdown=self.view.close)  # end the pages' endless event streams first
         self.zenoh: Any = None  # service.zenoh_transport.ZenohTransport when enabled
         self.ros: Any = None  # service.ros2.bridge.RosBridge on the Zenoh session when TERRAIN_ROS_ENABLED

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import re
 import time
 
@@ -16,7 +15,8 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import ServiceError
 from service.http import routes_native, routes_ui, routes_v2
-from service.http.body import UploadGate, UploadPolicy
+from service.http.body import BODY_REQUESTED, UploadGate, UploadPolicy
+from service.http.door import error_headers
 from service.metrics import CONTENT_TYPE
 from service.operator_view import OperatorView
 from service.pipeline import Pipeline
@@ -61,11 +61,9 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":
         body["error"] = err.detail  # the v2 protocol's error field (tritonclient reads it)
-    headers = {}
-    if err.retry_after_s is not None:
-        headers["Retry-After"] = str(max(1, math.ceil(err.retry_after_s)))
-    if err.status == 401:
-        headers["WWW-Authenticate"] = "Bearer"
+    headers = error_headers(err)
+    if request.headers.get("expect", "").lower() == "100-continue" and not request.scope.get(BODY_REQUESTED):
+        headers["Connection"] = "close"  # the client never sent its body: it must not be read as the next request
     return JSONResponse(body, status_code=err.status, headers=headers)
 
 

@@ -25,7 +25,8 @@ from service.config import Settings
 from service.contract import too_large
 from service.errors import ServiceError
 
-__all__ = ["UploadGate", "UploadPolicy", "read_body", "receive_body"]
+__all__ = ["BODY_REQUESTED", "UploadGate", "UploadPolicy", "read_body", "receive_body"]
+BODY_REQUESTED = "terrain_body_requested"  # scope key: the app has started to read the body
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,8 @@ async def read_body(request: Request, max_bytes: int, limit_text: str, policy: U
             raise ServiceError(400, "bad_request", f"Content-Length must be an integer, got {declared!r}") from None
         if n_declared > max_bytes:
             raise too_large(n_declared, max_bytes, limit_text)
+    # from here on the body is asked for: uvicorn answers an `Expect: 100-continue` with 100 Continue
+    request.scope[BODY_REQUESTED] = True
     if n_declared is not None and n_declared >= 0:
         return await _read_exact(request, n_declared, policy)
     buf = bytearray()

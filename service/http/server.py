@@ -13,7 +13,9 @@
    connections for `drain_s` with `Connection: close` on every answer, so clients reconnect (to
    another replica) instead of losing a request. After that, uvicorn's own graceful shutdown runs
    as before.
-3. A small send buffer for endless streams (the operator page's events). Linux grows a loopback
+3. A door for overload refusals (`service.http.door`): when the pipeline would refuse a predict request
+   with 503, the answer is sent from here, on the request line and headers, and the app never runs.
+4. A small send buffer for endless streams (the operator page's events). Linux grows a loopback
    connection's send buffer to megabytes; for a page that reads slowly that is a backlog of
    hundreds of frames held in the kernel. On the paths in `stream_paths` the buffer is fixed at
    `STREAM_SEND_BUFFER_BYTES`, so a slow page holds a few frames and the rest are skipped.
@@ -28,10 +30,15 @@ from asyncio import TimerHandle
 from collections.abc import Callable
 from typing import Any
 
+import httptools
 import uvicorn
+from starlette.types import ASGIApp
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
-__all__ = ["DrainingServer", "guarded_protocol"]
+__all__ = ["DoorFn", "DrainingServer", "guarded_protocol"]
+
+# (method, raw path, headers with lower-case names) -> the app that answers a refused request, or None
+DoorFn = Callable[[bytes, bytes, list[tuple[bytes, bytes]]], ASGIApp | None]
 
 log = logging.getLogger("service.http")
 STREAM_SEND_BUFFER_BYTES = 64 * 1024  # a few operator frames (~30 kB each); the kernel doubles it
@@ -46,6 +53,7 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
 
     header_timeout_s: float = 10.0
     stream_paths: frozenset[str] = frozenset()
+    door: DoorFn | None = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -66,13 +74,30 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     def on_headers_complete(self) -> None:
         self._awaiting_headers = False
         self._cancel_header_timer()
-        super().on_headers_complete()
+        refusal = self._door_refusal()
+        if refusal is None:
+            super().on_headers_complete()
+        else:  # the same request cycle (keep-alive, pipelining, the unread body skipped), another app
+            app, self.app = self.app, refusal
+            try:
+                super().on_headers_complete()
+            finally:
+                self.app = app
         if self._draining:
             self.cycle.keep_alive = False  # answer it, then close: this server is going away
         if self.scope.get("path") in self.stream_paths:  # set by the parse above; the app has not run yet
             sock = self.transport.get_extra_info("socket")
             if sock is not None:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, STREAM_SEND_BUFFER_BYTES)
+
+    def _door_refusal(self) -> ASGIApp | None:
+        if self.door is None or self.parser.should_upgrade():
+            return None
+        try:
+            raw_path = httptools.parse_url(self.url).path
+        except httptools.HttpParserInvalidURLError:
+            return None  # uvicorn answers it
+        return self.door(self.parser.get_method(), raw_path, self.headers)
 
     def on_message_complete(self) -> None:
         super().on_message_complete()
@@ -122,10 +147,12 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
 
 
 def guarded_protocol(
-    header_timeout_s: float, stream_paths: frozenset[str] = frozenset()
+    header_timeout_s: float, stream_paths: frozenset[str] = frozenset(), door: DoorFn | None = None
 ) -> type[GuardedHttpToolsProtocol]:
-    """The protocol class for `uvicorn.Config(http=...)` with this header timeout and these endless streams."""
-    attrs = {"header_timeout_s": header_timeout_s, "stream_paths": stream_paths}
+    """The protocol class for `uvicorn.Config(http=...)` with this header timeout, these endless streams and
+    this door."""
+    attrs = {"header_timeout_s": header_timeout_s, "stream_paths": stream_paths,
+             "door": staticmethod(door) if door is not None else None}
     return type("GuardedHttpToolsProtocol", (GuardedHttpToolsProtocol,), attrs)
 
 
