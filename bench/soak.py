@@ -257,7 +257,7 @@ def overload_phase(svc: ServiceProcess, body: bytes, capacity_s: float, overload
         "goodput_share": round(float(opened["achieved_rps"]) / capacity, 3),
         "accepted_latency_ms": opened["latency_ms"], "accepted_server_ms": opened.get("server_timing_ms"),
         "requests": opened["requests"], "ok": opened["ok"], "errors": opened["errors"],
-        "error_statuses": opened["error_statuses"],
+        "error_statuses": opened["error_statuses"], "error_examples": opened.get("error_examples", {}),
         "rss_rest_mb": round(rest_mb, 1), "rss_peak_mb": round(rss.peak_mb, 1),
         "rss_ratio": round(rss.peak_mb / rest_mb, 3), "recovery_s": recovery_s,
         "cpu_closed_loop": closed["cpu"], "cpu_overload": opened["cpu"],

@@ -83,9 +83,9 @@ async def read_request(reader: asyncio.StreamReader) -> bytes:
     return head
 
 
-def send_twice(timeout_s: float = 5.0) -> Callable[[str], Awaitable[list]]:
+def send_twice(timeout_s: float = 5.0, **options: float) -> Callable[[str], Awaitable[list]]:
     async def client(url: str) -> list:
-        target = RawHttpTarget(url, timeout_s=timeout_s)
+        target = RawHttpTarget(url, timeout_s=timeout_s, **options)
         try:
             out = []
             for _ in range(2):
@@ -110,6 +110,21 @@ def test_a_connection_the_server_closed_while_idle_is_dropped_before_it_is_used(
     for pred in preds:
         np.testing.assert_array_equal(pred.predicted_xyz, ROWS[:, :3])
         assert (pred.model, pred.version) == ("m", 3)
+
+
+def test_a_connection_idle_past_the_keepalive_expiry_is_not_reused():
+    async def handler(reader, writer, n):  # keeps the connection open for any number of requests
+        while True:
+            try:
+                await read_request(reader)
+            except asyncio.IncompleteReadError:
+                return
+            writer.write(OK_HEAD.encode() + f"Content-Length: {ROWS.nbytes}\r\n\r\n".encode() + ROWS.tobytes())
+            await writer.drain()
+
+    _, reused = asyncio.run(with_server(handler, send_twice()))  # 50 ms apart: within the default 2 s
+    _, expired = asyncio.run(with_server(handler, send_twice(keepalive_expiry_s=0.01)))
+    assert (reused, expired) == (1, 2)
 
 
 def test_chunked_answers_and_answers_that_run_to_the_close_are_read_whole():

@@ -75,9 +75,11 @@ def test_percentiles_are_nearest_rank_against_a_sorted_reference():
 def test_summary_counts_errors_by_type_and_breaks_down_server_time():
     samples = [Sample(0.0, 0.0, 0.010, True, server_ms={"queue": 1.0, "total": 8.0}),
                Sample(0.1, 0.1, 0.130, True, server_ms={"queue": 3.0, "total": 20.0}),
-               Sample(0.2, 0.2, 0.201, False, error="Overloaded", status=503)]
-    s = summarize(samples, wall_s=0.5)
+               Sample(0.2, 0.2, 0.201, False, error="Overloaded", status=503, message="503 queue_full: first"),
+               Sample(0.3, 0.3, 0.301, False, error="Overloaded", status=503, message="503 queue_full: second")]
+    s = summarize(samples[:3], wall_s=0.5)
     assert s["requests"] == 3 and s["ok"] == 2 and s["errors"] == {"Overloaded": 1}
+    assert summarize(samples, wall_s=0.5)["error_examples"] == {"Overloaded": "503 queue_full: first"}
     assert s["error_statuses"] == {"503": 1} and s["error_rate"] == pytest.approx(1 / 3, abs=1e-3)
     assert s["achieved_rps"] == 4.0
     assert s["latency_ms"]["max"] == pytest.approx(30.0)

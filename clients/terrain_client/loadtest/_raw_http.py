@@ -10,7 +10,9 @@ generator's CPU is taken from the service, so a cheaper generator measures the s
 
 Plain `http://` only (no TLS), keep-alive connections up to `max_connections`, answers with a
 Content-Length, chunked, or read to the close. A kept-alive connection that the server has closed while
-it was idle (its keep-alive timeout) is dropped before it is used. A request is never sent twice: a
+it was idle (its keep-alive timeout) is dropped before it is used, and so is one idle for longer than
+`keepalive_expiry_s` (as httpx's `keepalive_expiry`): the server may be closing it at the very moment it
+is reused (uvicorn closes after 5 s), and a request sent into that close is lost. A request is never sent twice: a
 connection that closes before its answer is an error, so a load test counts every request the server
 left unanswered (bench/soak.py checks that there are none).
 """
@@ -28,6 +30,7 @@ from .._wire import PredictCall, http_error, http_predict_request, parse_http_pr
 
 _MAX_HEAD_BYTES = 64 * 1024  # status line + headers of one answer
 _Conn = tuple[asyncio.StreamReader, asyncio.StreamWriter]
+KEEPALIVE_EXPIRY_S = 2.0  # well inside uvicorn's 5 s keep-alive timeout
 
 
 class _Unanswered(Exception):
@@ -40,7 +43,7 @@ class RawHttpTarget:
     name = "http-raw"
 
     def __init__(self, url: str, *, timeout_s: float = 30.0, api_key: str | None = None,
-                 max_connections: int = 64) -> None:
+                 max_connections: int = 64, keepalive_expiry_s: float = KEEPALIVE_EXPIRY_S) -> None:
         parts = urlsplit(url)
         if parts.scheme != "http" or not parts.hostname:
             raise ValueError(f"the http-raw transport takes a plain http://host[:port] URL, got {url!r}")
@@ -53,7 +56,8 @@ class RawHttpTarget:
         self._timeout_s = timeout_s
         self._api_key = api_key
         self._slots = asyncio.Semaphore(max_connections)
-        self._idle: list[_Conn] = []
+        self._keepalive_expiry_s = keepalive_expiry_s
+        self._idle: list[tuple[_Conn, float]] = []  # (connection, when it went idle), most recent last
 
     def _head(self, call: PredictCall) -> bytes:
         req = http_predict_request(call, api_key=self._api_key)
@@ -81,9 +85,10 @@ class RawHttpTarget:
 
     async def _exchange(self, head: bytes, body: bytes) -> tuple[int, dict[str, str], bytes]:
         while self._idle:
-            reader, writer = conn = self._idle.pop()
-            if reader.at_eof() or writer.is_closing():  # the server closed it while it was idle
-                writer.close()
+            conn, idle_since = self._idle.pop()
+            reader, writer = conn
+            if reader.at_eof() or writer.is_closing() or time.monotonic() - idle_since > self._keepalive_expiry_s:
+                writer.close()  # the server closed it while it was idle, or may be closing it now
                 continue
             return await self._on(conn, head, body)
         return await self._on(await asyncio.open_connection(self._host, self._port), head, body)
@@ -105,15 +110,15 @@ class RawHttpTarget:
             return status, headers, content
         finally:
             if keep:
-                self._idle.append(conn)
+                self._idle.append((conn, time.monotonic()))
             else:
                 writer.close()
 
     async def close(self) -> None:
         idle, self._idle = self._idle, []
-        for _, writer in idle:
+        for (_, writer), _ in idle:
             writer.close()
-        for _, writer in idle:
+        for (_, writer), _ in idle:
             try:
                 await writer.wait_closed()
             except OSError:
@@ -151,7 +156,7 @@ async def _read_answer(status_line: bytes, reader: asyncio.StreamReader) -> tupl
 
 
 async def _read_chunked(reader: asyncio.StreamReader) -> bytes:
-    chunks = []
+    chunks: list[bytes] = []
     while True:
         size_line = await reader.readline()
         try:

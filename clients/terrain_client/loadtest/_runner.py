@@ -36,10 +36,11 @@ async def _one(target: Target, call: PredictCall, intended_s: float, t0: float,
             pred, done = await target.send(call)
         except TerrainError as exc:
             return Sample(intended_s=intended_s, sent_s=sent - t0, done_s=time.perf_counter() - t0, ok=False,
-                          error=type(exc).__name__, status=exc.status if isinstance(exc, ServerError) else None)
+                          error=type(exc).__name__, status=exc.status if isinstance(exc, ServerError) else None,
+                          message=str(exc))
         except Exception as exc:  # noqa: BLE001 - an unexpected failure is a counted error, not a dead run
             return Sample(intended_s=intended_s, sent_s=sent - t0, done_s=time.perf_counter() - t0, ok=False,
-                          error=f"unexpected:{type(exc).__name__}")
+                          error=f"unexpected:{type(exc).__name__}", message=repr(exc))
         return Sample(intended_s=intended_s, sent_s=sent - t0, done_s=done - t0, ok=True,
                       server_ms=pred.timing.as_dict())
 

@@ -26,6 +26,7 @@ class Sample:
     done_s: float
     ok: bool
     error: str | None = None  # exception class name, e.g. "Overloaded"
+    message: str | None = None  # the error's text (the report keeps the first one of each type)
     status: int | None = None
     server_ms: dict[str, float] = field(default_factory=dict)  # server timing phases
 
@@ -58,6 +59,10 @@ def summarize(samples: Sequence[Sample], *, wall_s: float) -> dict[str, Any]:
     ok = [s for s in samples if s.ok]
     errors = Counter(s.error or "unknown" for s in samples if not s.ok)
     statuses = Counter(str(s.status) for s in samples if not s.ok and s.status is not None)
+    examples: dict[str, str] = {}
+    for s in samples:  # what each kind of error said, once: a connection closed without an answer says why
+        if not s.ok and s.message and (s.error or "unknown") not in examples:
+            examples[s.error or "unknown"] = s.message[:300]
     phases: dict[str, list[float]] = {}
     for s in ok:
         for name, ms in s.server_ms.items():
@@ -71,6 +76,7 @@ def summarize(samples: Sequence[Sample], *, wall_s: float) -> dict[str, Any]:
         "requests": len(samples),
         "ok": len(ok),
         "errors": dict(sorted(errors.items())),
+        "error_examples": dict(sorted(examples.items())),
         "error_statuses": dict(sorted(statuses.items())),
         "error_rate": round(1 - len(ok) / len(samples), 4) if samples else 0.0,
         "wall_s": round(wall_s, 3),
