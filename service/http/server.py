@@ -97,7 +97,11 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
             raw_path = httptools.parse_url(self.url).path
         except httptools.HttpParserInvalidURLError:
             return None  # uvicorn answers it
-        return self.door(self.parser.get_method(), raw_path, self.headers)
+        try:
+            return self.door(self.parser.get_method(), raw_path, self.headers)
+        except Exception:  # a bug in the door must not cost the request: the app answers it instead
+            log.exception("the door failed on %r; the app answers the request", self.url[:200])
+            return None
 
     def on_message_complete(self) -> None:
         super().on_message_complete()

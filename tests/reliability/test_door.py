@@ -102,14 +102,18 @@ def test_an_overloaded_predict_is_refused_at_the_door_and_the_connection_stays_u
 
 def test_the_door_leaves_401_404_and_other_paths_to_the_app(srv: Server) -> None:
     body = scan_bytes()
+    versions = f"/v1/models/{FIXTURE_MODEL}/versions"
     with overloaded(srv), socket.create_connection(hostport(srv.url), timeout=30) as s:
         cases = [
             (post(NATIVE, body), 401, "unauthorized"),  # no key: 401 as when not overloaded
             (post(NATIVE, body, "X-API-Key: wrong"), 401, "unauthorized"),
             (post(NATIVE, body, "Authorization: Bearer wrong"), 401, "unauthorized"),
             (post("/v1/models/nope/predict", body, f"X-API-Key: {KEY}"), 404, "unknown_model"),
-            (post(f"/v1/models/{FIXTURE_MODEL}/versions/7/predict", body, f"X-API-Key: {KEY}"), 404, "unknown_version"),
-            (post(f"/v1/models/{FIXTURE_MODEL}/versions/%C2%B2/predict", body, f"X-API-Key: {KEY}"), 422, "bad_parameter"),
+            (post(f"{versions}/7/predict", body, f"X-API-Key: {KEY}"), 404, "unknown_version"),
+            (post(f"{versions}/%C2%B2/predict", body, f"X-API-Key: {KEY}"), 422, "bad_parameter"),
+            (post(f"{versions}/{'9' * 5000}/predict", body, f"X-API-Key: {KEY}"), 422, "bad_parameter"),
+            (post("/v1/models/a%2Fb/predict", body, f"X-API-Key: {KEY}"), 404, "not_found"),
+            (post("/v1/models/%ZZ/predict", body, f"X-API-Key: {KEY}"), 404, "unknown_model"),
         ]
         for request, want_status, want_code in cases:
             s.sendall(request)
@@ -174,3 +178,18 @@ def test_the_apps_early_errors_also_close_when_the_body_was_never_asked_for(srv:
         s.sendall(body)
         status, headers, _ = split(read_response(s))
     assert status == 200 and "close" not in headers.get("connection", "")
+
+
+def test_a_failing_door_hands_the_request_to_the_app(srv: Server) -> None:
+    door = srv.runtime.http.config.http.door.__self__  # the protocol class's bound Door.refusal
+
+    def broken(headers: Any) -> bool:
+        raise RuntimeError("a bug in the door")
+
+    door._authorised = broken
+    calls = spy_on_app(srv)
+    with overloaded(srv):
+        r = httpx.post(srv.url + NATIVE, content=scan_bytes(), headers={"X-API-Key": KEY,
+                                                                        "Content-Type": "application/octet-stream"})
+    assert r.status_code == 503 and r.json()["code"] == "queue_full", r.text  # the app's own refusal
+    assert calls == [FIXTURE_MODEL]
