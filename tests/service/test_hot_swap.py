@@ -29,7 +29,9 @@ def stage_version(store: Path, version: int, seed: int, bad_sha256: bool = False
 
 def test_hot_swap_under_load_and_broken_version_refused(store: Path, real_scan: np.ndarray) -> None:
     body = real_scan[:20000].tobytes()
-    with serve(make_settings(store, poll_interval_s=0.05)) as srv:
+    # no wait budget: a stall of the shared machine may shed a request with 503 (tests/reliability checks
+    # that rule); here every request must be answered across the swaps
+    with serve(make_settings(store, poll_interval_s=0.05, max_queue_wait_ms=0)) as srv:
         statuses: Counter[int] = Counter()
         versions: list[str] = []
         stop = threading.Event()
