@@ -9,10 +9,15 @@ Two bounds, both checked before a request's scan is decoded and preprocessed:
   overload, so the answers come too late to use and goodput collapses.
 
 The expected wait is (inflight + 1) x the service time per request, estimated from completions:
-the time between one completion and the next while the pipeline was busy, averaged (EWMA). Batches
-complete in clumps (8 at once, then a gap), so the average is over many completions. Under
-overload this gap is exactly 1 / throughput. At light load it is the latency of a lone request,
-which overestimates the wait, so the budget does not apply below `min_inflight` requests.
+the time between one completion and the next while the pipeline was busy, averaged (a running mean
+over the first 1 / alpha completions, then an EWMA). Batches complete in clumps (two at once, then a
+gap), so the average is over many completions. Under overload this gap is exactly 1 / throughput.
+The first answer of a busy period counts from the period's start only when it was alone: a lone
+request's latency is its service time, but the first answer of a burst measures how deep the
+pipeline is, not how fast it serves. (A freshly started service met by 8 clients at once took its
+first answer's 0.3 s as the pace and refused almost every request for 2 s.) At light load the
+estimate is the latency of a lone request, which overestimates the wait, so the budget does not
+apply below `min_inflight` requests.
 
 Pure: no I/O and no threads. The clock is injectable, so the rule is tested directly.
 Event-loop only: every caller runs on the one asyncio loop.
@@ -53,6 +58,7 @@ class Admission:
         self._on_change = on_change
         self._busy_since: float | None = None  # when inflight last went 0 -> 1
         self._last_done: float | None = None
+        self._samples = 0  # gaps averaged so far
 
     def expected_wait_s(self) -> float | None:
         """How long one more request would take to be answered now (None: no estimate yet)."""
@@ -113,10 +119,17 @@ class Admission:
             self._set(self.inflight - 1)
 
     def _completed(self, now: float) -> None:
-        starts = [t for t in (self._busy_since, self._last_done) if t is not None]
-        gap = now - max(starts) if starts else 0.0
-        self.service_s = gap if self.service_s is None else self.service_s + self.alpha * (gap - self.service_s)
+        """One answer, while `inflight` still counts it (module docstring)."""
+        last = self._last_done
         self._last_done = now
+        first_of_busy = last is None or (self._busy_since is not None and last < self._busy_since)
+        if first_of_busy and self.inflight > 1:
+            return  # the first answer of a burst: the pipeline's depth, not its pace
+        start = self._busy_since if first_of_busy else last
+        gap = now - start if start is not None else 0.0
+        self._samples += 1
+        alpha = max(self.alpha, 1.0 / self._samples)  # a running mean until 1 / alpha samples, then the EWMA
+        self.service_s = gap if self.service_s is None else self.service_s + alpha * (gap - self.service_s)
 
     def _set(self, n: int) -> None:
         self.inflight = n

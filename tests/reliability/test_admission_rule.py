@@ -44,10 +44,29 @@ def test_service_time_is_the_busy_gap_between_completions() -> None:
     a.__enter__()
     b.__enter__()
     clock.t += 0.1
-    a.__exit__(None, None, None)  # gap 0.1 since the busy start
+    a.__exit__(None, None, None)  # the first answer of a burst of two: not a sample
+    assert adm.service_s == pytest.approx(0.2)
     clock.t += 0.1
     b.__exit__(None, None, None)  # gap 0.1 since the last completion
-    assert adm.service_s == pytest.approx(0.125)  # 0.2 -> 0.15 -> 0.125 with alpha 0.5
+    assert adm.service_s == pytest.approx(0.15)  # 0.2 -> 0.15 with alpha 0.5
+
+
+def test_a_burst_on_a_fresh_service_is_not_refused_for_its_first_answers_latency() -> None:
+    """8 requests at once on a cold service: the first answer after 0.3 s, then one every 40 ms. The
+    first answer is not the pace; the estimate is the gaps' 40 ms, so 8 in flight wait 360 ms < 500."""
+    clock = Clock()
+    adm = Admission(100, 0.5, min_inflight=3, clock=clock)
+    held = _hold(adm, 8)
+    clock.t += 0.3
+    held.pop(0).__exit__(None, None, None)
+    assert adm.service_s is None  # no estimate yet: nothing refused by time
+    for _ in range(4):
+        clock.t += 0.04
+        held.pop(0).__exit__(None, None, None)
+        held += _hold(adm, 1)  # closed-loop clients: each answer brings the next request
+    held += _hold(adm, 1)
+    assert adm.service_s == pytest.approx(0.04) and adm.inflight == 8
+    assert adm.refusal() is None  # a 9th waits (8 + 1) x 40 ms = 360 ms
 
 
 def test_a_failed_request_frees_its_place_but_is_not_a_completion() -> None:
@@ -146,11 +165,18 @@ def test_the_count_refusal_says_when_to_retry_one_second_before_any_estimate() -
     assert err is not None and err.retry_after_s == 5.0  # (1 + 1) x 2.5 s, rounded up to whole seconds
 
 
-def test_by_default_each_completion_moves_the_estimate_a_twentieth_of_the_way() -> None:
+def test_by_default_the_estimate_is_a_mean_of_20_then_moves_a_twentieth_of_the_way() -> None:
     clock = Clock()
     adm = Admission(10, None, min_inflight=0, clock=clock)
     with adm.enter():
         clock.t += 1.0
     with adm.enter():
         clock.t += 3.0
-    assert adm.service_s == pytest.approx(1.0 + 0.05 * (3.0 - 1.0))
+    assert adm.service_s == pytest.approx(2.0)  # the mean of the first two
+    for _ in range(18):
+        with adm.enter():
+            clock.t += 2.0
+    assert adm.service_s == pytest.approx(2.0)  # 20 samples: mean 2.0
+    with adm.enter():
+        clock.t += 4.0
+    assert adm.service_s == pytest.approx(2.0 + 0.05 * (4.0 - 2.0))
