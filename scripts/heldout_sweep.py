@@ -72,10 +72,16 @@ def main() -> int:
         default=THRESHOLDS,
         help="START:STOP:STEP (STOP included) or a comma list; default: crossval's",
     )
+    p.add_argument("--top-k", default="", help="comma list of k: keep each frame's k most confident points "
+                   "instead of a threshold (the curve's keys are then k)")
     p.add_argument("--out", type=Path, default=None, help="default: RUN/heldout_sweep.json")
     p.add_argument("--n-points", type=int, default=4096)
     p.add_argument("--n-predicted", type=int, default=3072, help="the baseline gets the model's M")
     args = p.parse_args()
+    top_k = tuple(int(k) for k in args.top_k.split(",") if k.strip())
+    if any(k < 1 for k in top_k):
+        p.error(f"--top-k takes positive counts, got {args.top_k!r}")
+    cuts = top_k or args.thresholds
     record = json.loads((args.run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
     sampler = {} if args.bucket_height is None else {"bucket_height": args.bucket_height}
@@ -84,7 +90,7 @@ def main() -> int:
     sweeps, baselines = {}, {}
     for name, fold in folds.items():
         sweeps[name] = threshold_sweep(
-            args.run / name / "ckpt_last.pt", cache, fold["test"], spec, thresholds=args.thresholds
+            args.run / name / "ckpt_last.pt", cache, fold["test"], spec, thresholds=args.thresholds, top_k=top_k
         )
         baselines[name] = baseline_mean(cache, fold["test"], args.n_predicted)
         print(name, "scored", flush=True)
@@ -93,7 +99,7 @@ def main() -> int:
         return {k: sum(float(f[k]) for f in per_fold) / len(per_fold) for k in METRICS}
 
     base = mean(list(baselines.values()))
-    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in args.thresholds}
+    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in cuts}
     chosen_at = {n: f"{float(f['threshold']):g}" for n, f in folds.items()}
     chosen = (
         mean([sweeps[n][t] for n, t in chosen_at.items()])
@@ -115,6 +121,7 @@ def main() -> int:
         json.dumps(
             {
                 "voxel_m": args.voxel_m,
+                "cut": "top_k" if top_k else "threshold",
                 **sampler,
                 "folds": {
                     n: {"test": f["test"], "threshold": f["threshold"], "sweep": sweeps[n], "baseline": baselines[n]}

@@ -82,12 +82,15 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
 def threshold_sweep(
     checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None,
     overrides: dict[str, Any] | None = None, thresholds: tuple[float, ...] = THRESHOLDS,
+    top_k: tuple[int, ...] = (),
 ) -> dict[str, dict[str, float]]:
     """Mean metrics of a checkpoint at every threshold of `thresholds` on some sequences of a real
     cache: one forward pass per frame (run as the service runs it), then the confidence cut.
     `spec`: the PreprocessSpec to feed it with (default: the training one, every ROI point into FPS).
     `overrides`: ModelConfig fields that leave the weights' shapes alone (n_points, k_group, ...), to
-    score the same weights computed another way (`with_overrides`)."""
+    score the same weights computed another way (`with_overrides`).
+    `top_k` (instead of thresholds): keep each frame's k most confident points, keyed "k"; a cut with
+    the same number of points on every scan, as the baseline's."""
     import torch
 
     from terrain.data.cache import TargetCache
@@ -100,7 +103,8 @@ def threshold_sweep(
         model = with_overrides(model, overrides)
     spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
     cache = TargetCache(cache_root)
-    rows: dict[float, list[dict[str, float]]] = {t: [] for t in thresholds}
+    cuts: tuple[float, ...] = tuple(float(k) for k in top_k) if top_k else thresholds
+    rows: dict[float, list[dict[str, float]]] = {t: [] for t in cuts}
     for i, entry in enumerate(cache.entries):
         if str(entry.get("sequence")) not in sequences:
             continue
@@ -113,8 +117,10 @@ def threshold_sweep(
             with torch.inference_mode():
                 p, c = model(torch.from_numpy(points).unsqueeze(0))
             pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
-        for t in thresholds:
-            rows[t].append(scene_metrics(pred[conf >= t], sample))
+        order = np.argsort(-conf, kind="stable") if top_k else None
+        for t in cuts:
+            kept = pred[order[: int(t)]] if order is not None else pred[conf >= t]
+            rows[t].append(scene_metrics(kept, sample))
     return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
 
 

@@ -90,6 +90,14 @@ def test_folds_train_on_other_sequences_and_score_on_their_own(caches: dict[str,
     again = json.loads((out / "crossval.json").read_text())["runs"]
     assert again["fold0"]["mean"] == f0["mean"]
 
+    # a top-k cut: every point at a k over M is the cut at confidence 0; fewer points, fewer predictions
+    ckpt, real = out / "fold0" / "ckpt_last.pt", str(caches["real"])
+    every = crossval.threshold_sweep(ckpt, real, ["04"], thresholds=(0.0,))["0"]
+    cut = crossval.threshold_sweep(ckpt, real, ["04"], top_k=(5, 100_000))
+    assert set(cut) == {"5", "100000"}
+    assert cut["100000"] == every
+    assert cut["5"]["n_pred"] <= 5 < every["n_pred"]
+
 
 def test_fold_mean_weights_folds_equally_and_reads_json_nulls() -> None:
     def fold(v: float | None) -> dict:
