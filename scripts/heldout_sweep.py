@@ -74,6 +74,8 @@ def main() -> int:
     )
     p.add_argument("--top-k", default="", help="comma list of k: keep each frame's k most confident points "
                    "instead of a threshold (the curve's keys are then k)")
+    p.add_argument("--floor-k", type=int, default=0, help="with thresholds: a scan keeps at least its k most "
+                   "confident points (a coverage floor; 0: none)")
     p.add_argument("--out", type=Path, default=None, help="default: RUN/heldout_sweep.json")
     p.add_argument("--n-points", type=int, default=4096)
     p.add_argument("--n-predicted", type=int, default=3072, help="the baseline gets the model's M")
@@ -90,7 +92,8 @@ def main() -> int:
     sweeps, baselines = {}, {}
     for name, fold in folds.items():
         sweeps[name] = threshold_sweep(
-            args.run / name / "ckpt_last.pt", cache, fold["test"], spec, thresholds=args.thresholds, top_k=top_k
+            args.run / name / "ckpt_last.pt", cache, fold["test"], spec, thresholds=args.thresholds, top_k=top_k,
+            floor_k=args.floor_k,
         )
         baselines[name] = baseline_mean(cache, fold["test"], args.n_predicted)
         print(name, "scored", flush=True)
@@ -122,6 +125,7 @@ def main() -> int:
             {
                 "voxel_m": args.voxel_m,
                 "cut": "top_k" if top_k else "threshold",
+                "floor_k": args.floor_k,
                 **sampler,
                 "folds": {
                     n: {"test": f["test"], "threshold": f["threshold"], "sweep": sweeps[n], "baseline": baselines[n]}

@@ -82,7 +82,7 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
 def threshold_sweep(
     checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None,
     overrides: dict[str, Any] | None = None, thresholds: tuple[float, ...] = THRESHOLDS,
-    top_k: tuple[int, ...] = (),
+    top_k: tuple[int, ...] = (), floor_k: int = 0,
 ) -> dict[str, dict[str, float]]:
     """Mean metrics of a checkpoint at every threshold of `thresholds` on some sequences of a real
     cache: one forward pass per frame (run as the service runs it), then the confidence cut.
@@ -90,7 +90,9 @@ def threshold_sweep(
     `overrides`: ModelConfig fields that leave the weights' shapes alone (n_points, k_group, ...), to
     score the same weights computed another way (`with_overrides`).
     `top_k` (instead of thresholds): keep each frame's k most confident points, keyed "k"; a cut with
-    the same number of points on every scan, as the baseline's."""
+    the same number of points on every scan, as the baseline's.
+    `floor_k` (with thresholds): a scan where fewer than floor_k points pass the threshold keeps its
+    floor_k most confident instead (a coverage floor)."""
     import torch
 
     from terrain.data.cache import TargetCache
@@ -117,9 +119,14 @@ def threshold_sweep(
             with torch.inference_mode():
                 p, c = model(torch.from_numpy(points).unsqueeze(0))
             pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
-        order = np.argsort(-conf, kind="stable") if top_k else None
+        order = np.argsort(-conf, kind="stable") if top_k or floor_k else None
         for t in cuts:
-            kept = pred[order[: int(t)]] if order is not None else pred[conf >= t]
+            if top_k:
+                kept = pred[order[: int(t)]]
+            elif order is not None and int((conf >= t).sum()) < floor_k:
+                kept = pred[order[:floor_k]]
+            else:
+                kept = pred[conf >= t]
             rows[t].append(scene_metrics(kept, sample))
     return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
 

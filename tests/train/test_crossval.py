@@ -97,6 +97,9 @@ def test_folds_train_on_other_sequences_and_score_on_their_own(caches: dict[str,
     assert set(cut) == {"5", "100000"}
     assert cut["100000"] == every
     assert cut["5"]["n_pred"] <= 5 < every["n_pred"]
+    # a coverage floor: at a threshold nothing passes, each scan still keeps its floor_k most confident
+    floor = crossval.threshold_sweep(ckpt, real, ["04"], thresholds=(1.01,), floor_k=5)["1.01"]
+    assert floor == cut["5"]
 
 
 def test_fold_mean_weights_folds_equally_and_reads_json_nulls() -> None:
