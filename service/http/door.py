@@ -2,11 +2,11 @@
 
 Under 3x overload two requests of three are refused with 503 queue_full. Through FastAPI each of
 those refusals runs the middleware stack, routing, dependency solving and an exception handler on
-the event loop: a profile of the server under 3x overload found the app's code busy for about a
-third of a core while accepted requests' preprocessing and inference waited for the CPU
-(docs/service.md, "Overload"). The door takes the same decision on the request line and headers
-alone, in the connection's protocol (`server.GuardedHttpToolsProtocol`), and answers what the app
-would: the same status, JSON body, Retry-After and metrics.
+the event loop: a profile of the server under 3x overload found its thread in the app's code 46 % of
+the time, while the accepted requests' preprocessing and inference waited for the same two cores
+(docs/service.md, "Limits and failure behaviour", the door). The door takes the same decision on
+the request line and headers alone, in the connection's protocol (`server.GuardedHttpToolsProtocol`),
+and answers what the app would: the same status, JSON body, Retry-After and metrics.
 
 It takes the decision only where the app would have reached it: an authorised POST to a loaded
 model's predict (native) or infer (v2) path while `Admission.refusal()` says no. Anything else (no
