@@ -27,6 +27,7 @@ import re
 from collections.abc import Sequence
 from urllib.parse import unquote
 
+import httptools
 from starlette.types import Receive, Scope, Send
 
 from service.errors import ServiceError
@@ -80,13 +81,18 @@ class Door:
     def __init__(self, pipeline: Pipeline) -> None:
         self.pipeline = pipeline
 
-    def refusal(self, method: bytes, raw_path: bytes, headers: Sequence[tuple[bytes, bytes]]) -> RefusalApp | None:
-        """The answer for a refused request, or None to hand it to the app. `headers`: lower-case names."""
+    def refusal(self, method: bytes, target: bytes, headers: Sequence[tuple[bytes, bytes]]) -> RefusalApp | None:
+        """The answer for a refused request, or None to hand it to the app. `target`: the request line's
+        path and query; `headers`: lower-case names. The URL is parsed only once the request would be refused."""
         if method != b"POST":
             return None
         err = self.pipeline.admission_control.refusal()  # the cheap test first: None whenever not overloaded
         if err is None:
             return None
+        try:
+            raw_path = httptools.parse_url(target).path
+        except httptools.HttpParserInvalidURLError:
+            return None  # uvicorn answers it
         path = raw_path.decode("ascii", "replace")
         if "%" in path:
             path = unquote(path)  # as uvicorn hands the path to the app

@@ -30,14 +30,13 @@ from asyncio import TimerHandle
 from collections.abc import Callable
 from typing import Any
 
-import httptools
 import uvicorn
 from starlette.types import ASGIApp
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 __all__ = ["DoorFn", "DrainingServer", "guarded_protocol"]
 
-# (method, raw path, headers with lower-case names) -> the app that answers a refused request, or None
+# (method, request target, headers with lower-case names) -> the app that answers a refused request, or None
 DoorFn = Callable[[bytes, bytes, list[tuple[bytes, bytes]]], ASGIApp | None]
 
 log = logging.getLogger("service.http")
@@ -94,11 +93,7 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         if self.door is None or self.parser.should_upgrade():
             return None
         try:
-            raw_path = httptools.parse_url(self.url).path
-        except httptools.HttpParserInvalidURLError:
-            return None  # uvicorn answers it
-        try:
-            return self.door(self.parser.get_method(), raw_path, self.headers)
+            return self.door(self.parser.get_method(), self.url, self.headers)
         except Exception:  # a bug in the door must not cost the request: the app answers it instead
             log.exception("the door failed on %r; the app answers the request", self.url[:200])
             return None

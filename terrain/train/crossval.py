@@ -119,15 +119,12 @@ def threshold_sweep(
             with torch.inference_mode():
                 p, c = model(torch.from_numpy(points).unsqueeze(0))
             pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
-        order = np.argsort(-conf, kind="stable") if top_k or floor_k else None
+        order = np.argsort(-conf, kind="stable")  # most confident first (M points: cheap)
         for t in cuts:
-            if top_k:
-                kept = pred[order[: int(t)]]
-            elif order is not None and int((conf >= t).sum()) < floor_k:
-                kept = pred[order[:floor_k]]
-            else:
-                kept = pred[conf >= t]
-            rows[t].append(scene_metrics(kept, sample))
+            kept = order[: int(t)] if top_k else np.flatnonzero(conf >= t)
+            if not top_k and len(kept) < floor_k:
+                kept = order[:floor_k]
+            rows[t].append(scene_metrics(pred[kept], sample))
     return {f"{t:g}": {**(m := aggregate(r)), "f_score": f_obs(m)} for t, r in rows.items()}
 
 

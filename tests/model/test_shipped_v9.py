@@ -3,36 +3,26 @@ cross-validation (scripts/train_v9.sh, terrain/train/nested.py): only the thresh
 
 from __future__ import annotations
 
-import json
+import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
 
-from terrain_spec import preprocess
-from terrain_spec.preprocess import PreprocessSpec
-from terrain_spec.store import load_torchscript
+sys.path.insert(0, str(Path(__file__).parent))
+from shipped_testlib import MINI, assert_same_outputs, manifest  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
-STORE = REPO / "model_store" / "pointr-terrain"
-MINI = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
 # what v9 may change against v8: the threshold and the scores that justify it, and what any export changes
 THRESHOLD_KEYS = {"confidence_threshold", "metrics"}
 SAME_EXCEPT = {"version", "description", "created_utc", "sha256"} | THRESHOLD_KEYS
 
 
-def _manifest(version: int) -> dict:
-    return json.loads((STORE / str(version) / "manifest.json").read_text())
-
-
 def test_v9_is_v8_but_for_the_threshold_and_its_scores() -> None:
-    v8, v9 = ({k: v for k, v in _manifest(n).items() if k not in SAME_EXCEPT} for n in (8, 9))
+    v8, v9 = ({k: v for k, v in manifest(n).items() if k not in SAME_EXCEPT} for n in (8, 9))
     assert v8 == v9  # the same checkpoint, sampler and shapes
 
 
 def test_v9s_threshold_is_the_nested_choice_and_its_cross_validation_beats_the_baseline() -> None:
-    m = _manifest(9)
+    m = manifest(9)
     metrics = m["metrics"]
     assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
     assert "nested" in metrics["threshold_rule"]
@@ -47,12 +37,4 @@ def test_v9s_threshold_is_the_nested_choice_and_its_cross_validation_beats_the_b
 
 @pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
 def test_v9_outputs_equal_v8s_on_real_frames() -> None:
-    torch.set_num_threads(1)
-    spec = PreprocessSpec(**_manifest(9)["preprocess"])
-    m8, m9 = (load_torchscript(STORE / v / "model.pt") for v in ("8", "9"))
-    with torch.inference_mode():
-        for seq in ("01", "04"):
-            scan = np.fromfile(MINI / seq / "velodyne" / "000002.bin", "<f4").reshape(-1, 4)
-            x = torch.from_numpy(np.ascontiguousarray(preprocess(scan, spec).points_xyz))[None]
-            for u, v in zip(m8(x), m9(x), strict=True):
-                assert torch.equal(u, v), f"sequence {seq}: v9 differs from v8 by {float((u - v).abs().max())}"
+    assert_same_outputs(8, 9, ("01", "04"), "000002")

@@ -1,0 +1,35 @@
+"""Helpers of the shipped-version tests (test_shipped_v*.py): the store's manifests, and whether two
+versions give the same outputs on real frames."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from terrain_spec import preprocess
+from terrain_spec.preprocess import PreprocessSpec
+from terrain_spec.store import load_torchscript
+
+REPO = Path(__file__).resolve().parents[2]
+STORE = REPO / "model_store" / "pointr-terrain"
+MINI = REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences"
+
+
+def manifest(version: int) -> dict:
+    return json.loads((STORE / str(version) / "manifest.json").read_text())
+
+
+def assert_same_outputs(old: int, new: int, sequences: tuple[str, ...], frame: str) -> None:
+    """Versions `old` and `new` give bit-identical outputs on `frame` of each sequence, fed with `new`'s sampler."""
+    torch.set_num_threads(1)
+    spec = PreprocessSpec(**manifest(new)["preprocess"])
+    m_old, m_new = (load_torchscript(STORE / str(v) / "model.pt") for v in (old, new))
+    with torch.inference_mode():
+        for seq in sequences:
+            scan = np.fromfile(MINI / seq / "velodyne" / f"{frame}.bin", "<f4").reshape(-1, 4)
+            x = torch.from_numpy(np.ascontiguousarray(preprocess(scan, spec).points_xyz))[None]
+            for u, v in zip(m_old(x), m_new(x), strict=True):
+                assert torch.equal(u, v), f"sequence {seq}: v{new} differs from v{old} by {float((u - v).abs().max())}"
