@@ -75,7 +75,7 @@ def bench_preprocess(spec, repeats: int) -> dict[str, object]:
 def bench_baseline_and_metrics(repeats: int) -> dict[str, object]:
     """The geometric baseline on the same real scan (same call shape as the model), and the metrics
     of its prediction against that frame's cached targets when the real cache exists."""
-    from terrain.model.baseline import GeometricBaseline
+    from terrain_spec.baseline import GeometricBaseline
 
     scan = np.fromfile(SCAN, dtype="<f4").reshape(-1, 4)
     bl = GeometricBaseline()

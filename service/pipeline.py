@@ -1,4 +1,5 @@
-"""The request path every transport shares: check -> decode -> preprocess -> batch -> forward -> filter.
+"""The request path every transport shares: check -> decode -> preprocess -> batch -> forward -> filter
+(-> fuse, for a version whose manifest declares a fusion with the geometric baseline).
 
 Transports translate their wire format into a `PredictRequest` and the scan (service/contract.py),
 and the `PredictResult`s or the `ServiceError` back. Everything that decides an answer lives here, so
@@ -6,9 +7,9 @@ every transport gives the same answers and the same errors; each transport recor
 its requests once, where it answers (the pipeline records only its stages: preprocess, queue,
 inference, batch size).
 
-Threads: preprocessing (crop + farthest point sampling) runs in a small thread pool (or, with
-`preprocess_processes`, a pool of worker processes: fpsample holds the GIL), TorchScript
-forwards run on the batcher's one inference thread; the event loop only awaits.
+Threads: preprocessing (crop + farthest point sampling, and a fused version's baseline) runs in a
+small thread pool (or, with `preprocess_processes`, a pool of worker processes: fpsample holds the
+GIL), TorchScript forwards run on the batcher's one inference thread; the event loop only awaits.
 
 Non-finite input rows (NaN/inf in x, y or z) are dropped before preprocessing and counted in
 `PredictResult.dropped_nonfinite` (HTTP `X-Dropped-Nonfinite`); they never reach the output.
@@ -48,7 +49,7 @@ from service.contract import (
 from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
-from terrain_spec import Preprocessed, PreprocessError, preprocess
+from terrain_spec import Preprocessed, PreprocessError, baseline_points, fuse, preprocess
 
 __all__ = ["Pipeline"]
 
@@ -273,29 +274,40 @@ class Pipeline:
         loop = asyncio.get_running_loop()
         t_pre0 = time.monotonic()
         pool = self._pool
+        fusion = lm.manifest.fusion
+        # A fused version's baseline needs only the raw scan: it runs beside the preprocessing, the queue
+        # and the forward, and is awaited after them, so that its ~0.1 s overlaps the network's path.
+        base_fut = None if fusion is None else loop.run_in_executor(pool, baseline_points, points, fusion)
         try:
-            pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
-        except PreprocessError as exc:
-            raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
-        except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
-            log.error("a preprocessing process died (%s); starting new ones", exc)
-            if self._pool is pool:  # the first to notice replaces it; meanwhile others are told not_ready
-                self._pool = None
-                pool.shutdown(wait=False)
-                self._pool = await asyncio.to_thread(self._new_pool)
-            raise ServiceError(503, "preprocess_unavailable", "a preprocessing worker died; retry",
-                               retry_after_s=1.0) from exc
-        prep = _finish(points, pre, "extended" in req.outputs)
-        del points  # `prep` keeps the input only for "extended" (predict() explains why this matters)
-        t_pre = time.monotonic()
-        self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
-        self._check_deadline(deadline, "during preprocessing", t0)
-        fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
-        pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
-        thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
+            try:
+                pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
+            except PreprocessError as exc:
+                raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
+            except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
+                log.error("a preprocessing process died (%s); starting new ones", exc)
+                if self._pool is pool:  # the first to notice replaces it; meanwhile others are told not_ready
+                    self._pool = None
+                    pool.shutdown(wait=False)
+                    self._pool = await asyncio.to_thread(self._new_pool)
+                raise ServiceError(503, "preprocess_unavailable", "a preprocessing worker died; retry",
+                                   retry_after_s=1.0) from exc
+            prep = _finish(points, pre, "extended" in req.outputs)
+            del points  # `prep` keeps the input only for "extended" (predict() explains why this matters)
+            t_pre = time.monotonic()
+            self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
+            self._check_deadline(deadline, "during preprocessing", t0)
+            fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
+            pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
+            thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
+            if base_fut is not None and fusion is not None:
+                pred, conf = fuse(pred, conf, thr, await base_fut, fusion.gap_m)
+        finally:
+            if base_fut is not None and not base_fut.done():
+                base_fut.cancel()  # an error answered first: its baseline is not wanted
         rows = [format_rows(out, pred, conf, thr, prep.input_xyz) for out in req.outputs]
         timing_ms = {
             "queue": 1000 * queue_s,
+            # a fused version's baseline is in the total only: it runs beside these stages
             "preprocess": 1000 * (t_pre - t_pre0),
             "inference": 1000 * inference_s,
             "total": 1000 * (time.monotonic() - t0),  # receipt to answer: the one total every transport reports

@@ -2,7 +2,8 @@
 
 Written by the export command, read by the service. A manifest names the TorchScript file and its
 sha256, the input/output tensors, the preprocessing, the confidence threshold that filters the
-predicted points, and (for people) the training data, config and validation metrics.
+predicted points, an optional fusion with the geometric baseline (terrain_spec/fusion.py), and (for
+people) the training data, config and validation metrics.
 
 TorchScript interface of every model in the store:
     forward(points_xyz: Tensor[B, n_points, 3] float32) -> (pred_xyz: Tensor[B, M, 3], confidence: Tensor[B, M])
@@ -17,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from terrain_spec.fusion import FusionSpec
 from terrain_spec.preprocess import PreprocessSpec
 
 MANIFEST_FORMAT_VERSION = 1
@@ -48,6 +50,9 @@ class ModelManifest:
     outputs: list[TensorSpec]
     preprocess: PreprocessSpec
     confidence_threshold: float = 0.5
+    # None: the answer is the network's points above the threshold; else they are fused with the
+    # baseline's points they confirm (v10 on; older manifests have no such key)
+    fusion: FusionSpec | None = None
     torch_version: str = ""
     created_utc: str = ""
     description: str = ""
@@ -68,6 +73,10 @@ class ModelManifest:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["preprocess"] = self.preprocess.to_dict()
+        if self.fusion is None:
+            del d["fusion"]  # a version without fusion writes the manifest it always did
+        else:
+            d["fusion"] = self.fusion.to_dict()
         return d
 
     def write(self, version_dir: Path) -> Path:
@@ -92,6 +101,7 @@ class ModelManifest:
                 outputs=[TensorSpec.from_dict(t) for t in d["outputs"]],
                 preprocess=PreprocessSpec.from_dict(d["preprocess"]),
                 confidence_threshold=float(d.get("confidence_threshold", 0.5)),
+                fusion=None if d.get("fusion") is None else FusionSpec.from_dict(d["fusion"]),
                 torch_version=str(d.get("torch_version", "")),
                 created_utc=str(d.get("created_utc", "")),
                 description=str(d.get("description", "")),

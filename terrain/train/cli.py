@@ -118,15 +118,26 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="PreprocessSpec override written to the manifest, e.g. voxel_m=0.1 (a model change: score it first)",
     )
+    p.add_argument(
+        "--fusion-gap-m",
+        type=float,
+        default=None,
+        help="fuse the answer with the geometric baseline's points that a kept point confirms within this "
+        "distance (terrain_spec/fusion.py; the baseline gets the model's M points); default: no fusion",
+    )
 
 
 def _run_export(args: argparse.Namespace) -> int:
     from terrain.train.export import export_model
     from terrain.train.overrides import parse_overrides
     from terrain.train.train import load_model
-    from terrain_spec import PreprocessSpec
+    from terrain_spec import FusionSpec, PreprocessSpec
+    from terrain_spec.baseline import BaselineConfig
 
     model, ckpt = load_model(args.checkpoint)
+    fusion = None
+    if args.fusion_gap_m is not None:
+        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(n_points=model.cfg.n_predicted))
     spec = PreprocessSpec(n_points=model.cfg.n_points, **parse_overrides(args.preprocess, PreprocessSpec))
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
@@ -161,6 +172,7 @@ def _run_export(args: argparse.Namespace) -> int:
         description=args.description,
         version=args.version,
         overwrite=args.overwrite,
+        fusion=fusion,
     )
     print(path)
     return 0

@@ -10,7 +10,7 @@ Predictors, all with one call shape (a cache sample -> (K, 3) predicted points):
   points kept where confidence >= the manifest's threshold (a scan the service would refuse with
   422 counts as an empty prediction);
 - optionally a training checkpoint (eager TerrainNet, default preprocessing, same threshold rule);
-- the non-learned geometric baseline (`terrain.model.baseline`), label-free ("baseline-scan") and
+- the non-learned geometric baseline (`terrain_spec.baseline`), label-free ("baseline-scan") and
   with the labelled visible road X ("baseline-privileged"), d_y taken from the cache;
 - optionally (`--oracle`) the targets Y subsampled to M points: the ceiling for M outputs.
 Writes `metrics.json` (everything, per scene), `metrics.md` (means, histogram, model-vs-baseline),
@@ -27,22 +27,25 @@ from typing import Any
 
 import numpy as np
 
-from terrain.model.baseline import BaselineConfig, GeometricBaseline
 from terrain.model.metrics import scene_metrics
 from terrain.train.eval_report import CacheResult, Predictor, fmt, write_outputs
-from terrain_spec import PreprocessError, PreprocessSpec, preprocess
+from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_points, fuse, preprocess
+from terrain_spec.baseline import BaselineConfig, GeometricBaseline
 
 DEFAULT_STORE = "model_store"
 DEFAULT_MODEL = "pointr-terrain"
 
 
 class _TorchPredictor:
-    """Preprocess -> forward (batch 1) -> confidence filter, as `service/pipeline.py` does."""
+    """Preprocess -> forward (batch 1) -> confidence filter (-> fusion with the baseline), as
+    `service/pipeline.py` does."""
 
     kind = "model"
 
-    def __init__(self, name: str, module: Any, spec: PreprocessSpec, threshold: float, description: str) -> None:
+    def __init__(self, name: str, module: Any, spec: PreprocessSpec, threshold: float, description: str,
+                 fusion: FusionSpec | None = None) -> None:
         self.name, self.module, self.spec, self.threshold, self.description = name, module, spec, threshold, description
+        self.fusion = fusion
 
     def predict_scan(self, scan: np.ndarray) -> np.ndarray:
         import torch
@@ -53,8 +56,11 @@ class _TorchPredictor:
             return np.empty((0, 3), dtype=np.float32)  # the service answers 422: nothing predicted
         with torch.inference_mode():
             pred, conf = self.module(torch.from_numpy(points).unsqueeze(0))  # (1, M, 3), (1, M)
-        keep = conf[0] >= self.threshold
-        return pred[0][keep].numpy().astype(np.float32)
+        pred_xyz, conf_m = pred[0].numpy(), conf[0].numpy()
+        if self.fusion is not None:
+            base_xyz = baseline_points(scan, self.fusion)
+            return fuse(pred_xyz, conf_m, self.threshold, base_xyz, self.fusion.gap_m)[0]
+        return pred_xyz[conf_m >= self.threshold].astype(np.float32)
 
     def predict(self, sample: Any) -> np.ndarray:
         return self.predict_scan(sample.scan_xyzi)
@@ -70,8 +76,9 @@ def store_predictor(store: Path, model: str, version: int | None = None, thresho
     manifest, model_file = open_version(vdir)
     module = load_torchscript(model_file)
     thr = manifest.confidence_threshold if threshold is None else float(threshold)
-    desc = f"TorchScript {vdir}, confidence >= {thr:g}. {manifest.description}".strip()
-    pred = _TorchPredictor(f"{model}/{ver}", module, manifest.preprocess, thr, desc)
+    fused = "" if manifest.fusion is None else f", fused with the baseline within {manifest.fusion.gap_m:g} m"
+    desc = f"TorchScript {vdir}, confidence >= {thr:g}{fused}. {manifest.description}".strip()
+    pred = _TorchPredictor(f"{model}/{ver}", module, manifest.preprocess, thr, desc, manifest.fusion)
     pred.n_predicted = manifest.n_predicted  # type: ignore[attr-defined]
     return pred
 

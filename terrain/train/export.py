@@ -19,6 +19,7 @@ import torch
 
 from terrain.model.config import ModelConfig
 from terrain.model.network import TerrainNet, count_parameters
+from terrain_spec.fusion import FusionSpec
 from terrain_spec.manifest import ModelManifest, TensorSpec, sha256_file
 from terrain_spec.preprocess import PreprocessSpec
 from terrain_spec.store import load_torchscript, next_version, probe_batch, torchscript_warnings_silenced
@@ -68,6 +69,7 @@ def export_model(
     description: str = "",
     version: int | None = None,
     overwrite: bool = False,
+    fusion: FusionSpec | None = None,
 ) -> Path:
     """Write `store_root/name/<version>/` and return that folder.
 
@@ -102,6 +104,7 @@ def export_model(
             outputs=[TensorSpec("pred_xyz", "float32", (-1, m, 3)), TensorSpec("confidence", "float32", (-1, m))],
             preprocess=spec,
             confidence_threshold=float(confidence_threshold),
+            fusion=fusion,
             torch_version=torch.__version__,
             created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             description=description,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrain.model import baseline as B
 from terrain.model.metrics import compute_metrics
+from terrain_spec import baseline as B
 
 GROUND_Z_M = -1.73
 

@@ -1,0 +1,172 @@
+"""Nested cross-validation of a fused answer (terrain_spec/fusion.py): the network's points above a
+threshold plus the geometric baseline's points that one of them confirms within a gap.
+
+    .venv/bin/python scripts/fusion_nested.py runs/cv-v6-k8 --gaps 0.4,0.8,1.2,1.6 \
+        [--thresholds 0.05:0.3:0.01] [--summary runs/cv-v6-k8/summary_fusion.json]
+
+The procedure is v9's (scripts/nested_threshold.py) with one more setting chosen the same way: every
+fold model of RUN (the outer folds) and of RUN/inner{i} (outer fold i's inner folds, from
+scripts/train_v9.sh) is run once per held-out frame as served (0.2 m voxels, bucket FPS h = 5 unless
+told otherwise), the baseline once per frame, and every (gap, threshold) of the grid is scored from
+those outputs. Outer fold i is scored at the pair its inner curves choose (maximin relative margin
+over the baseline on the eight judged means, terrain/train/nested.py); the final pair is chosen on the
+outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
+Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and, with --summary, the
+manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from scripts.heldout_sweep import parse_thresholds  # noqa: E402
+from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
+from terrain.train.eval_report import better  # noqa: E402
+from terrain.train.nested import JUDGED, margins  # noqa: E402
+from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_points, fuse, preprocess  # noqa: E402
+from terrain_spec.baseline import BaselineConfig  # noqa: E402
+
+
+def key(gap_m: float, threshold: float) -> str:
+    return f"{gap_m:g}@{threshold:g}"
+
+
+def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec,
+                gaps: tuple[float, ...], thresholds: tuple[float, ...]) -> tuple[dict[str, Any], dict[str, float]]:
+    """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means)."""
+    import torch
+
+    from terrain.data.cache import TargetCache
+    from terrain.train.train import load_model
+
+    model, _ = load_model(checkpoint)
+    cache = TargetCache(cache_root)
+    fusion = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
+    rows: dict[str, list[dict[str, float]]] = {key(g, t): [] for g in gaps for t in thresholds}
+    base_rows = []
+    for i, entry in enumerate(cache.entries):
+        if str(entry.get("sequence")) not in sequences:
+            continue
+        sample = cache.load(i)
+        base_xyz = baseline_points(sample.scan_xyzi, fusion)
+        base_rows.append(scene_metrics(base_xyz, sample))
+        try:
+            points = preprocess(sample.scan_xyzi, spec).points_xyz
+        except PreprocessError:
+            pred, conf = np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
+        else:
+            with torch.inference_mode():
+                p, c = model(torch.from_numpy(points).unsqueeze(0))
+            pred, conf = p[0].numpy(), c[0].numpy()
+        for g in gaps:
+            for t in thresholds:
+                fused = pred[conf >= t] if g == 0 else fuse(pred, conf, t, base_xyz, g)[0]
+                rows[key(g, t)].append(scene_metrics(fused.astype(np.float64), sample))
+    return {k: aggregate(r) for k, r in rows.items()}, aggregate(base_rows)
+
+
+def mean(rows: list[dict[str, float]]) -> dict[str, float]:
+    return {k: sum(float(r[k]) for r in rows) / len(rows) for k in JUDGED}
+
+
+def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tuple[str, dict[str, float]]:
+    """The grid point with the largest worst relative margin over the baseline (ties: the smaller gap,
+    then the lower threshold: the one closer to the network alone)."""
+    def rank(k: str) -> tuple[float, float, float]:
+        g, t = (float(v) for v in k.split("@"))
+        return min(margins(curve[k], baseline).values()), -g, -t
+    best = max(curve, key=rank)
+    return best, margins(curve[best], baseline)
+
+
+def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
+               thresholds: tuple[float, ...]) -> dict[str, Any]:
+    record = json.loads((run / "crossval.json").read_text())
+    cache = record["args"]["eval_cache"]
+    out: dict[str, Any] = {}
+    for name, fold in sorted(record["runs"].items()):
+        if name == "final" or "test" not in fold:
+            continue
+        curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds)
+        out[name] = {"test": fold["test"], "curve": curve, "baseline": base}
+        print(f"{run.name}/{name} {fold['test']} scored", flush=True)
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="a crossval --out folder with inner{i}/ folders (scripts/train_v9.sh)")
+    p.add_argument("--gaps", default="0.4,0.8,1.2,1.6", help="comma list of gaps in metres (0: no fusion)")
+    p.add_argument("--thresholds", type=parse_thresholds, default=parse_thresholds("0.05:0.3:0.01"))
+    p.add_argument("--voxel-m", type=float, default=0.2)
+    p.add_argument("--bucket-height", type=int, default=5)
+    p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
+    args = p.parse_args()
+    gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
+    spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
+    outer = run_curves(args.run, spec, gaps, args.thresholds)
+    folds: dict[str, Any] = {}
+    for name, fold in outer.items():
+        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds)
+        inner_seqs = sorted(s for f in inner.values() for s in f["test"])
+        if set(inner_seqs) & set(fold["test"]):
+            raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
+        curve = {k: mean([f["curve"][k] for f in inner.values()]) for k in fold["curve"]}
+        chosen, m = choose(curve, mean([f["baseline"] for f in inner.values()]))
+        gap_m, thr = (float(v) for v in chosen.split("@"))
+        folds[name] = {"test": fold["test"], "gap_m": gap_m, "threshold": thr, "inner_sequences": inner_seqs,
+                       "inner_worst_margin": min(m.values()), "model": fold["curve"][chosen],
+                       "baseline-scan": fold["baseline"], "inner": inner}
+    res_mean = {"model": mean([f["model"] for f in folds.values()]),
+                "baseline-scan": mean([f["baseline-scan"] for f in folds.values()])}
+    outer_curve = {k: mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
+    final, m_final = choose(outer_curve, res_mean["baseline-scan"])
+    gap_final, thr_final = (float(v) for v in final.split("@"))
+    (args.run / "fusion_sweep.json").write_text(json.dumps(
+        {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "outer": outer,
+         "inner": {n: f.pop("inner") for n, f in folds.items()}}, indent=1) + "\n")
+
+    lines = ["| fold (test) | gap (m) @ threshold | " + " | ".join(JUDGED) + " |", "|---" * (len(JUDGED) + 2) + "|"]
+    for name, f in folds.items():
+        for pred in ("model", "baseline-scan"):
+            setting = f"{f['gap_m']:g} @ {f['threshold']:g}" if pred == "model" else "baseline"
+            lines.append(f"| {name} ({','.join(f['test'])}) | {setting} | "
+                         + " | ".join(f"{f[pred][k]:.3f}" for k in JUDGED) + " |")
+    for pred in ("model", "baseline-scan"):
+        lines.append(f"| **mean** | {pred} | " + " | ".join(f"{res_mean[pred][k]:.3f}" for k in JUDGED) + " |")
+    wins = [k for k in JUDGED if better(k, res_mean["model"][k], res_mean["baseline-scan"][k])]
+    print("\n".join(lines))
+    print(f"\nNested: the fused answer beats the label-free baseline on {len(wins)}/{len(JUDGED)} means, worst "
+          f"margin {min(margins(res_mean['model'], res_mean['baseline-scan']).values()):+.1%}.")
+    print(f"Final setting (maximin on the outer folds' curves): gap {gap_final:g} m, threshold {thr_final:g}, "
+          f"worst margin {min(m_final.values()):+.1%}.")
+    if args.summary is not None:
+        summary = {
+            "crossval_real_folds": {n: {k: f[k] for k in ("test", "gap_m", "threshold", "inner_sequences",
+                                                         "inner_worst_margin")} for n, f in folds.items()},
+            "crossval_real_mean": res_mean,
+            "final_threshold": thr_final,
+            "final_gap_m": gap_final,
+            # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
+            "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
+            "threshold_rule": "nested cross-validation over (fusion gap, threshold), maximin relative margin over "
+            "the label-free baseline on the eight judged means (scripts/fusion_nested.py, terrain/train/nested.py)",
+            "crossval_preprocess": {"voxel_m": args.voxel_m, "bucket_height": args.bucket_height,
+                                    "rescored_by": "scripts/fusion_nested.py"},
+        }
+        args.summary.write_text(json.dumps(summary, indent=1) + "\n")
+        print(f"wrote {args.summary}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

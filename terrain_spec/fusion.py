@@ -1,0 +1,92 @@
+"""Baseline agreement: the network's confident points plus the geometric baseline's points it confirms.
+
+On real streets the network and the label-free baseline (terrain_spec/baseline.py) are good at
+different things: the network is precise where it is confident, the baseline covers the visible
+road's straight continuation. Where they agree, both are usually right; where only the baseline
+predicts, it is often wrong (docs/model.md, v10: keeping the baseline's points far from the network's
+loses precision; keeping those near them wins every metric). So a fused answer is
+
+    kept      = the network's points with confidence >= threshold
+    confirmed = the baseline's points within `gap_m` (bird's-eye view) of a kept point
+    answer    = kept + confirmed; a confirmed point carries its nearest kept point's confidence,
+
+so a client that raises the threshold on the answer drops a confirmed point with the point that
+confirmed it. Declared by a manifest's `fusion` (absent: the network's points alone) and run by the
+service and by `terrain-model eval` alike. numpy + scipy, no torch; scipy loads on the first fused
+answer, not on import.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from terrain_spec.baseline_config import BaselineConfig
+
+FUSION_KINDS = ("baseline-agreement",)
+
+
+@dataclass(frozen=True)
+class FusionSpec:
+    """How a version fuses the network's points with the baseline's. Stored in its manifest."""
+
+    kind: str = "baseline-agreement"
+    gap_m: float = 1.6  # a baseline point is confirmed by a kept network point this close (x, y), metres
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind not in FUSION_KINDS:
+            raise ValueError(f"fusion kind must be one of {FUSION_KINDS}, got {self.kind!r}")
+        if not 0.0 < self.gap_m <= 10.0:
+            raise ValueError(f"fusion gap_m must be a distance in (0, 10] metres, got {self.gap_m}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "gap_m": self.gap_m, "baseline": self.baseline.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FusionSpec:
+        if not isinstance(d, dict):
+            raise ValueError(f"fusion must be a JSON object, got {type(d).__name__}")
+        raw = d.get("baseline", {})
+        if not isinstance(raw, dict):
+            raise ValueError(f"fusion.baseline must be a JSON object, got {type(raw).__name__}")
+        names = {f.name for f in fields(BaselineConfig)}
+        unknown = sorted(set(raw) - names)
+        if unknown:
+            raise ValueError(f"fusion.baseline has unknown settings {unknown}; expected some of {sorted(names)}")
+        known = dict(raw)
+        if known.get("sensor_height_m") is not None:
+            known["sensor_height_m"] = tuple(float(v) for v in known["sensor_height_m"])
+        return cls(kind=str(d.get("kind", "baseline-agreement")), gap_m=float(d.get("gap_m", 1.6)),
+                   baseline=BaselineConfig(**known))
+
+
+def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
+    """(N, 3+) raw scan -> (K, 3) float32 baseline points, K <= spec.baseline.n_points (deterministic)."""
+    from terrain_spec.baseline import GeometricBaseline
+
+    return GeometricBaseline(spec.baseline).predict(scan)
+
+
+def fuse(pred_xyz: np.ndarray, conf: np.ndarray, threshold: float, baseline_xyz: np.ndarray,
+         gap_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3) network points, (M,) confidences, the (K, 3) baseline points -> (kept + confirmed points
+    (M', 3) float32, their (M',) confidences), every confidence >= threshold. The kept network points
+    come first, in their order."""
+    from scipy.spatial import cKDTree
+
+    keep = conf >= threshold
+    kept_xyz, kept_conf = pred_xyz[keep], conf[keep]
+    if kept_xyz.shape[0] == 0 or baseline_xyz.shape[0] == 0:
+        return kept_xyz.astype(np.float32, copy=False), kept_conf.astype(np.float32, copy=False)
+    dist, nearest = cKDTree(kept_xyz[:, :2].astype(np.float64)).query(
+        baseline_xyz[:, :2].astype(np.float64), distance_upper_bound=gap_m + 1e-9
+    )
+    ok = dist <= gap_m
+    xyz = np.concatenate([kept_xyz, baseline_xyz[ok]]).astype(np.float32, copy=False)
+    return xyz, np.concatenate([kept_conf, kept_conf[nearest[ok]]]).astype(np.float32, copy=False)
+
+
+__all__ = ["FUSION_KINDS", "FusionSpec", "baseline_points", "fuse"]

@@ -1,0 +1,94 @@
+"""Baseline agreement (terrain_spec/fusion.py): which baseline points a kept network point confirms,
+the confidence they carry, and the manifest's `fusion` read back, defaulted and refused."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import pytest
+
+from terrain_spec import FusionSpec, ManifestError, ModelManifest, PreprocessSpec, TensorSpec, fuse
+from terrain_spec.baseline import BaselineConfig
+
+
+def _pts(*xy: tuple[float, float]) -> np.ndarray:
+    return np.array([[x, y, -1.7] for x, y in xy], dtype=np.float32).reshape(-1, 3)
+
+
+def test_a_baseline_point_is_kept_only_within_the_gap_of_a_kept_network_point() -> None:
+    pred = _pts((10.0, 0.0), (20.0, 0.0))
+    conf = np.array([0.9, 0.05], dtype=np.float32)  # the second is below the threshold: it confirms nothing
+    base = _pts((10.0, 1.5), (10.0, 1.7), (20.0, 0.1), (11.0, 1.0))
+    xyz, c = fuse(pred, conf, 0.1, base, gap_m=1.6)
+    # kept first, then the confirmed baseline points in their order: 1.5 m and hypot(1, 1) = 1.41 m away;
+    # 1.7 m is beyond the gap, and (20, 0.1) sits next to a rejected point only
+    np.testing.assert_array_equal(xyz, _pts((10.0, 0.0), (10.0, 1.5), (11.0, 1.0)))
+    np.testing.assert_array_equal(c, np.array([0.9, 0.9, 0.9], dtype=np.float32))
+
+
+def test_a_confirmed_point_carries_its_nearest_kept_points_confidence() -> None:
+    pred = _pts((10.0, 0.0), (12.0, 0.0))
+    conf = np.array([0.3, 0.8], dtype=np.float32)
+    xyz, c = fuse(pred, conf, 0.2, _pts((10.4, 0.0), (11.6, 0.0)), gap_m=1.0)
+    assert xyz.shape == (4, 3) and c.tolist() == pytest.approx([0.3, 0.8, 0.3, 0.8])
+    # a client raising the threshold to 0.5 on the answer drops the point with the one that confirmed it
+    assert xyz[c >= 0.5].tolist() == _pts((12.0, 0.0), (11.6, 0.0)).tolist()
+
+
+def test_the_distance_is_measured_in_the_birds_eye_view() -> None:
+    pred, conf = _pts((10.0, 0.0)), np.array([0.9], dtype=np.float32)
+    base = np.array([[10.0, 0.5, 3.0]], dtype=np.float32)  # 4.7 m above, 0.5 m beside
+    assert fuse(pred, conf, 0.1, base, gap_m=1.0)[0].shape == (2, 3)
+
+
+@pytest.mark.parametrize("kept", [False, True])
+def test_nothing_kept_or_no_baseline_points_leaves_the_network_answer(kept: bool) -> None:
+    pred = _pts((10.0, 0.0), (11.0, 0.0))
+    conf = np.array([0.9 if kept else 0.01, 0.01], dtype=np.float32)
+    base = _pts((10.0, 0.5)) if not kept else np.zeros((0, 3), np.float32)
+    xyz, c = fuse(pred, conf, 0.1, base, gap_m=1.6)
+    assert xyz.dtype == np.float32 and c.dtype == np.float32
+    assert xyz.shape == ((1, 3) if kept else (0, 3)) and c.shape == (xyz.shape[0],)
+
+
+def _manifest(fusion: FusionSpec | None) -> dict[str, Any]:
+    return ModelManifest(
+        name="pointr-terrain", version=10, model_file="model.pt", sha256="ab" * 32,
+        inputs=[TensorSpec("points_xyz", "float32", (-1, 128, 3))],
+        outputs=[TensorSpec("pred_xyz", "float32", (-1, 64, 3)), TensorSpec("confidence", "float32", (-1, 64))],
+        preprocess=PreprocessSpec(n_points=128, min_points=16), confidence_threshold=0.15, fusion=fusion,
+    ).to_dict()
+
+
+def test_the_fusion_comes_back_from_the_manifest_and_its_absence_writes_no_key() -> None:
+    spec = FusionSpec(gap_m=1.2, baseline=BaselineConfig(n_points=3072, sensor_height_m=(0.4, 2.5)))
+    d = _manifest(spec)
+    assert d["fusion"] == {"kind": "baseline-agreement", "gap_m": 1.2, "baseline": spec.baseline.to_dict()}
+    m = ModelManifest.from_dict(copy.deepcopy(d))
+    assert m.fusion == spec and m.to_dict() == d
+    plain = _manifest(None)
+    assert "fusion" not in plain and ModelManifest.from_dict(plain).fusion is None
+
+
+def test_missing_baseline_settings_take_the_baselines_defaults() -> None:
+    d = _manifest(None) | {"fusion": {"gap_m": 0.8}}
+    assert ModelManifest.from_dict(d).fusion == FusionSpec(gap_m=0.8, baseline=BaselineConfig())
+
+
+@pytest.mark.parametrize(
+    "fusion, message",
+    [
+        ({"kind": "average"}, "fusion kind must be one of ('baseline-agreement',), got 'average'"),
+        ({"gap_m": 0}, "fusion gap_m must be a distance in (0, 10] metres, got 0.0"),
+        ({"gap_m": "far"}, "could not convert string to float: 'far'"),
+        ({"baseline": {"n_point": 3072}}, "fusion.baseline has unknown settings ['n_point']"),
+        ({"baseline": [1, 2]}, "fusion.baseline must be a JSON object, got list"),
+        ([1.6], "fusion must be a JSON object, got list"),
+    ],
+)
+def test_a_bad_fusion_is_an_invalid_manifest_naming_what_is_wrong(fusion: Any, message: str) -> None:
+    with pytest.raises(ManifestError, match="invalid manifest") as info:
+        ModelManifest.from_dict(_manifest(None) | {"fusion": fusion})
+    assert message in str(info.value)
