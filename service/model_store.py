@@ -224,7 +224,9 @@ class ModelStore:
             "latest": lm.version,
             "n_points": m.n_points,
             "n_predicted": m.n_predicted,
+            "max_points": m.max_points,
             "confidence_threshold": m.confidence_threshold,
+            "fusion": None if m.fusion is None else {"kind": m.fusion.kind, "gap_m": m.fusion.gap_m},
         }
 
     # --- syncing with the folder ---

@@ -70,6 +70,11 @@ class ModelManifest:
         """M, the number of points the network predicts per scan (before the confidence filter)."""
         return int(self.outputs[0].shape[1])
 
+    @property
+    def max_points(self) -> int:
+        """The most points one answer may hold: M, and a fused version's baseline points on top."""
+        return self.n_predicted + (0 if self.fusion is None else self.fusion.baseline.n_points)
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["preprocess"] = self.preprocess.to_dict()

@@ -80,10 +80,12 @@ class ModelInfo:
     versions: tuple[int, ...]
     latest: int
     n_points: int
-    n_predicted: int
+    n_predicted: int  # M, the network's points per scan
     confidence_threshold: float
     metrics: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
+    max_points: int = 0  # the most points one answer holds: M, plus a fused version's baseline points
+    fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m"} of a fused version (v10 on), else None
 
     @classmethod
     def from_json(cls, obj: Mapping[str, Any]) -> ModelInfo:
@@ -97,6 +99,9 @@ class ModelInfo:
             confidence_threshold=float(obj["confidence_threshold"]),
             metrics=dict(obj.get("metrics") or {}),
             description=str(obj.get("description") or ""),
+            # a server from before fusion sends neither: its answers hold at most M points
+            max_points=int(obj.get("max_points", obj["n_predicted"])),
+            fusion=dict(obj["fusion"]) if obj.get("fusion") else None,
         )
 
 

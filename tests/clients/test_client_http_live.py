@@ -41,7 +41,7 @@ def test_predict_returns_points_confidence_model_and_server_timing(client, scan)
     info = client.model_info()
     assert pred.model == "pointr-terrain" and pred.version == info.latest
     assert pred.predicted_xyz.dtype == np.float32 and pred.predicted_xyz.shape == (pred.n_predicted, 3)
-    assert 0 <= pred.n_predicted <= info.n_predicted  # a model may find no terrain to add
+    assert 0 <= pred.n_predicted <= info.max_points  # a model may find no terrain to add
     assert pred.confidence.shape == (pred.n_predicted,)
     assert np.all(pred.confidence >= info.confidence_threshold) and np.all(pred.confidence <= 1)
     assert np.isfinite(pred.predicted_xyz).all()
@@ -198,12 +198,17 @@ def test_a_request_threshold_replaces_the_models_and_is_reported(client, scan):
     strict = client.predict(scan, threshold=0.9)
     assert default.threshold == pytest.approx(info.confidence_threshold)
     assert (everything.threshold, strict.threshold) == (0.0, 0.9)
-    assert everything.n_predicted == info.n_predicted  # nothing cut: all M points
+    # nothing cut: all M points (and a fused version's baseline points that one of them confirms)
+    assert info.n_predicted <= everything.n_predicted <= info.max_points
     assert everything.n_predicted >= default.n_predicted >= strict.n_predicted
     assert np.all(strict.confidence >= 0.9)
-    # the kept points of a higher threshold are exactly the lower one's points above it
-    keep = everything.confidence >= 0.9
-    assert np.array_equal(np.sort(everything.confidence[keep]), np.sort(strict.confidence))
+    # the points of a higher threshold are among the lower one's; unfused, exactly its points above it
+    everything_xyz = {tuple(p) for p in everything.predicted_xyz.tolist()}
+    assert all(tuple(p) in everything_xyz for p in strict.predicted_xyz.tolist())
+    if info.fusion is None:
+        assert everything.n_predicted == info.n_predicted
+        keep = everything.confidence >= 0.9
+        assert np.array_equal(np.sort(everything.confidence[keep]), np.sort(strict.confidence))
     with pytest.raises(InvalidInput, match=r"threshold must be a confidence in \[0, 1\]"):
         client.predict(scan, threshold=1.5)
     for bad in ("2", "-0.1", "nan", "high"):

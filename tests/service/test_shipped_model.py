@@ -38,8 +38,7 @@ def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path
         assert r.status_code == 200 and r.headers["X-Model-Version"] == str(v)
         rows = np.frombuffer(r.content, "<f4").reshape(-1, 4)
         # at most M network points, and a fused version's confirmed baseline points (terrain_spec/fusion.py)
-        most = manifest.n_predicted + (0 if manifest.fusion is None else manifest.fusion.baseline.n_points)
-        assert rows.shape[0] == int(r.headers["X-Points"]) <= most
+        assert rows.shape[0] == int(r.headers["X-Points"]) <= manifest.max_points
         assert (rows[:, 3] >= manifest.confidence_threshold).all() and np.isfinite(rows).all()
         ext = httpx.post(url, params={"output": "extended"}, content=real_scan.tobytes(), headers=OCTET, timeout=60)
         assert int(ext.headers["X-Points"]) == real_scan.shape[0] + rows.shape[0]
