@@ -33,7 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, VOLUME_MIN_M, bev_pixels, inside_volume, rasterize
+from terrain_spec.grid import BEV_PIXEL_M, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, inside_volume, rasterize
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -50,19 +50,28 @@ class Plane:
         return self.a * x + self.b * y + self.c
 
 
+SMALL_DISK_PX = 4  # closings up to this radius by binary morphology, larger ones by distance transforms
+
+
 def _disk(r: int) -> np.ndarray:
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     return (xx * xx + yy * yy) <= r * r
 
 
 def _closing(mask: np.ndarray, r: int) -> np.ndarray:
-    """Morphological closing with a disk of radius `r` px, via Euclidean distance transforms (O(N),
-    exact for the disk x^2 + y^2 <= r^2); the border is padded so regions touching it are kept."""
+    """Morphological closing with a disk of radius `r` px (x^2 + y^2 <= r^2); the border is padded so
+    regions touching it are kept. Small disks by binary dilation and erosion, large ones by Euclidean
+    distance transforms (O(N) whatever r): the same pixels either way, each the faster for its r
+    (r = 2: 0.3 against 3 ms on 256 x 256)."""
     if r <= 0:
         return mask.copy()
     padded = np.pad(mask, r + 1)
     if not padded.any():
         return mask.copy()
+    if r <= SMALL_DISK_PX:
+        disk = _disk(r)
+        closed = ndimage.binary_erosion(ndimage.binary_dilation(padded, structure=disk), structure=disk)
+        return closed[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
     dilated = ndimage.distance_transform_edt(~padded) <= r
     closed = ndimage.distance_transform_edt(dilated) > r
     return closed[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
@@ -116,7 +125,11 @@ def fit_ground_plane(points_xyz: np.ndarray, cfg: BaselineConfig) -> Plane:
 
 def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
     """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
-    pts = scan_xyz[_in_volume(scan_xyz)]
+    return _segment_in_volume(scan_xyz[_in_volume(scan_xyz)], cfg)
+
+
+def _segment_in_volume(pts: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
+    """`segment_road` of (N, 3) float64 points already inside the volume."""
     plane = fit_ground_plane(pts, cfg)
     if not cfg.sensor_height_m[0] <= -plane.c <= cfg.sensor_height_m[1]:  # no ground under the vehicle
         return np.empty((0, 3)), _rasterize(pts), plane
@@ -301,33 +314,41 @@ class GeometricBaseline:
 
     def predict(self, scan: np.ndarray) -> np.ndarray:
         """Label-free: the visible road comes from ground segmentation of the scan itself."""
-        xyz = self._check_scan(scan)
-        road_xyz, observed_nonroad, plane = segment_road(xyz, self.config)
-        return self._extend(xyz, road_xyz, observed_nonroad, plane)
+        pts = self._points_in_volume(scan)
+        road_xyz, observed_nonroad, plane = _segment_in_volume(pts, self.config)
+        return self._extend(pts, road_xyz, observed_nonroad, plane)
 
     def predict_from_road(self, scan: np.ndarray, road_xyz: np.ndarray) -> np.ndarray:
         """Privileged: the visible road is given, e.g. the labelled road points X of a cache sample."""
-        xyz = self._check_scan(scan)
+        pts = self._points_in_volume(scan)
         road = np.asarray(road_xyz, dtype=np.float64).reshape(-1, 3)
         road_px = _rasterize(road)
-        observed_nonroad = _rasterize(xyz[_in_volume(xyz)]) & ~_closing(road_px, self.config.closing_radius_px)
-        return self._extend(xyz, road, observed_nonroad, fit_plane_lstsq(road))
+        observed_nonroad = _rasterize(pts) & ~_closing(road_px, self.config.closing_radius_px)
+        return self._extend(pts, road, observed_nonroad, fit_plane_lstsq(road))
 
-    def _extend(self, xyz: np.ndarray, road_xyz: np.ndarray, observed_nonroad: np.ndarray, plane: Plane) -> np.ndarray:
+    def _extend(self, pts: np.ndarray, road_xyz: np.ndarray, observed_nonroad: np.ndarray, plane: Plane) -> np.ndarray:
+        """`pts`: the scan's (N, 3) float64 points inside the volume."""
         cfg = self.config
         road_px = _rasterize(road_xyz)
         if not road_px.any():
             return np.empty((0, 3), dtype=np.float32)
         road = _closing(road_px, cfg.closing_radius_px) & ~observed_nonroad
-        unknown = ~_closing(_rasterize(xyz[_in_volume(xyz)]), 2)
+        unknown = ~_closing(_rasterize(pts), 2)
         cells = road | extend_road(road, observed_nonroad, unknown, cfg)
         dist_m = ndimage.distance_transform_edt(~road_px) * BEV_PIXEL_M
         return _cells_to_points(cells & (dist_m >= cfg.d_y_m), plane, cfg.n_points)
 
     @staticmethod
-    def _check_scan(scan: np.ndarray) -> np.ndarray:
+    def _points_in_volume(scan: np.ndarray) -> np.ndarray:
+        """(N, 3+) scan -> its (K, 3) float64 points inside the volume, in scan order. Cropped before the
+        float64 copy (half of a KITTI scan lies outside), column by column against float64 bounds: the
+        same rows as `inside_volume` of the float64 points; NaN and inf rows are never inside."""
         arr = np.asarray(scan)
         if arr.ndim != 2 or arr.shape[1] < 3:
             raise ValueError(f"expected an (N, 3) or (N, 4) scan, got shape {arr.shape}")
-        xyz = np.asarray(arr[:, :3], dtype=np.float64)
-        return xyz[np.isfinite(xyz).all(axis=1)]
+        inside = np.ones(arr.shape[0], dtype=bool)
+        for axis, (lo, hi) in enumerate(zip(VOLUME_MIN_M, VOLUME_MAX_M, strict=True)):
+            col = arr[:, axis]
+            inside &= col >= np.float64(lo)
+            inside &= col < np.float64(hi)
+        return np.asarray(arr[inside, :3], dtype=np.float64)

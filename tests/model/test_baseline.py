@@ -114,7 +114,7 @@ def test_ground_plane_is_recovered_among_obstacles() -> None:
     assert (plane.a, plane.b, plane.c) == pytest.approx((0.02, -0.01, -1.7), abs=0.01)
 
 
-@pytest.mark.parametrize(("r", "density"), [(1, 0.3), (3, 0.1), (6, 0.02)])
+@pytest.mark.parametrize(("r", "density"), [(1, 0.3), (3, 0.1), (4, 0.05), (5, 0.05), (6, 0.02)])  # both paths
 def test_closing_matches_scipy_binary_closing_with_a_disk(r: int, density: float) -> None:
     from scipy import ndimage
 
