@@ -28,7 +28,7 @@ import torch
 
 from service.errors import ServiceError
 from service.metrics import UNKNOWN_MODEL_LABEL, Metrics
-from terrain_spec import ManifestError, ModelManifest
+from terrain_spec import ManifestError, ModelManifest, baseline_points, fuse
 from terrain_spec.store import load_torchscript, probe_batch, version_numbers
 
 log = logging.getLogger("service.model_store")
@@ -141,6 +141,16 @@ def load_version(name: str, version_dir: Path, warmup_batch_sizes: tuple[int, ..
                 "forward_failed", f"{model_path}: forward on a [{batch}, {manifest.n_points}, 3] batch failed: {exc}"
             ) from exc
         check_outputs(out, batch, manifest)
+    if manifest.fusion is not None:
+        # the baseline too, once: a broken fusion is refused here, and its first answer does not pay for
+        # loading scipy (~0.4 s)
+        try:
+            scan = synthetic_batch(manifest, 1)[0]
+            pred, conf = (t[0].numpy() for t in out)
+            base_xyz = baseline_points(scan, manifest.fusion)
+            fuse(pred, conf, manifest.confidence_threshold, base_xyz, manifest.fusion.gap_m)
+        except Exception as exc:
+            raise VersionRefused("fusion_failed", f"{version_dir}: the fusion with the baseline failed: {exc}") from exc
     return LoadedModel(name=name, version=version, manifest=manifest, module=module, path=version_dir, fingerprint=fp)
 
 

@@ -143,3 +143,32 @@ def test_polling_picks_up_a_new_version(store: Path) -> None:
         assert ms.get(FIXTURE_MODEL).version == 2
     finally:
         ms.stop_polling()
+
+
+def _fused(vdir: Path) -> Path:
+    m = json.loads((vdir / "manifest.json").read_text())
+    m["fusion"] = {"kind": "baseline-agreement", "gap_m": 1.6, "baseline": {"n_points": 256}}
+    (vdir / "manifest.json").write_text(json.dumps(m))
+    return vdir
+
+
+def test_a_fused_version_runs_its_baseline_before_it_serves(store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ms = ModelStore(store)
+    ms.scan()
+    old = ms.get(FIXTURE_MODEL)
+
+    def broken(scan: np.ndarray, spec: object) -> np.ndarray:
+        raise RuntimeError("no ground plane solver")
+
+    monkeypatch.setattr("service.model_store.baseline_points", broken)
+    _fused(copy_version(store, 1, 2))
+    report = ms.scan()
+    assert report.refused[0][:2] == (FIXTURE_MODEL, 2) and "the fusion with the baseline failed" in report.refused[0][2]
+    assert "no ground plane solver" in report.refused[0][2] and refused(ms.metrics, "fusion_failed") == 1
+    assert ms.get(FIXTURE_MODEL) is old
+
+    monkeypatch.undo()
+    _fused(copy_version(store, 1, 3))
+    assert ms.scan().loaded == [(FIXTURE_MODEL, 3)]
+    assert ms.get(FIXTURE_MODEL).manifest.fusion is not None
+    assert ms.describe(FIXTURE_MODEL)["max_points"] == N_PREDICTED + 256

@@ -85,6 +85,7 @@ def test_missing_baseline_settings_take_the_baselines_defaults() -> None:
         ({"gap_m": "far"}, "could not convert string to float: 'far'"),
         ({"baseline": {"n_point": 3072}}, "fusion.baseline has unknown settings ['n_point']"),
         ({"baseline": [1, 2]}, "fusion.baseline must be a JSON object, got list"),
+        ({"baseline": {"n_points": 0}}, "fusion.baseline.n_points must be >= 1 (the most baseline points), got 0"),
         ([1.6], "fusion must be a JSON object, got list"),
     ],
 )
