@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import httpx
 import numpy as np
 from client_testlib import REPO, SCANS_DIR
 
@@ -41,6 +42,9 @@ def test_predict_over_zenoh_extended_to_a_bin(service, scan_path, tmp_path):
 def test_models_and_health(service):
     r = run("models", "--url", service.url)
     assert r.returncode == 0 and r.stdout.startswith("pointr-terrain\tversions=")
+    info = httpx.get(service.url + "/v1/models").json()["models"][0]
+    assert f"\tmax_points={info['max_points']}\t" in r.stdout
+    assert ("\tfused_with_baseline_within_m=" in r.stdout) == (info["fusion"] is not None)
     r = run("health", "--url", service.url)
     assert r.returncode == 0 and json.loads(r.stdout) == {"url": service.url, "live": True, "ready": True}
 
