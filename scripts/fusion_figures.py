@@ -1,0 +1,74 @@
+"""Figures of v10's fusion on real frames never trained on (docs/model.md, v10): for each outer fold of a
+cross-validation, one held-out frame in the seed's Fig. 1 style, three panels: the fold's network alone at
+its nested threshold, the network fused with the baseline at its nested (gap, threshold), and the baseline.
+
+    .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --frame 000005 --out docs/figures
+    -> docs/figures/v10_cv_fold{i}_{seq}_{frame}.png (the folds' settings from RUN/summary_fusion.json)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from terrain.data.cache import TargetCache  # noqa: E402
+from terrain.model.metrics import scene_metrics  # noqa: E402
+from terrain.train.figures import bev_figure  # noqa: E402
+from terrain_spec import FusionSpec, PreprocessSpec, baseline_points, fuse, preprocess  # noqa: E402
+from terrain_spec.baseline import BaselineConfig  # noqa: E402
+
+
+def subtitle(m: dict[str, float]) -> str:
+    return (f"acc obs {m['acc_obs']:.2f}  cd_pt {m['cd_pt_m']:.2f} m  "
+            f"<0.4 m {m['within_0.4_pct']:.0f}%  <1.2 m {m['within_1.2_pct']:.0f}%")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path)
+    p.add_argument("--frame", default="000005", help="frame of each fold's first test sequence")
+    p.add_argument("--out", type=Path, default=REPO / "docs" / "figures")
+    args = p.parse_args()
+    import torch
+
+    from terrain.train.train import load_model
+
+    summary = json.loads((args.run / "summary_fusion.json").read_text())
+    v9 = json.loads((args.run / "summary_nested.json").read_text())["crossval_real_folds"]
+    record = json.loads((args.run / "crossval.json").read_text())
+    cache = TargetCache(record["args"]["eval_cache"])
+    spec = PreprocessSpec(n_points=4096, voxel_m=0.2, bucket_height=5)
+    for name, fold in sorted(summary["crossval_real_folds"].items()):
+        seq = fold["test"][0]
+        idx = next(i for i, e in enumerate(cache.entries)
+                   if str(e.get("sequence")) == seq and str(e["path"]).endswith(f"{args.frame}.npz"))
+        sample = cache.load(idx)
+        model, _ = load_model(args.run / name / "ckpt_last.pt")
+        with torch.inference_mode():
+            pred, conf = model(torch.from_numpy(preprocess(sample.scan_xyzi, spec).points_xyz)[None])
+        pred, conf = pred[0].numpy(), conf[0].numpy()
+        base = baseline_points(sample.scan_xyzi, FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted)))
+        t9, t10, gap = float(v9[name]["threshold"]), float(fold["threshold"]), float(fold["gap_m"])
+        preds = {
+            f"network alone (v9's rule, >= {t9:g})": pred[conf >= t9],
+            f"fused (v10's rule, >= {t10:g}, {gap:g} m)": fuse(pred, conf, t10, base, gap)[0],
+            "label-free baseline": base,
+        }
+        preds = {k: np.asarray(v, np.float64) for k, v in preds.items()}
+        path = args.out / f"v10_cv_{name}_{seq}_{args.frame}.png"
+        bev_figure(path, sample.scan_xyzi, sample.y_xyz, preds,
+                   title=f"{name}: sequence {seq} frame {args.frame}, never trained on (input blue, prediction "
+                   "green, Y teal)", subtitles={k: subtitle(scene_metrics(v, sample)) for k, v in preds.items()})
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
