@@ -26,6 +26,7 @@ DEFAULT=(
   'service.http.body.x_read_body__*' 'service.http.body.x__read_exact__*'
   'service.http.body.xǁUploadPolicyǁ*' 'service.http.body.xǁUploadGateǁ*' 'service.admission.*'
   'service.pipeline.x_format_rows__*'
+  'terrain_spec.fusion.*'
 )
 [ $# -gt 0 ] || set -- "${DEFAULT[@]}"  # the summary always counts the default scope
 

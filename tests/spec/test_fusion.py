@@ -93,3 +93,45 @@ def test_a_bad_fusion_is_an_invalid_manifest_naming_what_is_wrong(fusion: Any, m
     with pytest.raises(ManifestError, match="invalid manifest") as info:
         ModelManifest.from_dict(_manifest(None) | {"fusion": fusion})
     assert message in str(info.value)
+
+
+def test_the_threshold_and_the_gap_are_inclusive() -> None:
+    pred, conf = _pts((10.0, 0.0), (30.0, 0.0)), np.array([0.25, 0.2], dtype=np.float32)
+    base = _pts((10.0, 1.0), (30.0, 0.5))  # exactly 1 m from the kept point; beside the rejected one
+    xyz, c = fuse(pred, conf, 0.25, base, gap_m=1.0)
+    np.testing.assert_array_equal(xyz, _pts((10.0, 0.0), (10.0, 1.0)))
+    np.testing.assert_array_equal(c, np.array([0.25, 0.25], dtype=np.float32))
+
+
+def test_float64_inputs_give_float32_answers() -> None:
+    pred, conf = _pts((10.0, 0.0)).astype(np.float64), np.array([0.9])
+    for base in (_pts((10.0, 0.5)).astype(np.float64), np.zeros((0, 3))):
+        xyz, c = fuse(pred, conf, 0.1, base, gap_m=1.0)
+        assert (xyz.dtype, c.dtype) == (np.float32, np.float32)
+
+
+def test_baseline_points_are_the_geometric_baselines_answer() -> None:
+    from terrain_spec import baseline_points
+    from terrain_spec.baseline import GeometricBaseline
+
+    # a flat road 1.73 m below the sensor, 20 m ahead and 7 m wide, and a wall on each side
+    xs, ys = np.meshgrid(np.arange(0.05, 20.0, 0.1), np.arange(-3.5, 3.5, 0.1), indexing="ij")
+    road = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, -1.73)])
+    wx, wz = np.meshgrid(np.arange(0.05, 40.0, 0.2), np.arange(-1.7, 1.0, 0.2), indexing="ij")
+    walls = [np.column_stack([wx.ravel(), np.full(wx.size, y), wz.ravel()]) for y in (-3.7, 3.7)]
+    scan = np.concatenate([road, *walls]).astype(np.float32)
+    spec = FusionSpec(baseline=BaselineConfig(n_points=500))
+    got = baseline_points(scan, spec)
+    assert 0 < got.shape[0] <= 500 and got.dtype == np.float32
+    np.testing.assert_array_equal(got, GeometricBaseline(spec.baseline).predict(scan))
+
+
+def test_the_manifest_reads_back_through_json_and_defaults_the_gap() -> None:
+    import json
+
+    spec = FusionSpec(gap_m=10.0, baseline=BaselineConfig(n_points=1, sensor_height_m=(0.4, 2.5)))
+    d = json.loads(json.dumps(_manifest(spec)))  # as written to disk: tuples become lists
+    assert ModelManifest.from_dict(d).fusion == spec
+    assert ModelManifest.from_dict(_manifest(None) | {"fusion": {}}).fusion == FusionSpec()
+    with pytest.raises(ManifestError, match=r"fusion gap_m must be a distance in \(0, 10\] metres, got 10.5"):
+        ModelManifest.from_dict(_manifest(None) | {"fusion": {"gap_m": 10.5}})
