@@ -5,7 +5,9 @@ same preprocessing, driven by the same client, in interleaved rounds (A B C A B 
     flock /tmp/work/cpu.lock .venv/bin/python bench/peers/run.py    # ~6 min; --quick: ~2 min
     -> bench/results/peers.json, docs/figures/peers.png
 
-Every system serves the store's default version folder (model_store/pointr-terrain/<latest>): the
+Every system serves the same version folder: the store's newest version without a `fusion` in its manifest
+(`--version` to choose; v9 today, v10's network): the peer handlers run the network alone, and a fused
+version's baseline would be the same numpy work in any of them (docs/performance.md). The
 service as `python -m service` with its shipped defaults; TorchServe 0.12 with the custom handler
 `torchserve_handler.py` (2 workers x 1 torch thread, batchSize 8, maxBatchDelay 5 ms); LitServe with
 `litserve_app.py` (2 workers x 1 thread, max_batch_size 8, batch_timeout 5 ms). The peers import only
@@ -46,7 +48,16 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tests"))  # the service launcher and free_port, shared with the tests
 from service_proc import ServiceProcess, free_port  # noqa: E402
 
-from terrain_spec.store import latest_version  # noqa: E402
+from terrain_spec.store import version_numbers  # noqa: E402
+
+
+def newest_unfused(model_dir: Path) -> int:
+    """The highest version whose manifest declares no fusion with the baseline (what the peers can serve)."""
+    plain = [v for v in version_numbers(model_dir)
+             if not json.loads((model_dir / str(v) / "manifest.json").read_text()).get("fusion")]
+    if not plain:
+        raise SystemExit(f"{model_dir}: every version is fused; the peer handlers serve the network alone")
+    return max(plain)
 
 PEERS = Path(__file__).resolve().parent
 PEER_VENV = REPO / ".venv-peers"
@@ -143,8 +154,10 @@ class Ours(System):
 
     def start(self) -> None:
         log = self.work / "service.log"
+        # only the version the peers serve (the store's latest may be a fused one)
         svc = ServiceProcess(self.model_dir.parent.parent, log, timeout_s=180.0, new_session=True,
-                             TERRAIN_LOG_LEVEL="warning", **self.extra_env)
+                             TERRAIN_LOG_LEVEL="warning", TERRAIN_VERSION_POLICY="specific",
+                             TERRAIN_VERSIONS=f"[{self.model_dir.name}]", **self.extra_env)
         self.proc = svc.proc
         self.url = f"{svc.url}/v1/models/{MODEL}/versions/{self.model_dir.name}/predict"
         wait_for_answer(self.url, self.body, self.proc, log)
@@ -340,6 +353,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="1 round, 8 s, 20 requests: a smoke run")
     p.add_argument("--systems", default="service,torchserve,litserve",
                    help=f"comma-separated, in round order, the service first: {', '.join(SYSTEMS)}")
+    p.add_argument("--version", type=int, default=None,
+                   help="the version folder served (default: the newest without a fusion, see above)")
     p.add_argument("--out", type=Path, default=RESULT)
     p.add_argument("--figure", type=Path, default=FIGURE)
     args = p.parse_args(argv)
@@ -348,7 +363,9 @@ def main(argv: list[str] | None = None) -> int:
     if not (PEER_VENV / "bin" / "torchserve").exists():
         raise SystemExit(f"{PEER_VENV} has no torchserve: run `bash bench/peers/setup.sh` first")
     store = REPO / "model_store"
-    model_dir = store / MODEL / str(latest_version(store / MODEL))
+    model_dir = store / MODEL / str(args.version if args.version is not None else newest_unfused(store / MODEL))
+    if json.loads((model_dir / "manifest.json").read_text()).get("fusion"):
+        raise SystemExit(f"{model_dir} is a fused version: the peer handlers serve the network alone")
     paths = sorted(DATA.glob("*/velodyne/*.bin"), key=lambda q: (q.stem, q.parent.parent.name))[:N_SCANS]
     bodies = [q.read_bytes() for q in paths]
     work = Path(tempfile.mkdtemp(prefix="peers-"))
