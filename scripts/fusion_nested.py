@@ -11,8 +11,9 @@ told otherwise), the baseline once per frame, and every (gap, threshold) of the 
 those outputs. Outer fold i is scored at the pair its inner curves choose (maximin relative margin
 over the baseline on the eight judged means, terrain/train/nested.py); the final pair is chosen on the
 outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
-Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and, with --summary, the
-manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
+`--baseline KEY=VALUE` changes the fusion's baseline (v11: directions=none); the means are always judged
+against the default baseline. Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
+with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
 
 from __future__ import annotations
@@ -41,8 +42,11 @@ def key(gap_m: float, threshold: float) -> str:
 
 
 def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec,
-                gaps: tuple[float, ...], thresholds: tuple[float, ...]) -> tuple[dict[str, Any], dict[str, float]]:
-    """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means)."""
+                gaps: tuple[float, ...], thresholds: tuple[float, ...],
+                baseline: dict[str, Any]) -> tuple[dict[str, Any], dict[str, float]]:
+    """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means).
+    `baseline`: settings of the fusion's baseline (BaselineConfig fields); the reference baseline that
+    the means are judged against is always the default one."""
     import torch
 
     from terrain.data.cache import TargetCache
@@ -50,15 +54,17 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
 
     model, _ = load_model(checkpoint)
     cache = TargetCache(cache_root)
-    fusion = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
+    reference = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
+    fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": model.cfg.n_predicted, **baseline}))
     rows: dict[str, list[dict[str, float]]] = {key(g, t): [] for g in gaps for t in thresholds}
     base_rows = []
     for i, entry in enumerate(cache.entries):
         if str(entry.get("sequence")) not in sequences:
             continue
         sample = cache.load(i)
-        base_xyz = baseline_points(sample.scan_xyzi, fusion)
-        base_rows.append(scene_metrics(base_xyz, sample))
+        ref_xyz = baseline_points(sample.scan_xyzi, reference)
+        base_rows.append(scene_metrics(ref_xyz, sample))
+        base_xyz = ref_xyz if fusion == reference else baseline_points(sample.scan_xyzi, fusion)
         try:
             points = preprocess(sample.scan_xyzi, spec).points_xyz
         except PreprocessError:
@@ -89,14 +95,14 @@ def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tu
 
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
-               thresholds: tuple[float, ...]) -> dict[str, Any]:
+               thresholds: tuple[float, ...], baseline: dict[str, Any]) -> dict[str, Any]:
     record = json.loads((run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
     out: dict[str, Any] = {}
     for name, fold in sorted(record["runs"].items()):
         if name == "final" or "test" not in fold:
             continue
-        curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds)
+        curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds, baseline)
         out[name] = {"test": fold["test"], "curve": curve, "baseline": base}
         print(f"{run.name}/{name} {fold['test']} scored", flush=True)
     return out
@@ -109,14 +115,21 @@ def main() -> int:
     p.add_argument("--thresholds", type=parse_thresholds, default=parse_thresholds("0.05:0.3:0.01"))
     p.add_argument("--voxel-m", type=float, default=0.2)
     p.add_argument("--bucket-height", type=int, default=5)
+    p.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the fusion's baseline (BaselineConfig), e.g. directions=none; the "
+                   "reference baseline stays the default")
+    p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()
+    from terrain.train.overrides import parse_overrides
+
+    baseline = parse_overrides(args.baseline, BaselineConfig)
     gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
     spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
-    outer = run_curves(args.run, spec, gaps, args.thresholds)
+    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline)
     folds: dict[str, Any] = {}
     for name, fold in outer.items():
-        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds)
+        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds, baseline)
         inner_seqs = sorted(s for f in inner.values() for s in f["test"])
         if set(inner_seqs) & set(fold["test"]):
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
@@ -131,8 +144,9 @@ def main() -> int:
     outer_curve = {k: mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
     final, m_final = choose(outer_curve, res_mean["baseline-scan"])
     gap_final, thr_final = (float(v) for v in final.split("@"))
-    (args.run / "fusion_sweep.json").write_text(json.dumps(
-        {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "outer": outer,
+    (args.run / args.sweep_out).write_text(json.dumps(
+        {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
+         "outer": outer,
          "inner": {n: f.pop("inner") for n, f in folds.items()}}, indent=1) + "\n")
 
     lines = ["| fold (test) | gap (m) @ threshold | " + " | ".join(JUDGED) + " |", "|---" * (len(JUDGED) + 2) + "|"]
@@ -156,6 +170,7 @@ def main() -> int:
             "crossval_real_mean": res_mean,
             "final_threshold": thr_final,
             "final_gap_m": gap_final,
+            "fusion_baseline": baseline,  # the fusion's baseline settings beyond the default (n_points = M)
             # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
             "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
             "threshold_rule": "nested cross-validation over (fusion gap, threshold), maximin relative margin over "

@@ -17,7 +17,9 @@ class BaselineConfig:
     closing_radius_px: int = 15  # 3 m: bridges gaps up to ~6 m (far lidar rings, cars on the road)
     window_px: int = 41  # box (8.2 m) of the local road centroid that tells a road's end from its side
     end_cos: float = 0.5  # cos between a ray's direction and (pixel - local centroid): at an end, not a side
-    directions: str = "local"  # "global" (orientation histogram peaks), "local" (edge structure tensor), "both"
+    # rays along: "global" (orientation histogram peaks), "local" (edge structure tensor), "both"; "none":
+    # no rays, the closed visible road only (v11's fusion)
+    directions: str = "local"
     max_directions: int = 3  # dominant road directions (orientation histogram peaks)
     local_sigma_px: float = 15.0  # 3 m: scale of the local edge direction
     min_coherence: float = 0.5

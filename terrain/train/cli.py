@@ -125,6 +125,13 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         help="fuse the answer with the geometric baseline's points that a kept point confirms within this "
         "distance (terrain_spec/fusion.py; the baseline gets the model's M points); default: no fusion",
     )
+    p.add_argument(
+        "--fusion-baseline",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the fused baseline (BaselineConfig), e.g. directions=none (with --fusion-gap-m)",
+    )
 
 
 def _run_export(args: argparse.Namespace) -> int:
@@ -137,7 +144,8 @@ def _run_export(args: argparse.Namespace) -> int:
     model, ckpt = load_model(args.checkpoint)
     fusion = None
     if args.fusion_gap_m is not None:
-        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(n_points=model.cfg.n_predicted))
+        settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
+        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings))
     spec = PreprocessSpec(n_points=model.cfg.n_points, **parse_overrides(args.preprocess, PreprocessSpec))
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
