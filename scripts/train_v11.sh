@@ -2,10 +2,11 @@
 # Reproduce pointr-terrain/11: v10 (scripts/train_v10.sh, resumable) with a cheaper baseline in its fusion: the
 # baseline's ray extension off (directions=none: the closed visible road only, ~30 ms less per scan), the gap
 # and threshold chosen again by the same nested cross-validation (docs/model.md, v11). No training.
-#   bash scripts/train_v11.sh       # ~12 min here once v9's runs exist
+#   bash scripts/train_v11.sh       # ~10 min here once v9's runs exist
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ -d model_store/pointr-terrain/10 ] || bash scripts/train_v10.sh
+# v9's fold models (runs/, not in git): train_v9.sh trains what is missing (and train_v8.sh before it)
+[ -f runs/cv-v6-k8/inner3/fold2/ckpt_last.pt ] && [ -f runs/cv-v6-k8/final/ckpt_last.pt ] || bash scripts/train_v9.sh
 B=.venv/bin
 RUN=runs/cv-v6-k8
 SUMMARY=$RUN/summary_fusion_norays.json
