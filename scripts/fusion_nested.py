@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 from scripts.heldout_sweep import parse_thresholds  # noqa: E402
 from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
 from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED, margins  # noqa: E402
+from terrain.train.nested import JUDGED, judged_mean, margins, maximin  # noqa: E402
 from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_points, fuse, preprocess  # noqa: E402
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
 
@@ -80,18 +80,10 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
     return {k: aggregate(r) for k, r in rows.items()}, aggregate(base_rows)
 
 
-def mean(rows: list[dict[str, float]]) -> dict[str, float]:
-    return {k: sum(float(r[k]) for r in rows) / len(rows) for k in JUDGED}
-
-
 def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tuple[str, dict[str, float]]:
     """The grid point with the largest worst relative margin over the baseline (ties: the smaller gap,
     then the lower threshold: the one closer to the network alone)."""
-    def rank(k: str) -> tuple[float, float, float]:
-        g, t = (float(v) for v in k.split("@"))
-        return min(margins(curve[k], baseline).values()), -g, -t
-    best = max(curve, key=rank)
-    return best, margins(curve[best], baseline)
+    return maximin(curve, baseline, lambda k: tuple(-float(v) for v in k.split("@")))
 
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
@@ -133,15 +125,15 @@ def main() -> int:
         inner_seqs = sorted(s for f in inner.values() for s in f["test"])
         if set(inner_seqs) & set(fold["test"]):
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
-        curve = {k: mean([f["curve"][k] for f in inner.values()]) for k in fold["curve"]}
-        chosen, m = choose(curve, mean([f["baseline"] for f in inner.values()]))
+        curve = {k: judged_mean([f["curve"][k] for f in inner.values()]) for k in fold["curve"]}
+        chosen, m = choose(curve, judged_mean([f["baseline"] for f in inner.values()]))
         gap_m, thr = (float(v) for v in chosen.split("@"))
         folds[name] = {"test": fold["test"], "gap_m": gap_m, "threshold": thr, "inner_sequences": inner_seqs,
                        "inner_worst_margin": min(m.values()), "model": fold["curve"][chosen],
                        "baseline-scan": fold["baseline"], "inner": inner}
-    res_mean = {"model": mean([f["model"] for f in folds.values()]),
-                "baseline-scan": mean([f["baseline-scan"] for f in folds.values()])}
-    outer_curve = {k: mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
+    res_mean = {"model": judged_mean([f["model"] for f in folds.values()]),
+                "baseline-scan": judged_mean([f["baseline-scan"] for f in folds.values()])}
+    outer_curve = {k: judged_mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
     final, m_final = choose(outer_curve, res_mean["baseline-scan"])
     gap_final, thr_final = (float(v) for v in final.split("@"))
     (args.run / args.sweep_out).write_text(json.dumps(

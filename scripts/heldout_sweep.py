@@ -25,7 +25,7 @@ sys.path.insert(0, str(REPO))
 from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
 from terrain.train.crossval import THRESHOLDS, threshold_sweep  # noqa: E402
 from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED  # noqa: E402
+from terrain.train.nested import JUDGED, judged_mean  # noqa: E402
 from terrain_spec import PreprocessSpec  # noqa: E402
 
 METRICS = JUDGED  # the cross-validation table's columns
@@ -98,14 +98,11 @@ def main() -> int:
         baselines[name] = baseline_mean(cache, fold["test"], args.n_predicted)
         print(name, "scored", flush=True)
 
-    def mean(per_fold: list[dict[str, float]]) -> dict[str, float]:
-        return {k: sum(float(f[k]) for f in per_fold) / len(per_fold) for k in METRICS}
-
-    base = mean(list(baselines.values()))
-    curve = {f"{t:g}": mean([sweeps[n][f"{t:g}"] for n in folds]) for t in cuts}
+    base = judged_mean(list(baselines.values()))
+    curve = {f"{t:g}": judged_mean([sweeps[n][f"{t:g}"] for n in folds]) for t in cuts}
     chosen_at = {n: f"{float(f['threshold']):g}" for n, f in folds.items()}
     chosen = (
-        mean([sweeps[n][t] for n, t in chosen_at.items()])
+        judged_mean([sweeps[n][t] for n, t in chosen_at.items()])
         if all(t in sweeps[n] for n, t in chosen_at.items())
         else None
     )

@@ -24,11 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED, maximin_threshold  # noqa: E402
-
-
-def mean(rows: list[dict[str, float]]) -> dict[str, float]:
-    return {k: sum(float(r[k]) for r in rows) / len(rows) for k in JUDGED}
+from terrain.train.nested import JUDGED, judged_mean, maximin_threshold  # noqa: E402
 
 
 def nested(run: Path, sweep_name: str) -> dict[str, Any]:
@@ -59,8 +55,8 @@ def nested(run: Path, sweep_name: str) -> dict[str, Any]:
     return {
         "folds": folds,
         "mean": {
-            "model": mean([f["model"] for f in folds.values()]),
-            "baseline-scan": mean([f["baseline-scan"] for f in folds.values()]),
+            "model": judged_mean([f["model"] for f in folds.values()]),
+            "baseline-scan": judged_mean([f["baseline-scan"] for f in folds.values()]),
         },
         "final_threshold": t_final,
         "final_margins": m_final,

@@ -63,8 +63,8 @@ class FusionSpec:
         known = dict(raw)
         if known.get("sensor_height_m") is not None:
             known["sensor_height_m"] = tuple(float(v) for v in known["sensor_height_m"])
-        return cls(kind=str(d.get("kind", "baseline-agreement")), gap_m=float(d.get("gap_m", 1.6)),
-                   baseline=BaselineConfig(**known))
+        given = {k: cast(d[k]) for k, cast in (("kind", str), ("gap_m", float)) if k in d}  # else the defaults
+        return cls(**given, baseline=BaselineConfig(**known))
 
 
 def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:

@@ -16,7 +16,7 @@ and trades no metric against another by a weight.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 from terrain.model.metrics import HIGHER_IS_BETTER
 from terrain.train.crossval import TABLE
@@ -38,6 +38,23 @@ def margins(model: Mapping[str, float], baseline: Mapping[str, float]) -> dict[s
     return out
 
 
+def judged_mean(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """The mean of each judged metric over `rows` (folds, or the inner folds of one outer fold)."""
+    return {k: sum(float(r[k]) for r in rows) / len(rows) for k in JUDGED}
+
+
+def maximin(
+    curve: Mapping[str, Mapping[str, float]], baseline: Mapping[str, float],
+    tiebreak: Callable[[str], tuple[float, ...]],
+) -> tuple[str, dict[str, float]]:
+    """The key of `curve` whose worst relative margin over `baseline` is the largest, and its margins;
+    among equal worst margins, the largest `tiebreak(key)`."""
+    if not curve:
+        raise ValueError("an operating curve needs at least one setting")
+    best = max(curve, key=lambda k: (min(margins(curve[k], baseline).values()), *tiebreak(k)))
+    return best, margins(curve[best], baseline)
+
+
 def maximin_threshold(
     curve: Mapping[str, Mapping[str, float]], baseline: Mapping[str, float]
 ) -> tuple[float, dict[str, float]]:
@@ -45,6 +62,5 @@ def maximin_threshold(
     largest, and its margins. Ties go to the lower threshold (more coverage)."""
     if not curve:
         raise ValueError("an operating curve needs at least one threshold")
-    scored = [(float(t), margins(row, baseline)) for t, row in curve.items()]
-    best_t, best = max(scored, key=lambda tm: (min(tm[1].values()), -tm[0]))
-    return best_t, best
+    best, m = maximin(curve, baseline, lambda t: (-float(t),))
+    return float(best), m

@@ -22,6 +22,15 @@ def manifest(version: int) -> dict:
     return json.loads((STORE / str(version) / "manifest.json").read_text())
 
 
+def assert_nested_folds(metrics: dict) -> None:
+    """A nested cross-validation's manifest metrics: four outer folds, each one's setting chosen on the six
+    sequences it was not tested on."""
+    folds = metrics["crossval_real_folds"]
+    assert sorted(folds) == ["fold0", "fold1", "fold2", "fold3"]
+    for fold in folds.values():
+        assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
+
+
 def assert_same_outputs(old: int, new: int, sequences: tuple[str, ...], frame: str) -> None:
     """Versions `old` and `new` give bit-identical outputs on `frame` of each sequence, fed with `new`'s sampler."""
     torch.set_num_threads(1)

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, assert_same_outputs, manifest  # noqa: E402
+from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
 
 from terrain.train.eval_report import better  # noqa: E402
 from terrain.train.nested import JUDGED  # noqa: E402
@@ -32,10 +32,7 @@ def test_v10s_setting_is_the_nested_choice_and_its_estimate_beats_the_baseline_o
     assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
     assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
     assert m["fusion"]["kind"] == "baseline-agreement" and m["fusion"]["baseline"]["n_points"] == 3072
-    folds = metrics["crossval_real_folds"]
-    assert sorted(folds) == ["fold0", "fold1", "fold2", "fold3"]
-    for fold in folds.values():  # each fold's setting came from sequences it was not tested on
-        assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
+    assert_nested_folds(metrics)  # each fold's setting came from sequences it was not tested on
     mean = metrics["crossval_real_mean"]
     assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, assert_same_outputs, manifest  # noqa: E402
+from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
 
 from terrain.train.eval_report import better  # noqa: E402
 from terrain.train.nested import JUDGED  # noqa: E402
@@ -32,8 +32,7 @@ def test_v11s_setting_is_the_nested_choice_and_its_estimate_beats_the_full_basel
     assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
     assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
     assert metrics["fusion_baseline"] == {"directions": "none"}
-    for fold in metrics["crossval_real_folds"].values():
-        assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
+    assert_nested_folds(metrics)
     mean = metrics["crossval_real_mean"]
     assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
     # judged against the full baseline (v10's reference), not against its own cheaper one

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, assert_same_outputs, manifest  # noqa: E402
+from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
 
 # what v9 may change against v8: the threshold and the scores that justify it, and what any export changes
 THRESHOLD_KEYS = {"confidence_threshold", "metrics"}
@@ -26,10 +26,7 @@ def test_v9s_threshold_is_the_nested_choice_and_its_cross_validation_beats_the_b
     metrics = m["metrics"]
     assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
     assert "nested" in metrics["threshold_rule"]
-    folds = metrics["crossval_real_folds"]
-    assert sorted(folds) == ["fold0", "fold1", "fold2", "fold3"]
-    for fold in folds.values():  # each fold's threshold came from sequences it was not tested on
-        assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
+    assert_nested_folds(metrics)  # each fold's threshold came from sequences it was not tested on
     mean = metrics["crossval_real_mean"]
     assert set(mean) == {"model", "baseline-scan"}
     assert mean["model"]["cd_pt_m"] > 0 and mean["baseline-scan"]["cd_pt_m"] > 0
