@@ -27,13 +27,14 @@ frame, metres. It works on the 0.2 m bird's-eye-view grid of the scene-completio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, inside_volume, rasterize
+from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, inside_volume, rasterize
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -50,31 +51,61 @@ class Plane:
         return self.a * x + self.b * y + self.c
 
 
-SMALL_DISK_PX = 4  # closings up to this radius by binary morphology, larger ones by distance transforms
-
-
 def _disk(r: int) -> np.ndarray:
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     return (xx * xx + yy * yy) <= r * r
 
 
+def _disk_dilation(img: np.ndarray, r2: int) -> np.ndarray:
+    """(H, W) bool -> its dilation by the disk x^2 + y^2 <= r2 (px^2); nothing outside the image is set.
+
+    The disk is a stack of horizontal runs, half-width isqrt(r2 - dy^2) at row offset dy; a run is a
+    window sum of the row's cumulative sum, and the stack is an OR of row-shifted images. Exact, and
+    about 10x faster than a Euclidean distance transform for the 3 m closings (1.6 against 16 ms per
+    closing on 256 x 256 here): the baseline's largest cost was those transforms."""
+    r = math.isqrt(r2)
+    h, w = img.shape
+    csum = np.zeros((h, w + 2 * r + 1), dtype=np.int32)  # csum[:, k] = sum of img[:, : k - r]
+    np.cumsum(img, axis=1, dtype=np.int32, out=csum[:, r + 1 : w + r + 1])
+    csum[:, w + r + 1 :] = csum[:, w + r : w + r + 1]
+    out = np.zeros_like(img, dtype=bool)
+    runs: dict[int, np.ndarray] = {}
+    for dy in range(-r, r + 1):
+        half = math.isqrt(r2 - dy * dy)
+        run = runs.get(half)
+        if run is None:  # any(img[:, j - half : j + half + 1]) for every column j
+            run = runs[half] = csum[:, r + 1 + half : r + 1 + half + w] != csum[:, r - half : r - half + w]
+        if dy >= 0:
+            out[: h - dy] |= run[dy:]
+        else:
+            out[-dy:] |= run[: h + dy]
+    return out
+
+
 def _closing(mask: np.ndarray, r: int) -> np.ndarray:
     """Morphological closing with a disk of radius `r` px (x^2 + y^2 <= r^2); the border is padded so
-    regions touching it are kept. Small disks by binary dilation and erosion, large ones by Euclidean
-    distance transforms (O(N) whatever r): the same pixels either way, each the faster for its r
-    (r = 2: 0.3 against 3 ms on 256 x 256)."""
+    regions touching it are kept (the erosion is the complement's dilation)."""
     if r <= 0:
         return mask.copy()
     padded = np.pad(mask, r + 1)
     if not padded.any():
         return mask.copy()
-    if r <= SMALL_DISK_PX:
-        disk = _disk(r)
-        closed = ndimage.binary_erosion(ndimage.binary_dilation(padded, structure=disk), structure=disk)
-        return closed[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
-    dilated = ndimage.distance_transform_edt(~padded) <= r
-    closed = ndimage.distance_transform_edt(dilated) > r
+    closed = ~_disk_dilation(~_disk_dilation(padded, r * r), r * r)
     return closed[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
+
+
+def _min_sq_distance_px(distance_m: float) -> int:
+    """The least integer d^2 (px^2) whose Euclidean distance, computed as `sqrt(d^2) * BEV_PIXEL_M` in
+    float64 (a distance transform's arithmetic), is >= distance_m: pixels nearer than that are the
+    dilation by the disk x^2 + y^2 <= d^2 - 1."""
+    if distance_m <= 0:
+        return 0
+    s = math.ceil((distance_m / BEV_PIXEL_M) ** 2)
+    while s > 0 and np.sqrt(float(s - 1)) * BEV_PIXEL_M >= distance_m:
+        s -= 1
+    while np.sqrt(float(s)) * BEV_PIXEL_M < distance_m:
+        s += 1
+    return s
 
 
 def _rasterize(points_xyz: np.ndarray) -> np.ndarray:
@@ -94,16 +125,37 @@ def fit_plane_lstsq(points_xyz: np.ndarray) -> Plane:
     return Plane(float(coef[0]), float(coef[1]), float(coef[2]))
 
 
+def _lowest_per_column(points_xyz: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (C, 3): the lowest point of every occupied 1 m column, columns in ascending (x, y) cell
+    order, ties in z to the first in scan order: a lexsort's answer without its sort (10.5 -> 1.3 ms on
+    KITTI scans)."""
+    # per axis, contiguous: a min over axis 0 of an (N, 2) array is strided and 8x slower
+    cx = np.floor(points_xyz[:, 0]).astype(np.int64)
+    cy = np.floor(points_xyz[:, 1]).astype(np.int64)
+    cx -= cx.min()
+    cy -= cy.min()
+    nx, ny = int(cx.max()) + 1, int(cy.max()) + 1
+    if nx * ny > max(4 * len(cx), 1 << 16):  # far-flung points: sort instead
+        key = (cx << 32) + cy
+        order = np.lexsort((points_xyz[:, 2], key))
+        first_in_column = np.ones(len(order), dtype=bool)
+        first_in_column[1:] = key[order][1:] != key[order][:-1]
+        return points_xyz[order[first_in_column]]
+    column = cx * ny + cy  # ascending in (x cell, y cell), as the sort's key
+    z = points_xyz[:, 2]
+    z_min = np.full(nx * ny, np.inf)
+    np.minimum.at(z_min, column, z)
+    lowest = np.flatnonzero(z == z_min[column])
+    first = np.full(z_min.shape, len(z))
+    np.minimum.at(first, column[lowest], lowest)
+    return points_xyz[first[first < len(z)]]
+
+
 def fit_ground_plane(points_xyz: np.ndarray, cfg: BaselineConfig) -> Plane:
     """RANSAC ground plane from the lowest point of every 1 m column (ground dominates those)."""
     if len(points_xyz) == 0:
         return Plane(0.0, 0.0, -1.73)  # KITTI's sensor height above the road
-    cell = np.floor(points_xyz[:, :2]).astype(np.int64)
-    key = (cell[:, 0] << 20) + cell[:, 1]
-    order = np.lexsort((points_xyz[:, 2], key))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
-    low = points_xyz[order[first]]  # (C, 3): lowest point per column
+    low = _lowest_per_column(points_xyz)  # (C, 3)
     if len(low) < 3:
         return fit_plane_lstsq(low)
     rng = np.random.default_rng(cfg.seed)
@@ -126,34 +178,51 @@ def fit_ground_plane(points_xyz: np.ndarray, cfg: BaselineConfig) -> Plane:
     return fit_plane_lstsq(low[keep])
 
 
+class _Pixels:
+    """The BEV pixels of a scan's (N, 3) points, computed once: the rasters of any subset of them
+    (a mask over the points) are the same images as `rasterize` of that subset."""
+
+    def __init__(self, pts: np.ndarray) -> None:
+        self.i, self.j, self.inside = bev_pixels(pts)
+
+    def image(self, mask: np.ndarray | None = None) -> np.ndarray:
+        on = self.inside if mask is None else self.inside & mask
+        img = np.zeros(BEV_SHAPE, dtype=bool)
+        img[self.i[on], self.j[on]] = True
+        return img
+
+
 def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
     """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
-    return _segment_in_volume(scan_xyz[_in_volume(scan_xyz)], cfg)
+    pts = np.asarray(scan_xyz, dtype=np.float64)[:, :3]
+    pts = pts[_in_volume(pts)]
+    road, observed_nonroad, plane = _segment_in_volume(pts, _Pixels(pts), cfg)
+    return pts[road], observed_nonroad, plane
 
 
-def _segment_in_volume(pts: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
-    """`segment_road` of (N, 3) float64 points already inside the volume."""
+def _segment_in_volume(pts: np.ndarray, px: _Pixels, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
+    """(N, 3) float64 points inside the volume and their pixels -> ((N,) bool road-like, (256, 256)
+    observed non-road, ground plane)."""
     plane = fit_ground_plane(pts, cfg)
     if not cfg.sensor_height_m[0] <= -plane.c <= cfg.sensor_height_m[1]:  # no ground under the vehicle
-        return np.empty((0, 3)), _rasterize(pts), plane
+        return np.zeros(len(pts), dtype=bool), px.image(), plane
     h = pts[:, 2] - plane.z(pts[:, 0], pts[:, 1])
     ground = np.abs(h) < cfg.ground_band_m
-    obstacle = _rasterize(pts[(h >= cfg.obstacle_min_m) & (h <= cfg.obstacle_max_m)])
-    road_px = _rasterize(pts[ground]) & ~obstacle
+    obstacle = px.image((h >= cfg.obstacle_min_m) & (h <= cfg.obstacle_max_m))
+    road_px = px.image(ground) & ~obstacle
     # The region the vehicle stands on: components of the closed road-like mask near the sensor.
     labels, n = ndimage.label(_closing(road_px, cfg.closing_radius_px), structure=np.ones((3, 3), dtype=bool))
     if n == 0:
-        return np.empty((0, 3)), obstacle, plane
+        return np.zeros(len(pts), dtype=bool), obstacle, plane
     near = labels[: int(8.0 / BEV_PIXEL_M), int(-3.0 / BEV_PIXEL_M) + 128 : int(3.0 / BEV_PIXEL_M) + 128]
     ids = np.unique(near[near > 0])
     if ids.size == 0:
         ids = np.array([1 + int(np.argmax(np.bincount(labels.ravel())[1:]))])
     region = np.isin(labels, ids)
-    i, j, inside = bev_pixels(pts)
-    keep = ground & inside
-    keep[keep] = region[i[keep], j[keep]] & ~obstacle[i[keep], j[keep]]
-    observed_nonroad = (_rasterize(pts) & ~region) | obstacle
-    return pts[keep], observed_nonroad, plane
+    keep = ground & px.inside
+    keep[keep] = region[px.i[keep], px.j[keep]] & ~obstacle[px.i[keep], px.j[keep]]
+    observed_nonroad = (px.image() & ~region) | obstacle
+    return keep, observed_nonroad, plane
 
 
 def _local_centroid(road: np.ndarray, window_px: int) -> np.ndarray:
@@ -318,28 +387,32 @@ class GeometricBaseline:
     def predict(self, scan: np.ndarray) -> np.ndarray:
         """Label-free: the visible road comes from ground segmentation of the scan itself."""
         pts = self._points_in_volume(scan)
-        road_xyz, observed_nonroad, plane = _segment_in_volume(pts, self.config)
-        return self._extend(pts, road_xyz, observed_nonroad, plane)
+        px = _Pixels(pts)
+        road, observed_nonroad, plane = _segment_in_volume(pts, px, self.config)
+        return self._extend(px, px.image(road), observed_nonroad, plane)
 
     def predict_from_road(self, scan: np.ndarray, road_xyz: np.ndarray) -> np.ndarray:
         """Privileged: the visible road is given, e.g. the labelled road points X of a cache sample."""
-        pts = self._points_in_volume(scan)
+        px = _Pixels(self._points_in_volume(scan))
         road = np.asarray(road_xyz, dtype=np.float64).reshape(-1, 3)
         road_px = _rasterize(road)
-        observed_nonroad = _rasterize(pts) & ~_closing(road_px, self.config.closing_radius_px)
-        return self._extend(pts, road, observed_nonroad, fit_plane_lstsq(road))
+        observed_nonroad = px.image() & ~_closing(road_px, self.config.closing_radius_px)
+        return self._extend(px, road_px, observed_nonroad, fit_plane_lstsq(road))
 
-    def _extend(self, pts: np.ndarray, road_xyz: np.ndarray, observed_nonroad: np.ndarray, plane: Plane) -> np.ndarray:
-        """`pts`: the scan's (N, 3) float64 points inside the volume."""
+    def _extend(self, px: _Pixels, road_px: np.ndarray, observed_nonroad: np.ndarray, plane: Plane) -> np.ndarray:
+        """`px`: the pixels of the scan's points inside the volume; `road_px`: the visible road's."""
         cfg = self.config
-        road_px = _rasterize(road_xyz)
         if not road_px.any():
             return np.empty((0, 3), dtype=np.float32)
         road = _closing(road_px, cfg.closing_radius_px) & ~observed_nonroad
-        unknown = ~_closing(_rasterize(pts), 2)
-        cells = road | extend_road(road, observed_nonroad, unknown, cfg)
-        dist_m = ndimage.distance_transform_edt(~road_px) * BEV_PIXEL_M
-        return _cells_to_points(cells & (dist_m >= cfg.d_y_m), plane, cfg.n_points)
+        cells = road
+        if cfg.directions != "none":  # "none": the closed visible road only, no rays to cast
+            cells = road | extend_road(road, observed_nonroad, ~_closing(px.image(), 2), cfg)
+        # the d_y buffer: no cell nearer than d_y_m to a visible road pixel
+        s = _min_sq_distance_px(cfg.d_y_m)
+        if s > 0:
+            cells &= ~_disk_dilation(road_px, s - 1)
+        return _cells_to_points(cells, plane, cfg.n_points)
 
     @staticmethod
     def _points_in_volume(scan: np.ndarray) -> np.ndarray:

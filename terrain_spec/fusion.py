@@ -63,8 +63,10 @@ class FusionSpec:
         known = dict(raw)
         if known.get("sensor_height_m") is not None:
             known["sensor_height_m"] = tuple(float(v) for v in known["sensor_height_m"])
-        given = {k: cast(d[k]) for k, cast in (("kind", str), ("gap_m", float)) if k in d}  # else the defaults
-        return cls(**given, baseline=BaselineConfig(**known))
+        # absent keys take the dataclass defaults
+        return cls(
+            kind=str(d.get("kind", cls.kind)), gap_m=float(d.get("gap_m", cls.gap_m)), baseline=BaselineConfig(**known)
+        )
 
 
 def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
@@ -74,8 +76,9 @@ def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
     return GeometricBaseline(spec.baseline).predict(scan)
 
 
-def fuse(pred_xyz: np.ndarray, conf: np.ndarray, threshold: float, baseline_xyz: np.ndarray,
-         gap_m: float) -> tuple[np.ndarray, np.ndarray]:
+def fuse(
+    pred_xyz: np.ndarray, conf: np.ndarray, threshold: float, baseline_xyz: np.ndarray, gap_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(M, 3) network points, (M,) confidences, the (K, 3) baseline points -> (kept + confirmed points
     (M', 3) float32, their (M',) confidences), every confidence >= threshold. The kept network points
     come first, in their order."""

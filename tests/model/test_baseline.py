@@ -114,17 +114,64 @@ def test_ground_plane_is_recovered_among_obstacles() -> None:
     assert (plane.a, plane.b, plane.c) == pytest.approx((0.02, -0.01, -1.7), abs=0.01)
 
 
-@pytest.mark.parametrize(("r", "density"), [(1, 0.3), (3, 0.1), (4, 0.05), (5, 0.05), (6, 0.02)])  # both paths
+def _scipy_disk(r2: int) -> np.ndarray:
+    r = int(np.sqrt(r2))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return xx * xx + yy * yy <= r2
+
+
+@pytest.mark.parametrize(("r", "density"), [(1, 0.3), (3, 0.1), (4, 0.05), (6, 0.02), (15, 0.01), (15, 0.1)])
 def test_closing_matches_scipy_binary_closing_with_a_disk(r: int, density: float) -> None:
     from scipy import ndimage
 
-    rng = np.random.default_rng(r)
+    rng = np.random.default_rng(r + int(100 * density))
     mask = rng.random((64, 80)) < density
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    disk = xx * xx + yy * yy <= r * r
     padded = np.pad(mask, r + 1)
-    want = ndimage.binary_closing(padded, structure=disk)[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
+    want = ndimage.binary_closing(padded, structure=_scipy_disk(r * r))[r + 1 : -(r + 1), r + 1 : -(r + 1)] | mask
     np.testing.assert_array_equal(B._closing(mask, r), want)
+
+
+@pytest.mark.parametrize("r2", [0, 1, 2, 5, 24, 25, 26, 224, 225])
+def test_disk_dilation_matches_scipy_binary_dilation(r2: int) -> None:
+    from scipy import ndimage
+
+    rng = np.random.default_rng(r2)
+    mask = rng.random((70, 90)) < 0.01
+    mask[0, 0] = mask[-1, 45] = mask[33, -1] = True  # sources on the border: nothing wraps or falls off
+    np.testing.assert_array_equal(B._disk_dilation(mask, r2), ndimage.binary_dilation(mask, structure=_scipy_disk(r2)))
+
+
+@pytest.mark.parametrize("d_y_m", [0.0, 0.2, 0.3, 0.5, 0.9, 1.0, 1.3, 2.0])
+def test_the_d_y_buffer_equals_the_distance_transform_rule(d_y_m: float) -> None:
+    # The buffer was `distance_transform_edt(~road) * BEV_PIXEL_M >= d_y_m`; its dilation form must keep
+    # the same pixels, boundary distances included (1.0 m is exactly 5 px).
+    from scipy import ndimage
+
+    rng = np.random.default_rng(int(10 * d_y_m))
+    road = rng.random((64, 64)) < 0.02
+    want = ndimage.distance_transform_edt(~road) * B.BEV_PIXEL_M >= d_y_m
+    s = B._min_sq_distance_px(d_y_m)
+    got = ~B._disk_dilation(road, s - 1) if s > 0 else np.ones_like(road)
+    np.testing.assert_array_equal(got, want)
+
+
+def _lowest_by_sorting(points_xyz: np.ndarray) -> np.ndarray:
+    cell = np.floor(points_xyz[:, :2]).astype(np.int64)
+    key = (cell[:, 0] << 20) + cell[:, 1]
+    order = np.lexsort((points_xyz[:, 2], key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return points_xyz[order[first]]
+
+
+@pytest.mark.parametrize("spread_m", [30.0, 1e5])  # 1e5: too sparse for a dense column table, sorted
+def test_lowest_point_per_column_is_the_sorts_answer_ties_included(spread_m: float) -> None:
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-spread_m, spread_m, (3000, 2))
+    z = np.round(rng.normal(-1.7, 0.3, 3000), 1)  # many equal heights in one column: the first one wins
+    pts = np.column_stack([xy, z])
+    pts = np.vstack([pts, pts[:50] + [0.01, 0.0, 0.0]])  # same column, same height, later in the scan
+    np.testing.assert_array_equal(B._lowest_per_column(pts), _lowest_by_sorting(pts))
 
 
 def test_a_visible_side_road_stub_is_continued_sideways() -> None:
