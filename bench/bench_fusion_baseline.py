@@ -11,12 +11,9 @@ rounds (entries "V@REV"), and checks that both codes give the same points on eve
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,23 +23,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.code_at_rev import module_at  # noqa: E402
 from terrain_spec import ModelManifest, baseline_points  # noqa: E402
 
 SCANS = sorted((REPO.parent / "shared" / "data" / "semantic-kitti-mini" / "sequences").glob("*/velodyne/000005.bin"))
-
-
-def _baseline_at(rev: str) -> type:
-    """GeometricBaseline from terrain_spec/baseline.py at git revision `rev` (loaded as its own module)."""
-    source = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:terrain_spec/baseline.py"],
-                            check=True, capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / f"baseline_{rev.replace('/', '_')}.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module.GeometricBaseline
 
 
 def main() -> int:
@@ -53,7 +37,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "fusion_baseline.json")
     args = p.parse_args()
     runners: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
-    old_cls = _baseline_at(args.against) if args.against else None
+    old_cls = module_at(args.against, "terrain_spec/baseline.py").GeometricBaseline if args.against else None
     for v in (int(x) for x in args.versions.split(",")):
         fusion = ModelManifest.read(REPO / "model_store" / "pointr-terrain" / str(v)).fusion
         if fusion is None:

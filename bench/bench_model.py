@@ -222,8 +222,26 @@ def main(argv: list[str] | None = None) -> int:
     for b, t in fwd.items():
         print(f"TorchScript forward batch {b}: {t['median_ms']:.1f} ms/batch, {t['ms_per_scan']:.1f} ms/scan")
     b1, b8 = fwd["1"]["ms_per_scan"], fwd["8"]["ms_per_scan"]  # type: ignore[index]
-    result["ratios"] = {"batch8_vs_batch1_per_scan_speedup": b1 / b8, "aim_30ms_batch1_met": bool(b1 <= 30.0)}
-    print(f"batch 8 vs 1 per-scan speedup: {b1 / b8:.2f}x; batch-1 aim <= 30 ms: {'met' if b1 <= 30 else 'missed'}")
+    result["ratios"] = {
+        "batch8_vs_batch1_per_scan_speedup": b1 / b8,
+        "aim_30ms_batch1_met": bool(b1 <= 30.0),
+        "preprocess_plus_forward_ms": pre + b1,
+        "aim_45ms_preprocess_plus_forward_met": bool(pre + b1 <= 45.0),
+    }
+    print(
+        f"batch 8 vs 1 per-scan speedup: {b1 / b8:.2f}x; batch-1 aim <= 30 ms: {'met' if b1 <= 30 else 'missed'}; "
+        f"preprocess + forward {pre + b1:.1f} ms, aim <= 45 ms: {'met' if pre + b1 <= 45 else 'missed'}"
+    )
+    if manifest.fusion is not None:  # a fused version also runs the baseline for every answer
+        from terrain_spec import baseline_points
+
+        scan = np.fromfile(SCAN, dtype="<f4").reshape(-1, 4)
+        result["fusion_baseline"] = fb = timed(lambda: baseline_points(scan, manifest.fusion), args.repeats, warmup=1)
+        result["ratios"]["answer_cpu_ms"] = pre + b1 + fb["median_ms"]  # type: ignore[index]
+        print(
+            f"the fusion's baseline on the same scan: {fb['median_ms']:.1f} ms; preprocess + forward + baseline "
+            f"{pre + b1 + fb['median_ms']:.1f} ms of CPU (the service runs the baseline beside the other two)"
+        )
     if not args.no_variants:
         result["forward_variants"] = variants = forward_variants(vdir, args.repeats)
         for v in variants:

@@ -111,6 +111,9 @@ def naive_fps(points_xyz: np.ndarray, n_samples: int, start_idx: int = 0) -> np.
     return idx
 
 
+DENSE_VOXEL_TABLE_MAX = 1 << 23  # voxels: a first-index table up to 32 MB (0.2 m over the default ROI: 2.2M)
+
+
 def voxel_first(
     points_xyz: np.ndarray, voxel_m: float, roi_min_m: tuple[float, float, float], roi_max_m: tuple[float, float, float]
 ) -> np.ndarray:
@@ -118,15 +121,37 @@ def voxel_first(
     `voxel_m` on a grid anchored at the ROI's minimum corner. The points lie in the ROI (`crop_roi`);
     any outside are counted in the voxel nearest them.
 
-    One stable sort of one int32 key per point (512 x 512 x 64 voxels for the default ROI at 0.1 m),
-    then the first index of every run of equal keys: ~4 ms for a KITTI scan's 62k ROI points."""
+    One int32 key per point (257 x 257 x 33 voxels for the default ROI at 0.2 m), built axis by axis
+    (contiguous columns), then the first point of every key: by a table over the voxels where it is
+    small enough (1.6 ms for a KITTI scan's 62k ROI points), else by a stable sort (4.4 ms)."""
     lo, hi = np.asarray(roi_min_m, np.float32), np.asarray(roi_max_m, np.float32)
     span = np.ceil((hi - lo) / np.float32(voxel_m)).astype(np.int64) + 1
-    if int(np.prod(span)) >= 2**31:
+    n_voxels = int(np.prod(span))
+    if n_voxels >= 2**31:
         raise ValueError(f"{voxel_m} m voxels over the ROI {list(roi_min_m)}..{list(roi_max_m)} m are too many")
-    cells = ((points_xyz - lo) / np.float32(voxel_m)).astype(np.int32)  # truncation = floor inside the ROI
-    np.clip(cells, 0, (span - 1).astype(np.int32), out=cells)
-    key = (cells[:, 0] * np.int32(span[1]) + cells[:, 1]) * np.int32(span[2]) + cells[:, 2]
+    key = np.zeros(points_xyz.shape[0], dtype=np.int32)
+    for axis in range(3):  # key = (i * span_y + j) * span_z + k
+        cell = ((points_xyz[:, axis] - lo[axis]) / np.float32(voxel_m)).astype(np.int32)  # truncation = floor
+        np.clip(cell, 0, int(span[axis]) - 1, out=cell)
+        key *= np.int32(span[axis])
+        key += cell
+    if n_voxels <= DENSE_VOXEL_TABLE_MAX:
+        return _first_of_each_key_by_table(key, n_voxels)
+    return _first_of_each_key_by_sort(key)
+
+
+def _first_of_each_key_by_table(key: np.ndarray, n_keys: int) -> np.ndarray:
+    """(N,) int32 keys in [0, n_keys) -> increasing int64 indices of each key's first occurrence."""
+    n = key.shape[0]
+    first = np.empty(n_keys, dtype=np.int32)  # only the entries of occupied keys are written or read
+    first[key] = n
+    index = np.arange(n, dtype=np.int32)
+    np.minimum.at(first, key, index)
+    return np.flatnonzero(first[key] == index)
+
+
+def _first_of_each_key_by_sort(key: np.ndarray) -> np.ndarray:
+    """The same indices as `_first_of_each_key_by_table`, by one stable sort (any key range)."""
     order = np.argsort(key, kind="stable")  # equal keys keep scan order: the first comes first
     sorted_key = key[order]
     starts = np.empty(key.shape[0], dtype=bool)

@@ -1,8 +1,14 @@
+import importlib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from terrain_spec import PreprocessError, PreprocessSpec, preprocess
 from terrain_spec.preprocess import crop_roi, fps_indices, naive_fps
+
+SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+REAL_SCAN = SHARED_DATA / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
 
 
 def _scan(n: int, seed: int = 0) -> np.ndarray:
@@ -178,6 +184,23 @@ def test_voxel_first_keeps_the_first_point_of_every_voxel_in_scan_order():
             seen.add(key)
             expected.append(i)
     assert voxel_first(cloud, 0.5, (0.0, -25.6, -2.0), (51.2, 25.6, 4.4)).tolist() == expected
+
+
+@pytest.mark.parametrize("voxel_m", [0.1, 0.2, 0.5])
+def test_voxel_first_by_table_and_by_sort_agree(voxel_m: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The first-index table serves small grids (0.2 m over the default ROI), the sort large ones (0.1 m);
+    # both must keep the same points, on a real scan's ROI and with points outside the ROI (clipped).
+    P = importlib.import_module("terrain_spec.preprocess")  # the module: the package exports the function
+
+    scan = np.fromfile(REAL_SCAN, "<f4").reshape(-1, 4)[:, :3]
+    spec = PreprocessSpec(n_points=4096, voxel_m=voxel_m)
+    roi = np.ascontiguousarray(np.vstack([crop_roi(scan, spec), scan[:500] * np.float32(3.0)]))
+    by_table = P.voxel_first(roi, voxel_m, spec.roi_min_m, spec.roi_max_m)
+    monkeypatch.setattr(P, "DENSE_VOXEL_TABLE_MAX", 0)
+    by_sort = P.voxel_first(roi, voxel_m, spec.roi_min_m, spec.roi_max_m)
+    assert by_table.dtype == by_sort.dtype == np.int64
+    np.testing.assert_array_equal(by_table, by_sort)
+    assert P.voxel_first(roi[:0], voxel_m, spec.roi_min_m, spec.roi_max_m).shape == (0,)
 
 
 def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_too_sparse():
