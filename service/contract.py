@@ -49,7 +49,7 @@ class PredictResult:
     model: str
     version: int
     dropped_nonfinite: int
-    timing_ms: dict[str, float] = field(default_factory=dict)  # keys: queue, preprocess, inference, total
+    timing_ms: dict[str, float] = field(default_factory=dict)  # queue, preprocess, inference, total (+ baseline)
     threshold: float | None = None  # the confidence threshold the rows were cut at
 
     def encode(self) -> bytes:

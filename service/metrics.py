@@ -7,6 +7,7 @@ Names (all prefixed `terrain_`), for dashboards and for the transports:
 | request_duration | terrain_request_duration_seconds (histogram) | transport, model, version, outcome |
 | queue_wait | terrain_queue_wait_seconds (histogram) | model, version |
 | preprocess | terrain_preprocess_seconds (histogram) | model, version |
+| baseline | terrain_baseline_seconds (histogram; fused versions) | model, version |
 | inference | terrain_inference_seconds (histogram, per batch) | model, version |
 | batch_size | terrain_batch_size (histogram) | model, version |
 | queue_depth | terrain_queue_depth (gauge) | |
@@ -62,6 +63,10 @@ class Metrics:
         )
         self.preprocess = Histogram(
             "terrain_preprocess_seconds", "Crop + farthest point sampling of one request.",
+            ["model", "version"], buckets=_LATENCY_BUCKETS_S, registry=r,
+        )
+        self.baseline = Histogram(
+            "terrain_baseline_seconds", "A fused version's geometric baseline for one request (beside preprocessing).",
             ["model", "version"], buckets=_LATENCY_BUCKETS_S, registry=r,
         )
         self.inference = Histogram(

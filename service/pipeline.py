@@ -49,7 +49,8 @@ from service.contract import (
 from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
-from terrain_spec import Preprocessed, PreprocessError, baseline_points, fuse, preprocess
+from terrain_spec import Preprocessed, PreprocessError, fuse, preprocess
+from terrain_spec.fusion import timed_baseline_points
 
 __all__ = ["Pipeline"]
 
@@ -277,7 +278,7 @@ class Pipeline:
         fusion = lm.manifest.fusion
         # A fused version's baseline needs only the raw scan: it runs beside the preprocessing, the queue
         # and the forward, and is awaited after them, so that its ~0.1 s overlaps the network's path.
-        base_fut = None if fusion is None else loop.run_in_executor(pool, baseline_points, points, fusion)
+        base_fut = None if fusion is None else loop.run_in_executor(pool, timed_baseline_points, points, fusion)
         try:
             try:
                 pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
@@ -299,19 +300,23 @@ class Pipeline:
             fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
             pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
             thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
+            baseline_s = None
             if base_fut is not None and fusion is not None:
-                pred, conf = fuse(pred, conf, thr, await base_fut, fusion.gap_m)
+                base_xyz, baseline_s = await base_fut
+                self.metrics.baseline.labels(*labels).observe(baseline_s)
+                pred, conf = fuse(pred, conf, thr, base_xyz, fusion.gap_m)
         finally:
             if base_fut is not None and not base_fut.done():
                 base_fut.cancel()  # an error answered first: its baseline is not wanted
         rows = [format_rows(out, pred, conf, thr, prep.input_xyz) for out in req.outputs]
         timing_ms = {
             "queue": 1000 * queue_s,
-            # a fused version's baseline is in the total only: it runs beside these stages
             "preprocess": 1000 * (t_pre - t_pre0),
             "inference": 1000 * inference_s,
             "total": 1000 * (time.monotonic() - t0),  # receipt to answer: the one total every transport reports
         }
+        if baseline_s is not None:  # a fused version: its baseline's own run time, beside the stages above
+            timing_ms["baseline"] = 1000 * baseline_s
         return [
             PredictResult(r, FIELDS[out], lm.name, lm.version, prep.dropped_nonfinite, dict(timing_ms), thr)
             for out, r in zip(req.outputs, rows, strict=True)

@@ -18,6 +18,7 @@ answer, not on import.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -76,6 +77,13 @@ def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
     return GeometricBaseline(spec.baseline).predict(scan)
 
 
+def timed_baseline_points(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, float]:
+    """`baseline_points` and its run time in seconds, measured where it runs (the service's pool worker,
+    a process of its own when preprocessing runs in processes: this module imports no torch)."""
+    t0 = time.perf_counter()
+    return baseline_points(scan, spec), time.perf_counter() - t0
+
+
 def fuse(
     pred_xyz: np.ndarray, conf: np.ndarray, threshold: float, baseline_xyz: np.ndarray, gap_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -96,4 +104,4 @@ def fuse(
     return xyz, np.concatenate([kept_conf, kept_conf[nearest[ok]]]).astype(np.float32, copy=False)
 
 
-__all__ = ["FUSION_KINDS", "FusionSpec", "baseline_points", "fuse"]
+__all__ = ["FUSION_KINDS", "FusionSpec", "baseline_points", "fuse", "timed_baseline_points"]

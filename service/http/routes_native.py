@@ -61,7 +61,7 @@ PREDICT_OPENAPI: dict[str, Any] = {
 
 
 def server_timing(timing_ms: dict[str, float]) -> str:
-    keys = ("queue", "preprocess", "inference", "total")
+    keys = ("queue", "preprocess", "inference", "baseline", "total")  # baseline: fused versions only
     return ", ".join(f"{k};dur={timing_ms[k]:.2f}" for k in keys if k in timing_ms)
 
 

@@ -63,6 +63,12 @@ def test_the_service_answers_the_fused_points(fused_store: Path, real_scan: np.n
         assert_same_points(rows, want)
         assert rows.shape[0] > n_network > 0  # the network's kept points and the baseline points they confirm
         assert (rows[:, 3] >= m.confidence_threshold).all()
+        # the baseline's own run time is reported beside the stages, and counted in its histogram
+        timing = dict(part.split(";dur=") for part in r.headers["Server-Timing"].split(", "))
+        assert set(timing) == {"queue", "preprocess", "inference", "baseline", "total"}
+        assert 0 < float(timing["baseline"]) < float(timing["total"])
+        scrape = httpx.get(f"{srv.url}/metrics", timeout=10).text
+        assert f'terrain_baseline_seconds_count{{model="{DEFAULT_MODEL}",version="{FUSED[-1]}"}} 1.0' in scrape
 
         # a request's threshold cuts the network's points and with them what they confirm
         hi = httpx.post(url, params={"threshold": 0.5}, content=real_scan.tobytes(), headers=OCTET, timeout=60)
