@@ -34,7 +34,7 @@ import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, inside_volume, rasterize
+from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, rasterize
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -110,10 +110,6 @@ def _min_sq_distance_px(distance_m: float) -> int:
 
 def _rasterize(points_xyz: np.ndarray) -> np.ndarray:
     return rasterize(np.asarray(points_xyz).reshape(-1, 3))
-
-
-def _in_volume(points_xyz: np.ndarray) -> np.ndarray:
-    return inside_volume(np.asarray(points_xyz, dtype=np.float64))  # bounds compared in float64, as always
 
 
 def fit_plane_lstsq(points_xyz: np.ndarray) -> Plane:
@@ -194,8 +190,7 @@ class _Pixels:
 
 def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
     """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
-    pts = np.asarray(scan_xyz, dtype=np.float64)[:, :3]
-    pts = pts[_in_volume(pts)]
+    pts = GeometricBaseline._points_in_volume(scan_xyz)
     road, observed_nonroad, plane = _segment_in_volume(pts, _Pixels(pts), cfg)
     return pts[road], observed_nonroad, plane
 
