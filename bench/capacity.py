@@ -69,10 +69,11 @@ def replicas_for(robots: int, replica: Replica, hz: float, utilisation: float) -
     return math.ceil(robots * hz / (replica.scans_per_s * utilisation) - 1e-9)
 
 
-def table(replica: Replica, hz: float, utilisation: float, robots: list[int]) -> str:
+def table(replica: Replica, hz: float, utilisation: float, robots: list[int],
+          source: str = "bench/results/service.json") -> str:
     lines = [
         f"One replica ({replica.cpus} cores): {replica.scans_per_s:g} scans/s at {replica.clients} clients "
-        f"(bench/results/service.json, HTTP, batching on), planned at {utilisation:.0%}: "
+        f"({source}, HTTP, batching on), planned at {utilisation:.0%}: "
         f"{robots_per_replica(replica, hz, utilisation):.2f} robots at {hz:g} Hz per replica "
         f"({replica.scans_per_s / hz:.2f} at 100%). Scans of {replica.scan_points:,} points, "
         f"{replica.scan_bytes / 1e6:.1f} MB each.",
@@ -101,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         replica = replica_from_bench(json.loads(args.bench.read_text()), args.clients)
         robots = [int(x) for x in args.robots.split(",") if x]
-        print(table(replica, args.hz, args.utilisation, robots))
+        bench = args.bench.resolve()
+        source = str(bench.relative_to(REPO)) if bench.is_relative_to(REPO) else str(bench)
+        print(table(replica, args.hz, args.utilisation, robots, source))
     except (OSError, ValueError, KeyError) as e:
         print(f"capacity: {e}", file=sys.stderr)
         return 2
