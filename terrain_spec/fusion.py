@@ -42,10 +42,6 @@ class FusionSpec:
             raise ValueError(f"fusion kind must be one of {FUSION_KINDS}, got {self.kind!r}")
         if not 0.0 < self.gap_m <= 10.0:
             raise ValueError(f"fusion gap_m must be a distance in (0, 10] metres, got {self.gap_m}")
-        if self.baseline.n_points < 1:
-            raise ValueError(
-                f"fusion.baseline.n_points must be >= 1 (the most baseline points), got {self.baseline.n_points}"
-            )
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "gap_m": self.gap_m, "baseline": self.baseline.to_dict()}

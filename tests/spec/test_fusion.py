@@ -55,10 +55,15 @@ def test_nothing_kept_or_no_baseline_points_leaves_the_network_answer(kept: bool
 
 def _manifest(fusion: FusionSpec | None) -> dict[str, Any]:
     return ModelManifest(
-        name="pointr-terrain", version=10, model_file="model.pt", sha256="ab" * 32,
+        name="pointr-terrain",
+        version=10,
+        model_file="model.pt",
+        sha256="ab" * 32,
         inputs=[TensorSpec("points_xyz", "float32", (-1, 128, 3))],
         outputs=[TensorSpec("pred_xyz", "float32", (-1, 64, 3)), TensorSpec("confidence", "float32", (-1, 64))],
-        preprocess=PreprocessSpec(n_points=128, min_points=16), confidence_threshold=0.15, fusion=fusion,
+        preprocess=PreprocessSpec(n_points=128, min_points=16),
+        confidence_threshold=0.15,
+        fusion=fusion,
     ).to_dict()
 
 
@@ -85,8 +90,36 @@ def test_missing_baseline_settings_take_the_baselines_defaults() -> None:
         ({"gap_m": "far"}, "could not convert string to float: 'far'"),
         ({"baseline": {"n_point": 3072}}, "fusion.baseline has unknown settings ['n_point']"),
         ({"baseline": [1, 2]}, "fusion.baseline must be a JSON object, got list"),
-        ({"baseline": {"n_points": 0}}, "fusion.baseline.n_points must be >= 1 (the most baseline points), got 0"),
+        ({"baseline": {"n_points": 0}}, "fusion.baseline.n_points must be an integer in [1, 1048576], got 0"),
         ([1.6], "fusion must be a JSON object, got list"),
+        (
+            {"baseline": {"closing_radius_px": "15"}},
+            "fusion.baseline.closing_radius_px must be an integer in [0, 64], got '15'",
+        ),
+        (
+            {"baseline": {"closing_radius_px": 1000}},
+            "fusion.baseline.closing_radius_px must be an integer in [0, 64], got 1000",
+        ),
+        (
+            {"baseline": {"ransac_iters": True}},
+            "fusion.baseline.ransac_iters must be an integer in [1, 10000], got True",
+        ),
+        ({"baseline": {"d_y_m": -1}}, "fusion.baseline.d_y_m must be a number in [0.0, 10.0], got -1"),
+        (
+            {"baseline": {"ground_band_m": None}},
+            "fusion.baseline.ground_band_m must be a number in [0.01, 1.0], got None",
+        ),
+        ({"baseline": {"obstacle_min_m": 3.0}}, "obstacle_min_m (3.0) must be below obstacle_max_m (3.0)"),
+        (
+            {"baseline": {"directions": "up"}},
+            "fusion.baseline.directions must be one of ('global', 'local', 'both', 'none')",
+        ),
+        (
+            {"baseline": {"max_extension_m": 0}},
+            "fusion.baseline.max_extension_m must be null or a distance in (0, 100] m",
+        ),
+        ({"baseline": {"sensor_height_m": [3.0, 0.5]}}, "fusion.baseline.sensor_height_m must be [low, high] metres"),
+        ({"baseline": {"sensor_height_m": [1.0]}}, "fusion.baseline.sensor_height_m must be [low, high] metres"),
     ],
 )
 def test_a_bad_fusion_is_an_invalid_manifest_naming_what_is_wrong(fusion: Any, message: str) -> None:
