@@ -277,7 +277,8 @@ class Pipeline:
         pool = self._pool
         fusion = lm.manifest.fusion
         # A fused version's baseline needs only the raw scan: it runs beside the preprocessing, the queue
-        # and the forward, and is awaited after them, so that its ~0.1 s overlaps the network's path.
+        # and the forward, and is awaited after them. In pool threads it shares the GIL with the
+        # preprocessing; starting it later was measured no better (docs/performance.md).
         base_fut = None if fusion is None else loop.run_in_executor(pool, timed_baseline_points, points, fusion)
         try:
             try:
