@@ -16,7 +16,8 @@ class ServerTiming:
     """The server's own breakdown of one request, in milliseconds (None where the server sent none).
 
     Parsed from the HTTP `Server-Timing` header or the Zenoh attachment's `timing_ms`; phases other than
-    the four of the contract land in `other`.
+    those of the contract land in `other`. `baseline_ms` is a fused version's baseline (None otherwise),
+    which runs beside the other phases: the phases do not add up to the total.
     """
 
     queue_ms: float | None = None
@@ -24,6 +25,7 @@ class ServerTiming:
     inference_ms: float | None = None
     total_ms: float | None = None
     other: Mapping[str, float] = field(default_factory=dict)
+    baseline_ms: float | None = None
 
     def as_dict(self) -> dict[str, float]:
         """All phases that were reported, as {name: ms}."""
@@ -33,6 +35,7 @@ class ServerTiming:
                 ("queue", self.queue_ms),
                 ("preprocess", self.preprocess_ms),
                 ("inference", self.inference_ms),
+                ("baseline", self.baseline_ms),
                 ("total", self.total_ms),
             )
             if v is not None

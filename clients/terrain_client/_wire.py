@@ -145,6 +145,7 @@ def _timing_from_dict(phases: Mapping[str, Any]) -> ServerTiming:
         preprocess_ms=clean.pop("preprocess", None),
         inference_ms=clean.pop("inference", None),
         total_ms=clean.pop("total", None),
+        baseline_ms=clean.pop("baseline", None),
         other=clean,
     )
 

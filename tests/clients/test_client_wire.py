@@ -42,7 +42,13 @@ def _rows(*cols: np.ndarray) -> bytes:
 def test_server_timing_header_of_the_contract_is_parsed_in_ms():
     t = parse_server_timing("queue;dur=1.2, preprocess;dur=18.0, inference;dur=25.0, total;dur=45.3")
     assert (t.queue_ms, t.preprocess_ms, t.inference_ms, t.total_ms) == (1.2, 18.0, 25.0, 45.3)
-    assert t.other == {}
+    assert t.other == {} and t.baseline_ms is None
+
+
+def test_a_fused_versions_baseline_timing_is_its_own_phase():
+    t = parse_server_timing("queue;dur=1.2, preprocess;dur=18.0, inference;dur=25.0, baseline;dur=21.5, total;dur=47.1")
+    assert t.baseline_ms == 21.5 and t.other == {}
+    assert list(t.as_dict()) == ["queue", "preprocess", "inference", "baseline", "total"]
 
 
 def test_server_timing_keeps_unknown_phases_and_skips_malformed_ones():
