@@ -166,8 +166,9 @@ def fit_ground_plane(points_xyz: np.ndarray, cfg: BaselineConfig) -> Plane:
     with np.errstate(divide="ignore", invalid="ignore"):
         a, b = -n[:, 0] / n[:, 2], -n[:, 1] / n[:, 2]
         c = np.array([float(pi[0] @ ni / ni[2]) if k else 0.0 for pi, ni, k in zip(p, n, ok, strict=True)])
-    z = a[:, None] * low[None, :, 0] + b[:, None] * low[None, :, 1] + c[:, None]  # (I, C), as Plane.z
-    inliers = np.where(ok, np.sum(np.abs(low[None, :, 2] - z) < cfg.ground_band_m, axis=1), -1)
+    with np.errstate(invalid="ignore"):  # the rejected (vertical) candidates' NaN rows are never chosen
+        z = a[:, None] * low[None, :, 0] + b[:, None] * low[None, :, 1] + c[:, None]  # (I, C), as Plane.z
+        inliers = np.where(ok, np.sum(np.abs(low[None, :, 2] - z) < cfg.ground_band_m, axis=1), -1)
     i = int(np.argmax(inliers))
     best = Plane(float(a[i]), float(b[i]), float(c[i]))
     keep = np.abs(low[:, 2] - best.z(low[:, 0], low[:, 1])) < cfg.ground_band_m
@@ -364,7 +365,8 @@ def _cells_to_points(cells: np.ndarray, plane: Plane, n_points: int) -> np.ndarr
         import fpsample
 
         flat = np.ascontiguousarray(np.column_stack([x, y, np.zeros_like(x)]), dtype=np.float32)
-        pts = pts[np.asarray(fpsample.bucket_fps_kdline_sampling(flat, n_points, 7, start_idx=0), dtype=np.int64)]
+        height = min(7, len(pts).bit_length() - 1)  # fpsample needs 2^h <= the cells (a small n_points, few cells)
+        pts = pts[np.asarray(fpsample.bucket_fps_kdline_sampling(flat, n_points, height, start_idx=0), dtype=np.int64)]
     return pts
 
 

@@ -211,3 +211,14 @@ def test_local_direction_follows_a_rotated_strip(angle_deg: float) -> None:
     local, coherent = B.local_directions(road, walls, unknown, B.BaselineConfig())
     assert coherent[128, 128]
     assert abs(local[128, 128] @ u) > np.cos(np.deg2rad(2.0))
+
+
+@pytest.mark.parametrize("n_cells", [65, 100, 127, 128, 600])
+def test_more_cells_than_n_points_are_subsampled_even_when_they_are_few(n_cells: int) -> None:
+    # fpsample's bucket sampler needs 2^h <= its points: with a small n_points, 65-127 cells used to raise
+    cells = np.zeros((256, 256), dtype=bool)
+    cells.ravel()[np.random.default_rng(n_cells).choice(256 * 256, n_cells, replace=False)] = True
+    pts = B._cells_to_points(cells, B.Plane(0.0, 0.0, -1.73), n_points=64)
+    assert pts.shape == (64, 3) and pts.dtype == np.float32
+    assert len({tuple(p) for p in pts.tolist()}) == 64  # distinct cell centres, on the plane
+    np.testing.assert_allclose(pts[:, 2], -1.73, rtol=1e-6)
