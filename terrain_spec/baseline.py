@@ -34,7 +34,7 @@ import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, rasterize
+from terrain_spec.grid import BEV_PIXEL_M, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, pixels_image, rasterize
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -183,10 +183,7 @@ class _Pixels:
         self.i, self.j, self.inside = bev_pixels(pts)
 
     def image(self, mask: np.ndarray | None = None) -> np.ndarray:
-        on = self.inside if mask is None else self.inside & mask
-        img = np.zeros(BEV_SHAPE, dtype=bool)
-        img[self.i[on], self.j[on]] = True
-        return img
+        return pixels_image(self.i, self.j, self.inside if mask is None else self.inside & mask)
 
 
 def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:

@@ -58,8 +58,8 @@ class FusionSpec:
         if unknown:
             raise ValueError(f"fusion.baseline has unknown settings {unknown}; expected some of {sorted(names)}")
         known = dict(raw)
-        if known.get("sensor_height_m") is not None:
-            known["sensor_height_m"] = tuple(float(v) for v in known["sensor_height_m"])
+        if isinstance(known.get("sensor_height_m"), list):  # JSON's array; BaselineConfig checks its values
+            known["sensor_height_m"] = tuple(known["sensor_height_m"])
         # absent keys take the dataclass defaults
         return cls(
             kind=str(d.get("kind", cls.kind)), gap_m=float(d.get("gap_m", cls.gap_m)), baseline=BaselineConfig(**known)

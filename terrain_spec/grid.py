@@ -39,9 +39,13 @@ def bev_pixels(points_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def rasterize(points_xyz: np.ndarray) -> np.ndarray:
     """(256, 256) bool image: the pixels holding at least one of the points."""
-    i, j, inside = bev_pixels(points_xyz)
+    return pixels_image(*bev_pixels(points_xyz))
+
+
+def pixels_image(i: np.ndarray, j: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """(256, 256) bool image of the pixels (i, j) of `bev_pixels` where `on` (e.g. its `inside`)."""
     img = np.zeros(BEV_SHAPE, dtype=bool)
-    img[i[inside], j[inside]] = True
+    img[i[on], j[on]] = True
     return img
 
 
