@@ -43,7 +43,7 @@ from service_proc import ServiceProcess  # noqa: E402
 
 from service.contract import FIELDS, PredictResult, decode_points  # noqa: E402
 from service.pipeline import format_rows  # noqa: E402
-from terrain_spec import ModelManifest, PreprocessSpec, baseline_points, fuse  # noqa: E402
+from terrain_spec import ModelManifest, PreprocessSpec, baseline_evidence, fuse  # noqa: E402
 from terrain_spec.preprocess import count_nonfinite, crop_roi, fps_indices, preprocess, voxel_first  # noqa: E402
 from terrain_spec.store import latest_version  # noqa: E402
 
@@ -164,10 +164,10 @@ def in_process(model_dir: Path, repeats: int, threads: int) -> dict[str, Any]:
     }
     if manifest.fusion is not None:  # a fused version: its baseline runs beside the stages above, then the fusion
         fusion = manifest.fusion
-        base_xyz = baseline_points(points, fusion)
-        stages["baseline (fused; beside the rest)"] = median_ms(lambda: baseline_points(points, fusion), repeats)
+        base_xyz, veto_bev = baseline_evidence(points, fusion)
+        stages["baseline (fused; beside the rest)"] = median_ms(lambda: baseline_evidence(points, fusion), repeats)
         stages["fuse"] = median_ms(
-            lambda: fuse(pred_np, conf_np, manifest.confidence_threshold, base_xyz, fusion.gap_m), repeats)
+            lambda: fuse(pred_np, conf_np, manifest.confidence_threshold, base_xyz, fusion.gap_m, veto_bev), repeats)
     split = module_breakdown(model, model_dir / manifest.model_file, batch, depth=2)
     total = sum(split.values())
     forward_split = {k: round(v / total * stages["forward (batch 1)"], 3) for k, v in split.items()}

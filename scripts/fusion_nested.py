@@ -12,7 +12,9 @@ those outputs. Outer fold i is scored at the pair its inner curves choose (maxim
 over the baseline on the eight judged means, terrain/train/nested.py); the final pair is chosen on the
 outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
 `--baseline KEY=VALUE` changes the fusion's baseline (v11: directions=none); the means are always judged
-against the default baseline. Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
+against the default baseline. `--veto seen-nonroad` (v12) drops the network's points where the scan sees
+something that is not road, before the fusion and at gap 0 too (terrain_spec/fusion.py).
+Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
 with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
 
@@ -33,8 +35,17 @@ from scripts.heldout_sweep import parse_thresholds  # noqa: E402
 from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
 from terrain.train.eval_report import better  # noqa: E402
 from terrain.train.nested import JUDGED, judged_mean, margins, maximin  # noqa: E402
-from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_points, fuse, preprocess  # noqa: E402
+from terrain_spec import (  # noqa: E402
+    FusionSpec,
+    PreprocessError,
+    PreprocessSpec,
+    baseline_evidence,
+    baseline_points,
+    fuse,
+    preprocess,
+)
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
+from terrain_spec.fusion import VETOES  # noqa: E402
 
 
 def key(gap_m: float, threshold: float) -> str:
@@ -43,7 +54,7 @@ def key(gap_m: float, threshold: float) -> str:
 
 def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec,
                 gaps: tuple[float, ...], thresholds: tuple[float, ...],
-                baseline: dict[str, Any]) -> tuple[dict[str, Any], dict[str, float]]:
+                baseline: dict[str, Any], veto: str = "none") -> tuple[dict[str, Any], dict[str, float]]:
     """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means).
     `baseline`: settings of the fusion's baseline (BaselineConfig fields); the reference baseline that
     the means are judged against is always the default one."""
@@ -55,7 +66,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
     model, _ = load_model(checkpoint)
     cache = TargetCache(cache_root)
     reference = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
-    fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": model.cfg.n_predicted, **baseline}))
+    fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": model.cfg.n_predicted, **baseline}), veto=veto)
     rows: dict[str, list[dict[str, float]]] = {key(g, t): [] for g in gaps for t in thresholds}
     base_rows = []
     for i, entry in enumerate(cache.entries):
@@ -64,7 +75,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
         sample = cache.load(i)
         ref_xyz = baseline_points(sample.scan_xyzi, reference)
         base_rows.append(scene_metrics(ref_xyz, sample))
-        base_xyz = ref_xyz if fusion == reference else baseline_points(sample.scan_xyzi, fusion)
+        base_xyz, veto_bev = baseline_evidence(sample.scan_xyzi, fusion)
         try:
             points = preprocess(sample.scan_xyzi, spec).points_xyz
         except PreprocessError:
@@ -75,7 +86,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
             pred, conf = p[0].numpy(), c[0].numpy()
         for g in gaps:
             for t in thresholds:
-                fused = pred[conf >= t] if g == 0 else fuse(pred, conf, t, base_xyz, g)[0]
+                fused = fuse(pred, conf, t, base_xyz, g, veto_bev)[0]  # g = 0: the kept points alone
                 rows[key(g, t)].append(scene_metrics(fused.astype(np.float64), sample))
     return {k: aggregate(r) for k, r in rows.items()}, aggregate(base_rows)
 
@@ -87,14 +98,15 @@ def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tu
 
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
-               thresholds: tuple[float, ...], baseline: dict[str, Any]) -> dict[str, Any]:
+               thresholds: tuple[float, ...], baseline: dict[str, Any], veto: str = "none") -> dict[str, Any]:
     record = json.loads((run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
     out: dict[str, Any] = {}
     for name, fold in sorted(record["runs"].items()):
         if name == "final" or "test" not in fold:
             continue
-        curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds, baseline)
+        curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds, baseline,
+                                  veto)
         out[name] = {"test": fold["test"], "curve": curve, "baseline": base}
         print(f"{run.name}/{name} {fold['test']} scored", flush=True)
     return out
@@ -110,6 +122,8 @@ def main() -> int:
     p.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE",
                    help="a setting of the fusion's baseline (BaselineConfig), e.g. directions=none; the "
                    "reference baseline stays the default")
+    p.add_argument("--veto", default="none", choices=VETOES,
+                   help="drop the network's points where the scan sees something that is not road (v12: seen-nonroad)")
     p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()
@@ -118,10 +132,11 @@ def main() -> int:
     baseline = parse_overrides(args.baseline, BaselineConfig)
     gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
     spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
-    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline)
+    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, args.veto)
     folds: dict[str, Any] = {}
     for name, fold in outer.items():
-        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds, baseline)
+        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds, baseline,
+                           args.veto)
         inner_seqs = sorted(s for f in inner.values() for s in f["test"])
         if set(inner_seqs) & set(fold["test"]):
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
@@ -138,6 +153,7 @@ def main() -> int:
     gap_final, thr_final = (float(v) for v in final.split("@"))
     (args.run / args.sweep_out).write_text(json.dumps(
         {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
+         "veto": args.veto,
          "outer": outer,
          "inner": {n: f.pop("inner") for n, f in folds.items()}}, indent=1) + "\n")
 
@@ -163,6 +179,7 @@ def main() -> int:
             "final_threshold": thr_final,
             "final_gap_m": gap_final,
             "fusion_baseline": baseline,  # the fusion's baseline settings beyond the default (n_points = M)
+            "fusion_veto": args.veto,
             # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
             "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
             "threshold_rule": "nested cross-validation over (fusion gap, threshold), maximin relative margin over "

@@ -28,7 +28,7 @@ import torch
 
 from service.errors import ServiceError
 from service.metrics import UNKNOWN_MODEL_LABEL, Metrics
-from terrain_spec import ManifestError, ModelManifest, baseline_points, fuse
+from terrain_spec import ManifestError, ModelManifest, baseline_evidence, fuse
 from terrain_spec.store import load_torchscript, probe_batch, version_numbers
 
 log = logging.getLogger("service.model_store")
@@ -147,8 +147,8 @@ def load_version(name: str, version_dir: Path, warmup_batch_sizes: tuple[int, ..
         try:
             scan = synthetic_batch(manifest, 1)[0]
             pred, conf = (t[0].numpy() for t in out)
-            base_xyz = baseline_points(scan, manifest.fusion)
-            fuse(pred, conf, manifest.confidence_threshold, base_xyz, manifest.fusion.gap_m)
+            base_xyz, veto_bev = baseline_evidence(scan, manifest.fusion)
+            fuse(pred, conf, manifest.confidence_threshold, base_xyz, manifest.fusion.gap_m, veto_bev)
         except Exception as exc:
             raise VersionRefused("fusion_failed", f"{version_dir}: the fusion with the baseline failed: {exc}") from exc
     return LoadedModel(name=name, version=version, manifest=manifest, module=module, path=version_dir, fingerprint=fp)
@@ -236,7 +236,9 @@ class ModelStore:
             "n_predicted": m.n_predicted,
             "max_points": m.max_points,
             "confidence_threshold": m.confidence_threshold,
-            "fusion": None if m.fusion is None else {"kind": m.fusion.kind, "gap_m": m.fusion.gap_m},
+            "fusion": None
+            if m.fusion is None
+            else {"kind": m.fusion.kind, "gap_m": m.fusion.gap_m, "veto": m.fusion.veto},
         }
 
     # --- syncing with the folder ---

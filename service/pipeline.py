@@ -50,7 +50,7 @@ from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
 from service.model_store import LoadedModel, ModelStore
 from terrain_spec import Preprocessed, PreprocessError, fuse, preprocess
-from terrain_spec.fusion import timed_baseline_points
+from terrain_spec.fusion import timed_baseline
 
 __all__ = ["Pipeline"]
 
@@ -279,7 +279,7 @@ class Pipeline:
         # A fused version's baseline needs only the raw scan: it runs beside the preprocessing, the queue
         # and the forward, and is awaited after them. In pool threads it shares the GIL with the
         # preprocessing; starting it later was measured no better (docs/performance.md).
-        base_fut = None if fusion is None else loop.run_in_executor(pool, timed_baseline_points, points, fusion)
+        base_fut = None if fusion is None else loop.run_in_executor(pool, timed_baseline, points, fusion)
         try:
             try:
                 pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
@@ -303,9 +303,9 @@ class Pipeline:
             thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
             baseline_s = None
             if base_fut is not None and fusion is not None:
-                base_xyz, baseline_s = await base_fut
+                base_xyz, veto_bev, baseline_s = await base_fut
                 self.metrics.baseline.labels(*labels).observe(baseline_s)
-                pred, conf = fuse(pred, conf, thr, base_xyz, fusion.gap_m)
+                pred, conf = fuse(pred, conf, thr, base_xyz, fusion.gap_m, veto_bev)
         finally:
             if base_fut is not None and not base_fut.done():
                 base_fut.cancel()  # an error answered first: its baseline is not wanted

@@ -8,7 +8,7 @@ depends on numpy and fpsample, and on scipy for the baseline (loaded when it fir
 no training code.
 """
 
-from terrain_spec.fusion import FusionSpec, baseline_points, fuse
+from terrain_spec.fusion import FusionSpec, baseline_evidence, baseline_points, fuse
 from terrain_spec.manifest import MANIFEST_FORMAT_VERSION, ManifestError, ModelManifest, TensorSpec, sha256_file
 from terrain_spec.preprocess import Preprocessed, PreprocessError, PreprocessSpec, preprocess
 from terrain_spec.scan import SCAN_FIELDS_XYZ, SCAN_FIELDS_XYZI, ScanFormatError, decode_scan, encode_scan
@@ -25,6 +25,7 @@ __all__ = [
     "Preprocessed",
     "ScanFormatError",
     "TensorSpec",
+    "baseline_evidence",
     "baseline_points",
     "decode_scan",
     "encode_scan",

@@ -380,10 +380,19 @@ class GeometricBaseline:
 
     def predict(self, scan: np.ndarray) -> np.ndarray:
         """Label-free: the visible road comes from ground segmentation of the scan itself."""
+        return self.predict_with_nonroad(scan)[0]
+
+    def predict_with_nonroad(self, scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`predict`'s points and the (256, 256) bool pixels where the scan sees something that is not
+        road: a return off the road region, or an obstacle (`obstacle_min_m` .. `obstacle_max_m` above the
+        ground plane). No hidden road can be there (a fusion's veto, terrain_spec/fusion.py). Where the
+        scan shows no road at all (no ground plane at the sensor's height, say), it cannot tell road from
+        anything else, and no pixel is named."""
         pts = self._points_in_volume(scan)
         px = _Pixels(pts)
         road, observed_nonroad, plane = _segment_in_volume(pts, px, self.config)
-        return self._extend(px, px.image(road), observed_nonroad, plane)
+        points = self._extend(px, px.image(road), observed_nonroad, plane)
+        return points, observed_nonroad if road.any() else np.zeros_like(observed_nonroad)
 
     def predict_from_road(self, scan: np.ndarray, road_xyz: np.ndarray) -> np.ndarray:
         """Privileged: the visible road is given, e.g. the labelled road points X of a cache sample."""

@@ -11,9 +11,14 @@ loses precision; keeping those near them wins every metric). So a fused answer i
     answer    = kept + confirmed; a confirmed point carries its nearest kept point's confidence,
 
 so a client that raises the threshold on the answer drops a confirmed point with the point that
-confirmed it. Declared by a manifest's `fusion` (absent: the network's points alone) and run by the
-service and by `terrain-model eval` alike. numpy + scipy, no torch; scipy loads on the first fused
-answer, not on import.
+confirmed it. With `veto: "seen-nonroad"` (v12), a network point on a pixel where the scan itself sees
+something that is not road (a return off the baseline's road region, or an obstacle above the ground
+plane: a parked car, a hedge, a wall) is dropped before anything else: hidden road cannot be where the
+scan sees a car standing. The baseline's segmentation finds those pixels anyway, so the veto costs
+nothing more (docs/model.md, v12: most of the network's errors on judged columns were there).
+
+Declared by a manifest's `fusion` (absent: the network's points alone) and run by the service and by
+`terrain-model eval` alike. numpy + scipy, no torch; scipy loads on the first fused answer, not on import.
 """
 
 from __future__ import annotations
@@ -27,6 +32,9 @@ import numpy as np
 from terrain_spec.baseline_config import BaselineConfig
 
 FUSION_KINDS = ("baseline-agreement",)
+# "none": the network's points are kept by confidence alone; "seen-nonroad": and not on a pixel where
+# the scan sees something that is not road (GeometricBaseline.predict_with_nonroad)
+VETOES = ("none", "seen-nonroad")
 
 
 @dataclass(frozen=True)
@@ -36,20 +44,31 @@ class FusionSpec:
     kind: str = "baseline-agreement"
     gap_m: float = 1.6  # a baseline point is confirmed by a kept network point this close (x, y), metres
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    veto: str = "none"  # VETOES: which of the network's points are dropped before the fusion
 
     def __post_init__(self) -> None:
         if self.kind not in FUSION_KINDS:
             raise ValueError(f"fusion kind must be one of {FUSION_KINDS}, got {self.kind!r}")
         if not 0.0 < self.gap_m <= 10.0:
             raise ValueError(f"fusion gap_m must be a distance in (0, 10] metres, got {self.gap_m}")
+        if self.veto not in VETOES:
+            raise ValueError(f"fusion veto must be one of {VETOES}, got {self.veto!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "gap_m": self.gap_m, "baseline": self.baseline.to_dict()}
+        d: dict[str, Any] = {"kind": self.kind, "gap_m": self.gap_m, "baseline": self.baseline.to_dict()}
+        if self.veto != "none":  # a version without a veto (v10, v11) writes the manifest it always did
+            d["veto"] = self.veto
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FusionSpec:
         if not isinstance(d, dict):
             raise ValueError(f"fusion must be a JSON object, got {type(d).__name__}")
+        unknown_keys = sorted(set(d) - {"kind", "gap_m", "baseline", "veto"})
+        if unknown_keys:
+            raise ValueError(
+                f"fusion has unknown keys {unknown_keys}; expected some of ['baseline', 'gap_m', 'kind', 'veto']"
+            )
         raw = d.get("baseline", {})
         if not isinstance(raw, dict):
             raise ValueError(f"fusion.baseline must be a JSON object, got {type(raw).__name__}")
@@ -61,36 +80,67 @@ class FusionSpec:
         if isinstance(known.get("sensor_height_m"), list):  # JSON's array; BaselineConfig checks its values
             known["sensor_height_m"] = tuple(known["sensor_height_m"])
         # absent keys take the dataclass defaults
+        veto = d.get("veto", "none")
+        if not isinstance(veto, str):
+            raise ValueError(f"fusion veto must be one of {VETOES}, got {veto!r}")
         return cls(
-            kind=str(d.get("kind", cls.kind)), gap_m=float(d.get("gap_m", cls.gap_m)), baseline=BaselineConfig(**known)
+            kind=str(d.get("kind", cls.kind)),
+            gap_m=float(d.get("gap_m", cls.gap_m)),
+            baseline=BaselineConfig(**known),
+            veto=veto,
         )
+
+
+def baseline_evidence(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 3+) raw scan -> ((K, 3) float32 baseline points, K <= spec.baseline.n_points; the (256, 256) bool
+    veto pixels, or None when `spec.veto` is "none"). Deterministic."""
+    from terrain_spec.baseline import GeometricBaseline
+
+    points, seen_nonroad = GeometricBaseline(spec.baseline).predict_with_nonroad(scan)
+    return points, (seen_nonroad if spec.veto == "seen-nonroad" else None)
 
 
 def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
     """(N, 3+) raw scan -> (K, 3) float32 baseline points, K <= spec.baseline.n_points (deterministic)."""
-    from terrain_spec.baseline import GeometricBaseline
-
-    return GeometricBaseline(spec.baseline).predict(scan)
+    return baseline_evidence(scan, spec)[0]
 
 
-def timed_baseline_points(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, float]:
-    """`baseline_points` and its run time in seconds, measured where it runs (the service's pool worker,
+def timed_baseline(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """`baseline_evidence` and its run time in seconds, measured where it runs (the service's pool worker,
     a process of its own when preprocessing runs in processes: this module imports no torch)."""
     t0 = time.perf_counter()
-    return baseline_points(scan, spec), time.perf_counter() - t0
+    points, veto_bev = baseline_evidence(scan, spec)
+    return points, veto_bev, time.perf_counter() - t0
+
+
+def vetoed(points_xyz: np.ndarray, veto_bev: np.ndarray) -> np.ndarray:
+    """(M,) bool: the points of (M, 3) whose bird's-eye-view pixel is set in the (256, 256) `veto_bev`.
+    Points outside the grid are never vetoed (nothing there is known)."""
+    from terrain_spec.grid import bev_pixels
+
+    i, j, inside = bev_pixels(points_xyz)
+    return inside & veto_bev[i, j]
 
 
 def fuse(
-    pred_xyz: np.ndarray, conf: np.ndarray, threshold: float, baseline_xyz: np.ndarray, gap_m: float
+    pred_xyz: np.ndarray,
+    conf: np.ndarray,
+    threshold: float,
+    baseline_xyz: np.ndarray,
+    gap_m: float,
+    veto_bev: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M, 3) network points, (M,) confidences, the (K, 3) baseline points -> (kept + confirmed points
     (M', 3) float32, their (M',) confidences), every confidence >= threshold. The kept network points
-    come first, in their order."""
+    come first, in their order. `veto_bev` ((256, 256) bool, `baseline_evidence`): no network point on a
+    set pixel is kept, nor confirms a baseline point. `gap_m` 0: the kept points alone."""
     from scipy.spatial import cKDTree
 
     keep = conf >= threshold
+    if veto_bev is not None:
+        keep &= ~vetoed(pred_xyz, veto_bev)
     kept_xyz, kept_conf = pred_xyz[keep], conf[keep]
-    if kept_xyz.shape[0] == 0 or baseline_xyz.shape[0] == 0:
+    if kept_xyz.shape[0] == 0 or baseline_xyz.shape[0] == 0 or gap_m <= 0:
         return kept_xyz.astype(np.float32, copy=False), kept_conf.astype(np.float32, copy=False)
     dist, nearest = cKDTree(kept_xyz[:, :2].astype(np.float64)).query(
         baseline_xyz[:, :2].astype(np.float64), distance_upper_bound=gap_m + 1e-9
@@ -100,4 +150,13 @@ def fuse(
     return xyz, np.concatenate([kept_conf, kept_conf[nearest[ok]]]).astype(np.float32, copy=False)
 
 
-__all__ = ["FUSION_KINDS", "FusionSpec", "baseline_points", "fuse", "timed_baseline_points"]
+__all__ = [
+    "FUSION_KINDS",
+    "VETOES",
+    "FusionSpec",
+    "baseline_evidence",
+    "baseline_points",
+    "fuse",
+    "timed_baseline",
+    "vetoed",
+]

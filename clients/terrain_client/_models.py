@@ -88,7 +88,7 @@ class ModelInfo:
     metrics: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     max_points: int = 0  # the most points one answer holds: M, plus a fused version's baseline points
-    fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m"} of a fused version (v10 on), else None
+    fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m", "veto"} of a fused version (v10 on), else None
 
     @classmethod
     def from_json(cls, obj: Mapping[str, Any]) -> ModelInfo:

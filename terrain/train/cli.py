@@ -21,6 +21,7 @@ from typing import Any
 from terrain.model.config import ModelConfig
 from terrain.model.loss import LossConfig
 from terrain.train.overrides import parse_overrides
+from terrain_spec.fusion import VETOES
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -132,6 +133,13 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="a setting of the fused baseline (BaselineConfig), e.g. directions=none (with --fusion-gap-m)",
     )
+    p.add_argument(
+        "--fusion-veto",
+        choices=VETOES,
+        default="none",
+        help="seen-nonroad: drop the network's points where the scan sees something that is not road "
+        "(terrain_spec/fusion.py; with --fusion-gap-m)",
+    )
 
 
 def _run_export(args: argparse.Namespace) -> int:
@@ -145,7 +153,7 @@ def _run_export(args: argparse.Namespace) -> int:
     fusion = None
     if args.fusion_gap_m is not None:
         settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
-        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings))
+        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto)
     spec = PreprocessSpec(n_points=model.cfg.n_points, **parse_overrides(args.preprocess, PreprocessSpec))
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]

@@ -29,7 +29,7 @@ import numpy as np
 
 from terrain.model.metrics import scene_metrics
 from terrain.train.eval_report import CacheResult, Predictor, fmt, write_outputs
-from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_points, fuse, preprocess
+from terrain_spec import FusionSpec, PreprocessError, PreprocessSpec, baseline_evidence, fuse, preprocess
 from terrain_spec.baseline import BaselineConfig, GeometricBaseline
 
 DEFAULT_STORE = "model_store"
@@ -58,8 +58,8 @@ class _TorchPredictor:
             pred, conf = self.module(torch.from_numpy(points).unsqueeze(0))  # (1, M, 3), (1, M)
         pred_xyz, conf_m = pred[0].numpy(), conf[0].numpy()
         if self.fusion is not None:
-            base_xyz = baseline_points(scan, self.fusion)
-            return fuse(pred_xyz, conf_m, self.threshold, base_xyz, self.fusion.gap_m)[0]
+            base_xyz, veto_bev = baseline_evidence(scan, self.fusion)
+            return fuse(pred_xyz, conf_m, self.threshold, base_xyz, self.fusion.gap_m, veto_bev)[0]
         return pred_xyz[conf_m >= self.threshold].astype(np.float32)
 
     def predict(self, sample: Any) -> np.ndarray:

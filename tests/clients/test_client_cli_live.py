@@ -45,6 +45,8 @@ def test_models_and_health(service):
     info = httpx.get(service.url + "/v1/models").json()["models"][0]
     assert f"\tmax_points={info['max_points']}\t" in r.stdout
     assert ("\tfused_with_baseline_within_m=" in r.stdout) == (info["fusion"] is not None)
+    veto = (info["fusion"] or {}).get("veto", "none")
+    assert (f"\tveto={veto}" in r.stdout) == (veto != "none")
     r = run("health", "--url", service.url)
     assert r.returncode == 0 and json.loads(r.stdout) == {"url": service.url, "live": True, "ready": True}
 

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from svc_testlib import make_settings, serve
 
 from service.config import DEFAULT_MODEL, DEFAULT_MODEL_STORE
-from terrain_spec import ModelManifest, baseline_points, fuse, preprocess
+from terrain_spec import ModelManifest, baseline_evidence, baseline_points, fuse, preprocess
 from terrain_spec.store import load_torchscript, version_numbers
 
 OCTET = {"Content-Type": "application/octet-stream"}
@@ -41,7 +41,8 @@ def offline(store: Path, scan: np.ndarray, threshold: float | None = None) -> tu
     with torch.inference_mode():
         pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).points_xyz)[None])
     thr = m.confidence_threshold if threshold is None else threshold
-    xyz, c = fuse(pred[0].numpy(), conf[0].numpy(), thr, baseline_points(scan, m.fusion), m.fusion.gap_m)
+    base_xyz, veto_bev = baseline_evidence(scan, m.fusion)  # veto_bev None unless the manifest has a veto
+    xyz, c = fuse(pred[0].numpy(), conf[0].numpy(), thr, base_xyz, m.fusion.gap_m, veto_bev)
     return np.concatenate([xyz, c[:, None]], axis=1), int((conf[0] >= thr).sum())
 
 

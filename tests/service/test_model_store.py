@@ -160,7 +160,7 @@ def test_a_fused_version_runs_its_baseline_before_it_serves(store: Path, monkeyp
     def broken(scan: np.ndarray, spec: object) -> np.ndarray:
         raise RuntimeError("no ground plane solver")
 
-    monkeypatch.setattr("service.model_store.baseline_points", broken)
+    monkeypatch.setattr("service.model_store.baseline_evidence", broken)
     _fused(copy_version(store, 1, 2))
     report = ms.scan()
     assert report.refused[0][:2] == (FIXTURE_MODEL, 2) and "the fusion with the baseline failed" in report.refused[0][2]

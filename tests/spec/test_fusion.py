@@ -120,6 +120,9 @@ def test_missing_baseline_settings_take_the_baselines_defaults() -> None:
         ),
         ({"baseline": {"sensor_height_m": [3.0, 0.5]}}, "fusion.baseline.sensor_height_m must be [low, high] metres"),
         ({"baseline": {"sensor_height_m": [1.0]}}, "fusion.baseline.sensor_height_m must be [low, high] metres"),
+        ({"veto": "cars"}, "fusion veto must be one of ('none', 'seen-nonroad'), got 'cars'"),
+        ({"veto": True}, "fusion veto must be one of ('none', 'seen-nonroad'), got True"),
+        ({"gap": 1.2}, "fusion has unknown keys ['gap']; expected some of ['baseline', 'gap_m', 'kind', 'veto']"),
     ],
 )
 def test_a_bad_fusion_is_an_invalid_manifest_naming_what_is_wrong(fusion: Any, message: str) -> None:
@@ -168,3 +171,70 @@ def test_the_manifest_reads_back_through_json_and_defaults_the_gap() -> None:
     assert ModelManifest.from_dict(_manifest(None) | {"fusion": {}}).fusion == FusionSpec()
     with pytest.raises(ManifestError, match=r"fusion gap_m must be a distance in \(0, 10\] metres, got 10.5"):
         ModelManifest.from_dict(_manifest(None) | {"fusion": {"gap_m": 10.5}})
+
+
+def _street_with_a_parked_car() -> np.ndarray:
+    """A flat road 1.73 m below the sensor (x 0-20 m, |y| < 3.5 m) and a car-sized box standing on it at
+    x 10-14 m, y 1-3 m (its roof and sides 0.5-1.5 m above the road)."""
+    xs, ys = np.meshgrid(np.arange(0.05, 20.0, 0.1), np.arange(-3.45, 3.5, 0.1), indexing="ij")
+    road = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, -1.73)])
+    road = road[~((road[:, 0] > 10) & (road[:, 0] < 14) & (road[:, 1] > 1) & (road[:, 1] < 3))]
+    cx, cy = np.meshgrid(np.arange(10.05, 14.0, 0.1), np.arange(1.05, 3.0, 0.1), indexing="ij")
+    roof = np.column_stack([cx.ravel(), cy.ravel(), np.full(cx.size, -0.3)])
+    return np.concatenate([road, roof]).astype(np.float32)
+
+
+def test_the_veto_pixels_are_where_the_scan_sees_an_obstacle_and_the_points_stay_the_baselines() -> None:
+    from terrain_spec import baseline_evidence
+    from terrain_spec.baseline import GeometricBaseline
+    from terrain_spec.grid import rasterize
+
+    scan = _street_with_a_parked_car()
+    spec = FusionSpec(baseline=BaselineConfig(n_points=800), veto="seen-nonroad")
+    points, veto_bev = baseline_evidence(scan, spec)
+    np.testing.assert_array_equal(points, GeometricBaseline(spec.baseline).predict(scan))  # the same points
+    assert veto_bev is not None and veto_bev.shape == (256, 256) and veto_bev.dtype == np.bool_
+    roof = rasterize(scan[scan[:, 2] > -1.0])
+    assert (veto_bev == roof).all()  # the car's pixels, and no road pixel
+    # no veto asked for: the same points, no pixels
+    plain_points, none = baseline_evidence(scan, FusionSpec(baseline=BaselineConfig(n_points=800)))
+    assert none is None and np.array_equal(plain_points, points)
+
+
+def test_a_vetoed_network_point_is_dropped_and_confirms_nothing() -> None:
+    from terrain_spec.fusion import vetoed
+
+    veto = np.zeros((256, 256), dtype=bool)
+    veto[50:70, 133:143] = True  # x 10-14 m, y 1-3 m: the parked car's pixels
+    pred = _pts((12.0, 2.0), (12.0, 0.5), (25.0, 0.0), (-1.0, 2.0))  # on the car, beside it, far, behind the grid
+    assert vetoed(pred, veto).tolist() == [True, False, False, False]
+    conf = np.full(4, 0.9, dtype=np.float32)
+    base = _pts((12.5, 3.0), (12.0, -0.5))  # near the vetoed point only; near the one beside the car
+    xyz, c = fuse(pred, conf, 0.1, base, gap_m=1.2, veto_bev=veto)
+    np.testing.assert_array_equal(xyz, _pts((12.0, 0.5), (25.0, 0.0), (-1.0, 2.0), (12.0, -0.5)))
+    assert c.tolist() == pytest.approx([0.9] * 4)
+    # without the veto the point on the car stays and confirms the baseline point beside it
+    assert fuse(pred, conf, 0.1, base, gap_m=1.2)[0].shape == (6, 3)
+    # a zero gap: the kept points alone, vetoed ones dropped (fusion_nested.py's "network alone" row)
+    np.testing.assert_array_equal(fuse(pred, conf, 0.1, base, 0.0, veto)[0], pred[1:])
+
+
+def test_no_road_in_view_names_no_veto_pixel() -> None:
+    """A cloud 1-3 m above the sensor: no ground plane at the sensor's height, so the baseline cannot tell
+    road from anything, and the network's points stay."""
+    from terrain_spec import baseline_evidence
+
+    rng = np.random.default_rng(0)
+    scan = np.column_stack([rng.uniform(1, 50, 5000), rng.uniform(-25, 25, 5000), rng.uniform(1, 3, 5000)])
+    points, veto_bev = baseline_evidence(scan.astype(np.float32), FusionSpec(veto="seen-nonroad"))
+    assert points.shape == (0, 3) and veto_bev is not None and not veto_bev.any()
+
+
+def test_a_veto_comes_back_from_the_manifest_and_none_writes_no_key() -> None:
+    import json
+
+    spec = FusionSpec(gap_m=1.6, baseline=BaselineConfig(n_points=3072, directions="none"), veto="seen-nonroad")
+    d = json.loads(json.dumps(_manifest(spec)))
+    assert d["fusion"]["veto"] == "seen-nonroad" and ModelManifest.from_dict(d).fusion == spec
+    assert "veto" not in _manifest(FusionSpec())["fusion"]  # v10's and v11's manifests, as they were written
+    assert ModelManifest.from_dict(_manifest(None) | {"fusion": {"veto": "none"}}).fusion == FusionSpec()
