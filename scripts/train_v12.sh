@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Reproduce pointr-terrain/12: v11 (scripts/train_v11.sh, resumable) with a veto in its fusion: the network's points
+# on pixels where the scan itself sees something that is not road (a return off the baseline's road region, or an
+# obstacle above the ground plane) are dropped before the fusion. The gap and threshold are chosen again by the
+# same nested cross-validation (docs/model.md, v12). No training.
+#   bash scripts/train_v12.sh       # ~20 min here once v9's runs exist
+set -euo pipefail
+cd "$(dirname "$0")/.."
+# v9's fold models (runs/, not in git): train_v9.sh trains what is missing (and train_v8.sh before it)
+[ -f runs/cv-v6-k8/inner3/fold2/ckpt_last.pt ] && [ -f runs/cv-v6-k8/final/ckpt_last.pt ] || bash scripts/train_v9.sh
+B=.venv/bin
+RUN=runs/cv-v6-k8
+SUMMARY=$RUN/summary_fusion_veto.json
+[ -f "$SUMMARY" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$RUN" --gaps 0,0.4,0.8,1.2,1.6 \
+  --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
+  --summary "$SUMMARY"
+read -r thr gap < <($B/python -c "import json; s = json.load(open('$SUMMARY')); \
+print(s['final_threshold'], s['final_gap_m'])")
+[ -d model_store/pointr-terrain/12 ] || $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" \
+  --store model_store --version 12 --confidence-threshold "$thr" --fusion-gap-m "$gap" \
+  --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$SUMMARY" \
+  --preprocess voxel_m=0.2 --preprocess bucket_height=5 \
+  --description "PoinTr-style terrain extension v12: v9's network, weights and sampler (v6's recipe: v2 \
+fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and future-frame targets of \
+sequences 00-07, 8 neighbours per edge convolution; one point per 0.2 m voxel, then bucket FPS with kd-tree height \
+5). Its answer: the points with confidence >= $thr that do not lie where the scan itself sees something other than \
+road (a return off the label-free geometric baseline's road region, or an obstacle above its ground plane), plus \
+the baseline's points without its ray extension (the closed visible road) within $gap m (bird's-eye view) of one of \
+them. The gap and threshold were chosen together by nested cross-validation against the full baseline \
+(docs/model.md, v12)."

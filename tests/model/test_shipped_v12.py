@@ -1,0 +1,46 @@
+"""pointr-terrain/12 is v11 with a veto in its fusion (the network's points where the scan itself sees
+something that is not road are dropped), its gap and threshold chosen again by the same nested
+cross-validation (scripts/train_v12.sh), still judged against the full label-free baseline."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
+
+from terrain.train.eval_report import better  # noqa: E402
+from terrain.train.nested import JUDGED  # noqa: E402
+
+SAME_EXCEPT = {"version", "description", "created_utc", "sha256", "confidence_threshold", "metrics", "fusion"}
+
+
+def test_v12_is_v11_but_for_the_veto_its_setting_and_their_scores() -> None:
+    v11, v12 = ({k: v for k, v in manifest(n).items() if k not in SAME_EXCEPT} for n in (11, 12))
+    assert v11 == v12
+    f11, f12 = (dict(manifest(n)["fusion"]) for n in (11, 12))
+    assert f12.pop("veto") == "seen-nonroad" and "veto" not in f11
+    assert f12["baseline"] == f11["baseline"] and f12["kind"] == f11["kind"]
+
+
+def test_v12s_setting_is_the_nested_choice_and_its_estimate_beats_the_full_baseline_on_every_mean() -> None:
+    m = manifest(12)
+    metrics = m["metrics"]
+    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
+    assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
+    assert metrics["fusion_baseline"] == {"directions": "none"} and metrics["fusion_veto"] == "seen-nonroad"
+    assert_nested_folds(metrics)
+    mean = metrics["crossval_real_mean"]
+    assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
+    assert mean["baseline-scan"] == manifest(10)["metrics"]["crossval_real_mean"]["baseline-scan"]
+    # the veto buys observed precision: v12's nested estimate over v11's
+    v11 = manifest(11)["metrics"]["crossval_real_mean"]["model"]
+    assert mean["model"]["acc_obs"] > v11["acc_obs"] and mean["model"]["cd_pt_obs_m"] < v11["cd_pt_obs_m"]
+
+
+@pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
+def test_v12s_network_outputs_equal_v9s_on_real_frames() -> None:
+    assert_same_outputs(9, 12, ("03", "07"), "000008")
