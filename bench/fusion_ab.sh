@@ -8,7 +8,7 @@
 # processes, off the GIL). CPU-heavy: run it alone (flock /tmp/work/cpu.lock bash bench/fusion_ab.sh).
 # ~1.5 min per run.
 #   ROUNDS=2 VARIANTS="9 10 11 10p" OUT=bench/results/fusion_ab/run2 bash bench/fusion_ab.sh
-#   -> OUT/v{9,10,11,10p}_r{1,2}.json and OUT/summary.json (run1: v9, v10, 10p; run2: v9, v10, v11)
+#   -> OUT/v{9,10,11,10p}_r{1,2}.json and OUT/summary.json (run1: v9, v10, 10p; run2: v9, v10, v11; run4: v11, v12)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS=${ROUNDS:-2}
@@ -17,7 +17,7 @@ OUT=${OUT:-bench/results/fusion_ab}
 mkdir -p "$OUT"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-for v in 9 10 11; do
+for v in $(printf '%s\n' $VARIANTS | sed 's/p$//' | sort -u); do  # each version served alone
   mkdir -p "$tmp/v$v/pointr-terrain"
   cp -r "model_store/pointr-terrain/$v" "$tmp/v$v/pointr-terrain/"
 done

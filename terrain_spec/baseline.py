@@ -34,7 +34,7 @@ import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, pixels_image, rasterize
+from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, pixels_image, rasterize
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -189,16 +189,18 @@ class _Pixels:
 def segment_road(scan_xyz: np.ndarray, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
     """Label-free visible road: ((N_road, 3) road-like points, (256, 256) observed-non-road, plane)."""
     pts = GeometricBaseline._points_in_volume(scan_xyz)
-    road, observed_nonroad, plane = _segment_in_volume(pts, _Pixels(pts), cfg)
+    road, observed_nonroad, plane, _ = _segment_in_volume(pts, _Pixels(pts), cfg)
     return pts[road], observed_nonroad, plane
 
 
-def _segment_in_volume(pts: np.ndarray, px: _Pixels, cfg: BaselineConfig) -> tuple[np.ndarray, np.ndarray, Plane]:
+def _segment_in_volume(
+    pts: np.ndarray, px: _Pixels, cfg: BaselineConfig
+) -> tuple[np.ndarray, np.ndarray, Plane, np.ndarray | None]:
     """(N, 3) float64 points inside the volume and their pixels -> ((N,) bool road-like, (256, 256)
-    observed non-road, ground plane)."""
+    observed non-road, ground plane, (N,) heights above it in metres or None where it was refused)."""
     plane = fit_ground_plane(pts, cfg)
     if not cfg.sensor_height_m[0] <= -plane.c <= cfg.sensor_height_m[1]:  # no ground under the vehicle
-        return np.zeros(len(pts), dtype=bool), px.image(), plane
+        return np.zeros(len(pts), dtype=bool), px.image(), plane, None
     h = pts[:, 2] - plane.z(pts[:, 0], pts[:, 1])
     ground = np.abs(h) < cfg.ground_band_m
     obstacle = px.image((h >= cfg.obstacle_min_m) & (h <= cfg.obstacle_max_m))
@@ -206,7 +208,7 @@ def _segment_in_volume(pts: np.ndarray, px: _Pixels, cfg: BaselineConfig) -> tup
     # The region the vehicle stands on: components of the closed road-like mask near the sensor.
     labels, n = ndimage.label(_closing(road_px, cfg.closing_radius_px), structure=np.ones((3, 3), dtype=bool))
     if n == 0:
-        return np.zeros(len(pts), dtype=bool), obstacle, plane
+        return np.zeros(len(pts), dtype=bool), obstacle, plane, h
     near = labels[: int(8.0 / BEV_PIXEL_M), int(-3.0 / BEV_PIXEL_M) + 128 : int(3.0 / BEV_PIXEL_M) + 128]
     ids = np.unique(near[near > 0])
     if ids.size == 0:
@@ -215,7 +217,7 @@ def _segment_in_volume(pts: np.ndarray, px: _Pixels, cfg: BaselineConfig) -> tup
     keep = ground & px.inside
     keep[keep] = region[px.i[keep], px.j[keep]] & ~obstacle[px.i[keep], px.j[keep]]
     observed_nonroad = (px.image() & ~region) | obstacle
-    return keep, observed_nonroad, plane
+    return keep, observed_nonroad, plane, h
 
 
 def _local_centroid(road: np.ndarray, window_px: int) -> np.ndarray:
@@ -380,19 +382,30 @@ class GeometricBaseline:
 
     def predict(self, scan: np.ndarray) -> np.ndarray:
         """Label-free: the visible road comes from ground segmentation of the scan itself."""
-        return self.predict_with_nonroad(scan)[0]
+        return self._predict(scan, with_nonroad=False)[0]
 
     def predict_with_nonroad(self, scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`predict`'s points and the (256, 256) bool pixels where the scan sees something that is not
-        road: a return off the road region, or an obstacle (`obstacle_min_m` .. `obstacle_max_m` above the
-        ground plane). No hidden road can be there (a fusion's veto, terrain_spec/fusion.py). Where the
-        scan shows no road at all (no ground plane at the sensor's height, say), it cannot tell road from
-        anything else, and no pixel is named."""
+        road: a return off the road region, or one above the ground band (`ground_band_m` up to
+        `obstacle_max_m` above the ground plane: a curb's top, a bush, a car). No road can be there (a
+        fusion's veto, terrain_spec/fusion.py); returns higher up (a tree's crown) and below the plane
+        say nothing. Where the scan shows no road at all (no ground plane at the sensor's height, say), it
+        cannot tell road from anything else, and no pixel is named."""
+        points, nonroad = self._predict(scan, with_nonroad=True)
+        assert nonroad is not None
+        return points, nonroad
+
+    def _predict(self, scan: np.ndarray, with_nonroad: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        cfg = self.config
         pts = self._points_in_volume(scan)
         px = _Pixels(pts)
-        road, observed_nonroad, plane = _segment_in_volume(pts, px, self.config)
+        road, observed_nonroad, plane, h = _segment_in_volume(pts, px, cfg)
         points = self._extend(px, px.image(road), observed_nonroad, plane)
-        return points, observed_nonroad if road.any() else np.zeros_like(observed_nonroad)
+        if not with_nonroad:
+            return points, None
+        if h is None or not road.any():
+            return points, np.zeros(BEV_SHAPE, dtype=bool)
+        return points, observed_nonroad | px.image((h >= cfg.ground_band_m) & (h < cfg.obstacle_max_m))
 
     def predict_from_road(self, scan: np.ndarray, road_xyz: np.ndarray) -> np.ndarray:
         """Privileged: the visible road is given, e.g. the labelled road points X of a cache sample."""

@@ -11,11 +11,12 @@ loses precision; keeping those near them wins every metric). So a fused answer i
     answer    = kept + confirmed; a confirmed point carries its nearest kept point's confidence,
 
 so a client that raises the threshold on the answer drops a confirmed point with the point that
-confirmed it. With `veto: "seen-nonroad"` (v12), a network point on a pixel where the scan itself sees
-something that is not road (a return off the baseline's road region, or an obstacle above the ground
-plane: a parked car, a hedge, a wall) is dropped before anything else: hidden road cannot be where the
-scan sees a car standing. The baseline's segmentation finds those pixels anyway, so the veto costs
-nothing more (docs/model.md, v12: most of the network's errors on judged columns were there).
+confirmed it. With `veto: "seen-nonroad"` (v12), no point of the answer, the network's or the
+baseline's, lies on a pixel where the scan itself sees something that is not road (a return off the
+baseline's road region, or one above its ground band: a parked car, a hedge, a curb's top): road cannot
+be where the scan sees a car standing. A vetoed network point is dropped before it confirms anything.
+The baseline's segmentation finds those pixels in its own run, so the veto costs a fraction of a
+millisecond (docs/model.md, v12: most of the answer's errors on judged columns were there).
 
 Declared by a manifest's `fusion` (absent: the network's points alone) and run by the service and by
 `terrain-model eval` alike. numpy + scipy, no torch; scipy loads on the first fused answer, not on import.
@@ -32,8 +33,8 @@ import numpy as np
 from terrain_spec.baseline_config import BaselineConfig
 
 FUSION_KINDS = ("baseline-agreement",)
-# "none": the network's points are kept by confidence alone; "seen-nonroad": and not on a pixel where
-# the scan sees something that is not road (GeometricBaseline.predict_with_nonroad)
+# "none": the network's points are kept by confidence alone; "seen-nonroad": no answer point on a pixel
+# where the scan sees something that is not road (GeometricBaseline.predict_with_nonroad)
 VETOES = ("none", "seen-nonroad")
 
 
@@ -44,7 +45,7 @@ class FusionSpec:
     kind: str = "baseline-agreement"
     gap_m: float = 1.6  # a baseline point is confirmed by a kept network point this close (x, y), metres
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
-    veto: str = "none"  # VETOES: which of the network's points are dropped before the fusion
+    veto: str = "none"  # VETOES: the pixels where no point of the answer may lie
 
     def __post_init__(self) -> None:
         if self.kind not in FUSION_KINDS:
@@ -132,13 +133,14 @@ def fuse(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M, 3) network points, (M,) confidences, the (K, 3) baseline points -> (kept + confirmed points
     (M', 3) float32, their (M',) confidences), every confidence >= threshold. The kept network points
-    come first, in their order. `veto_bev` ((256, 256) bool, `baseline_evidence`): no network point on a
-    set pixel is kept, nor confirms a baseline point. `gap_m` 0: the kept points alone."""
+    come first, in their order. `veto_bev` ((256, 256) bool, `baseline_evidence`): no point on a set
+    pixel is in the answer, and a vetoed network point confirms nothing. `gap_m` 0: the kept points alone."""
     from scipy.spatial import cKDTree
 
     keep = conf >= threshold
     if veto_bev is not None:
         keep &= ~vetoed(pred_xyz, veto_bev)
+        baseline_xyz = baseline_xyz[~vetoed(baseline_xyz, veto_bev)]
     kept_xyz, kept_conf = pred_xyz[keep], conf[keep]
     if kept_xyz.shape[0] == 0 or baseline_xyz.shape[0] == 0 or gap_m <= 0:
         return kept_xyz.astype(np.float32, copy=False), kept_conf.astype(np.float32, copy=False)

@@ -15,6 +15,7 @@ from svc_testlib import make_settings, serve
 
 from service.config import DEFAULT_MODEL, DEFAULT_MODEL_STORE
 from terrain_spec import ModelManifest, baseline_evidence, baseline_points, fuse, preprocess
+from terrain_spec.fusion import vetoed
 from terrain_spec.store import load_torchscript, version_numbers
 
 OCTET = {"Content-Type": "application/octet-stream"}
@@ -64,6 +65,10 @@ def test_the_service_answers_the_fused_points(fused_store: Path, real_scan: np.n
         assert_same_points(rows, want)
         assert rows.shape[0] > n_network > 0  # the network's kept points and the baseline points they confirm
         assert (rows[:, 3] >= m.confidence_threshold).all()
+        assert m.fusion is not None
+        if m.fusion.veto != "none":  # v12 on: no answered point where the scan sees something that is not road
+            veto_bev = baseline_evidence(real_scan, m.fusion)[1]
+            assert veto_bev is not None and veto_bev.any() and not vetoed(rows[:, :3], veto_bev).any()
         # the baseline's own run time is reported beside the stages, and counted in its histogram
         timing = dict(part.split(";dur=") for part in r.headers["Server-Timing"].split(", "))
         assert set(timing) == {"queue", "preprocess", "inference", "baseline", "total"}

@@ -174,17 +174,20 @@ def test_the_manifest_reads_back_through_json_and_defaults_the_gap() -> None:
 
 
 def _street_with_a_parked_car() -> np.ndarray:
-    """A flat road 1.73 m below the sensor (x 0-20 m, |y| < 3.5 m) and a car-sized box standing on it at
-    x 10-14 m, y 1-3 m (its roof and sides 0.5-1.5 m above the road)."""
+    """A flat road 1.73 m below the sensor (x 0-20 m, |y| < 3.5 m), a car's roof 1.43 m above it at
+    x 10-14 m, y 1-3 m, a curb's top 0.2 m above it at x 5-6 m, y -3.4 m, and a tree's crown 4 m above the
+    road at x 16-17 m, y 0 (over the road: it says nothing about the ground)."""
     xs, ys = np.meshgrid(np.arange(0.05, 20.0, 0.1), np.arange(-3.45, 3.5, 0.1), indexing="ij")
     road = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, -1.73)])
     road = road[~((road[:, 0] > 10) & (road[:, 0] < 14) & (road[:, 1] > 1) & (road[:, 1] < 3))]
     cx, cy = np.meshgrid(np.arange(10.05, 14.0, 0.1), np.arange(1.05, 3.0, 0.1), indexing="ij")
     roof = np.column_stack([cx.ravel(), cy.ravel(), np.full(cx.size, -0.3)])
-    return np.concatenate([road, roof]).astype(np.float32)
+    curb = np.column_stack([np.arange(5.05, 6.0, 0.1), np.full(10, -3.35), np.full(10, -1.53)])
+    crown = np.column_stack([np.arange(16.05, 17.0, 0.1), np.full(10, 0.05), np.full(10, 2.27)])
+    return np.concatenate([road, roof, curb, crown]).astype(np.float32)
 
 
-def test_the_veto_pixels_are_where_the_scan_sees_an_obstacle_and_the_points_stay_the_baselines() -> None:
+def test_the_veto_pixels_are_where_the_scan_sees_something_raised_and_the_points_stay_the_baselines() -> None:
     from terrain_spec import baseline_evidence
     from terrain_spec.baseline import GeometricBaseline
     from terrain_spec.grid import rasterize
@@ -194,8 +197,9 @@ def test_the_veto_pixels_are_where_the_scan_sees_an_obstacle_and_the_points_stay
     points, veto_bev = baseline_evidence(scan, spec)
     np.testing.assert_array_equal(points, GeometricBaseline(spec.baseline).predict(scan))  # the same points
     assert veto_bev is not None and veto_bev.shape == (256, 256) and veto_bev.dtype == np.bool_
-    roof = rasterize(scan[scan[:, 2] > -1.0])
-    assert (veto_bev == roof).all()  # the car's pixels, and no road pixel
+    raised = rasterize(scan[(scan[:, 2] > -1.6) & (scan[:, 2] < 1.0)])
+    assert (veto_bev == raised).all()  # the car's and the curb's pixels; no road pixel, not the crown's
+    assert veto_bev[50:70, 133:143].all() and veto_bev[25:30, 111].all() and not veto_bev[80:85, 128].any()
     # no veto asked for: the same points, no pixels
     plain_points, none = baseline_evidence(scan, FusionSpec(baseline=BaselineConfig(n_points=800)))
     assert none is None and np.array_equal(plain_points, points)
@@ -209,12 +213,13 @@ def test_a_vetoed_network_point_is_dropped_and_confirms_nothing() -> None:
     pred = _pts((12.0, 2.0), (12.0, 0.5), (25.0, 0.0), (-1.0, 2.0))  # on the car, beside it, far, behind the grid
     assert vetoed(pred, veto).tolist() == [True, False, False, False]
     conf = np.full(4, 0.9, dtype=np.float32)
-    base = _pts((12.5, 3.0), (12.0, -0.5))  # near the vetoed point only; near the one beside the car
+    # near the vetoed point only; near the one beside the car; on the car, beside a kept point
+    base = _pts((12.5, 3.0), (12.0, -0.5), (12.0, 1.2))
     xyz, c = fuse(pred, conf, 0.1, base, gap_m=1.2, veto_bev=veto)
     np.testing.assert_array_equal(xyz, _pts((12.0, 0.5), (25.0, 0.0), (-1.0, 2.0), (12.0, -0.5)))
     assert c.tolist() == pytest.approx([0.9] * 4)
-    # without the veto the point on the car stays and confirms the baseline point beside it
-    assert fuse(pred, conf, 0.1, base, gap_m=1.2)[0].shape == (6, 3)
+    # without the veto the point on the car stays and confirms the baseline points near it
+    assert fuse(pred, conf, 0.1, base, gap_m=1.2)[0].shape == (7, 3)
     # a zero gap: the kept points alone, vetoed ones dropped (fusion_nested.py's "network alone" row)
     np.testing.assert_array_equal(fuse(pred, conf, 0.1, base, 0.0, veto)[0], pred[1:])
 
