@@ -3,6 +3,7 @@
 # 4-fold cross-validation over real sequences, the final run on all of them, the export.
 #   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
 #   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
+#   STAGES=folds SEED=1 ...                 # the four folds, no final run; SEED: another training seed
 # RUN, MODEL (ModelConfig overrides, space-separated KEY=VALUE) and EXTRA (more training caches,
 # space-separated PATH[:seq=..][:repeat=N]) make it another recipe, exported nothing: the ablations in
 # scripts/train_v5.sh's header.
@@ -16,6 +17,7 @@ STAGES=${STAGES:-all}
 CV_ARGS=()
 for kv in ${MODEL:-}; do CV_ARGS+=(--model "$kv"); done
 for c in ${EXTRA:-}; do CV_ARGS+=(--extra-train-cache "$c"); done
+[ -n "${SEED:-}" ] && CV_ARGS+=(--seed "$SEED")
 
 # 1. data: KITTI-like synthetic worlds (--profile kitti) for training, and what v3 also has
 real_mix_data synth-kitti-train --profile kitti
@@ -25,6 +27,7 @@ cv() { real_mix_cv cache/synth-kitti-train "runs/$RUN" "${CV_ARGS[@]}" "$@"; }
 cv --only 0 > "runs/$RUN-fold0.log" 2>&1 & cv --only 3 > "runs/$RUN-fold3.log" 2>&1 & wait
 [ "$STAGES" = first ] && { cv --only 0,3 > /dev/null; exit 0; }  # the folds' table in runs/$RUN/crossval.md
 cv --only 1 > "runs/$RUN-fold1.log" 2>&1 & cv --only 2 > "runs/$RUN-fold2.log" 2>&1 & wait
+[ "$STAGES" = folds ] && { cv --only 0,1,2,3 > /dev/null; exit 0; }
 cv --only final --threads 2
 cv   # every fold finished: rewrites runs/$RUN/crossval.md
 
