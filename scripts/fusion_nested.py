@@ -12,8 +12,8 @@ those outputs. Outer fold i is scored at the pair its inner curves choose (maxim
 over the baseline on the eight judged means, terrain/train/nested.py); the final pair is chosen on the
 outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
 `--baseline KEY=VALUE` changes the fusion's baseline (v11: directions=none); the means are always judged
-against the default baseline. `--veto seen-nonroad` (v12) drops the network's points where the scan sees
-something that is not road, before the fusion and at gap 0 too (terrain_spec/fusion.py).
+against the default baseline. `--veto seen-nonroad` (v12) keeps every point of the answer off the pixels where
+the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py).
 Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
 with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
@@ -123,7 +123,7 @@ def main() -> int:
                    help="a setting of the fusion's baseline (BaselineConfig), e.g. directions=none; the "
                    "reference baseline stays the default")
     p.add_argument("--veto", default="none", choices=VETOES,
-                   help="drop the network's points where the scan sees something that is not road (v12: seen-nonroad)")
+                   help="no answer point where the scan sees something that is not road (v12: seen-nonroad)")
     p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()

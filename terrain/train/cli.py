@@ -137,7 +137,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         "--fusion-veto",
         choices=VETOES,
         default="none",
-        help="seen-nonroad: drop the network's points where the scan sees something that is not road "
+        help="seen-nonroad: no answer point where the scan sees something that is not road "
         "(terrain_spec/fusion.py; with --fusion-gap-m)",
     )
 

@@ -1,6 +1,6 @@
-"""pointr-terrain/12 is v11 with a veto in its fusion (the network's points where the scan itself sees
-something that is not road are dropped), its gap and threshold chosen again by the same nested
-cross-validation (scripts/train_v12.sh), still judged against the full label-free baseline."""
+"""pointr-terrain/12 is v11 with a veto in its fusion (no answer point where the scan itself sees something
+that is not road), its gap and threshold chosen again by the same nested cross-validation
+(scripts/train_v12.sh), still judged against the full label-free baseline."""
 
 from __future__ import annotations
 
