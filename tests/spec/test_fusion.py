@@ -193,15 +193,17 @@ def test_the_veto_pixels_are_where_the_scan_sees_something_raised_and_the_points
     from terrain_spec.grid import rasterize
 
     scan = _street_with_a_parked_car()
-    spec = FusionSpec(baseline=BaselineConfig(n_points=800), veto="seen-nonroad")
+    # no d_y buffer: the closed visible road itself, thinned to 60 points (the defaults would give none here)
+    spec = FusionSpec(baseline=BaselineConfig(n_points=60, d_y_m=0.0), veto="seen-nonroad")
     points, veto_bev = baseline_evidence(scan, spec)
     np.testing.assert_array_equal(points, GeometricBaseline(spec.baseline).predict(scan))  # the same points
+    assert points.shape == (60, 3)  # the spec's baseline settings, not the defaults
     assert veto_bev is not None and veto_bev.shape == (256, 256) and veto_bev.dtype == np.bool_
     raised = rasterize(scan[(scan[:, 2] > -1.6) & (scan[:, 2] < 1.0)])
     assert (veto_bev == raised).all()  # the car's and the curb's pixels; no road pixel, not the crown's
     assert veto_bev[50:70, 133:143].all() and veto_bev[25:30, 111].all() and not veto_bev[80:85, 128].any()
     # no veto asked for: the same points, no pixels
-    plain_points, none = baseline_evidence(scan, FusionSpec(baseline=BaselineConfig(n_points=800)))
+    plain_points, none = baseline_evidence(scan, FusionSpec(baseline=BaselineConfig(n_points=60, d_y_m=0.0)))
     assert none is None and np.array_equal(plain_points, points)
 
 
@@ -220,8 +222,27 @@ def test_a_vetoed_network_point_is_dropped_and_confirms_nothing() -> None:
     assert c.tolist() == pytest.approx([0.9] * 4)
     # without the veto the point on the car stays and confirms the baseline points near it
     assert fuse(pred, conf, 0.1, base, gap_m=1.2)[0].shape == (7, 3)
-    # a zero gap: the kept points alone, vetoed ones dropped (fusion_nested.py's "network alone" row)
-    np.testing.assert_array_equal(fuse(pred, conf, 0.1, base, 0.0, veto)[0], pred[1:])
+    # a zero gap: the kept points alone, vetoed ones dropped (fusion_nested.py's "network alone" row), even
+    # a baseline point right under a kept one
+    under = np.concatenate([base, pred[1:2]])
+    np.testing.assert_array_equal(fuse(pred, conf, 0.1, under, 0.0, veto)[0], pred[1:])
+    # the threshold still applies beside the veto: a point below it stays out, vetoed or not
+    low = conf.copy()
+    low[2] = 0.05
+    np.testing.assert_array_equal(fuse(pred, low, 0.1, base, 0.0, veto)[0], pred[[1, 3]])
+
+
+def test_timed_baseline_is_the_evidence_and_its_run_time() -> None:
+    from terrain_spec import baseline_evidence
+    from terrain_spec.fusion import timed_baseline
+
+    scan = _street_with_a_parked_car()
+    spec = FusionSpec(baseline=BaselineConfig(n_points=60, d_y_m=0.0), veto="seen-nonroad")
+    points, veto_bev, seconds = timed_baseline(scan, spec)
+    want_points, want_veto = baseline_evidence(scan, spec)
+    np.testing.assert_array_equal(points, want_points)
+    assert veto_bev is not None and want_veto is not None and np.array_equal(veto_bev, want_veto)
+    assert 0.0 < seconds < 10.0
 
 
 def test_no_road_in_view_names_no_veto_pixel() -> None:
