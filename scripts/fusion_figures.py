@@ -1,9 +1,13 @@
-"""Figures of v10's fusion on real frames never trained on (docs/model.md, v10): for each outer fold of a
-cross-validation, one held-out frame in the seed's Fig. 1 style, three panels: the fold's network alone at
-its nested threshold, the network fused with the baseline at its nested (gap, threshold), and the baseline.
+"""Figures of the fusion on real frames never trained on (docs/model.md, v10 and v12): for each outer fold of
+a cross-validation, one held-out frame in the seed's Fig. 1 style, three panels: by default the fold's network
+alone at its nested threshold, the network fused with the baseline at its nested (gap, threshold) (v10), and
+the baseline; with --versions A,B, the fold's answer by store version A's rule and by B's (each at the
+fold's own nested setting from the version's manifest), and the baseline.
 
     .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --frame 000005 --out docs/figures
     -> docs/figures/v10_cv_fold{i}_{seq}_{frame}.png (the folds' settings from RUN/summary_fusion.json)
+    .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --versions 11,12 --frame 000004
+    -> docs/figures/v11_v12_cv_fold{i}_{seq}_{frame}.png
 """
 
 from __future__ import annotations
@@ -21,7 +25,15 @@ sys.path.insert(0, str(REPO))
 from terrain.data.cache import TargetCache  # noqa: E402
 from terrain.model.metrics import scene_metrics  # noqa: E402
 from terrain.train.figures import bev_figure  # noqa: E402
-from terrain_spec import FusionSpec, PreprocessSpec, baseline_points, fuse, preprocess  # noqa: E402
+from terrain_spec import (  # noqa: E402
+    FusionSpec,
+    ModelManifest,
+    PreprocessSpec,
+    baseline_evidence,
+    baseline_points,
+    fuse,
+    preprocess,
+)
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
 
 
@@ -35,6 +47,7 @@ def main() -> int:
     p.add_argument("run", type=Path)
     p.add_argument("--frame", default="000005", help="frame of each fold's first test sequence")
     p.add_argument("--out", type=Path, default=REPO / "docs" / "figures")
+    p.add_argument("--versions", default=None, help="A,B: two fused store versions' rules side by side")
     args = p.parse_args()
     import torch
 
@@ -55,14 +68,28 @@ def main() -> int:
             pred, conf = model(torch.from_numpy(preprocess(sample.scan_xyzi, spec).points_xyz)[None])
         pred, conf = pred[0].numpy(), conf[0].numpy()
         base = baseline_points(sample.scan_xyzi, FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted)))
-        t9, t10, gap = float(v9[name]["threshold"]), float(fold["threshold"]), float(fold["gap_m"])
-        preds = {
-            f"network alone (v9's rule, >= {t9:g})": pred[conf >= t9],
-            f"fused (v10's rule, >= {t10:g}, {gap:g} m)": fuse(pred, conf, t10, base, gap)[0],
-            "label-free baseline": base,
-        }
+        if args.versions:
+            preds = {}
+            for v in args.versions.split(","):
+                m = ModelManifest.read(REPO / "model_store" / "pointr-terrain" / v.strip())
+                assert m.fusion is not None, f"version {v} has no fusion"
+                setting = m.metrics["crossval_real_folds"][name]
+                thr, gap = float(setting["threshold"]), float(setting["gap_m"])
+                v_base, veto_bev = baseline_evidence(sample.scan_xyzi, m.fusion)
+                label = f"v{v.strip()}'s rule (>= {thr:g}, {gap:g} m{', veto' if veto_bev is not None else ''})"
+                preds[label] = fuse(pred, conf, thr, v_base, gap, veto_bev)[0]
+            preds["label-free baseline"] = base
+            tag = "_".join(f"v{v.strip()}" for v in args.versions.split(","))
+        else:
+            t9, t10, gap = float(v9[name]["threshold"]), float(fold["threshold"]), float(fold["gap_m"])
+            preds = {
+                f"network alone (v9's rule, >= {t9:g})": pred[conf >= t9],
+                f"fused (v10's rule, >= {t10:g}, {gap:g} m)": fuse(pred, conf, t10, base, gap)[0],
+                "label-free baseline": base,
+            }
+            tag = "v10"
         preds = {k: np.asarray(v, np.float64) for k, v in preds.items()}
-        path = args.out / f"v10_cv_{name}_{seq}_{args.frame}.png"
+        path = args.out / f"{tag}_cv_{name}_{seq}_{args.frame}.png"
         bev_figure(path, sample.scan_xyzi, sample.y_xyz, preds,
                    title=f"{name}: sequence {seq} frame {args.frame}, never trained on (input blue, prediction "
                    "green, Y teal)", subtitles={k: subtitle(scene_metrics(v, sample)) for k, v in preds.items()})
