@@ -98,6 +98,7 @@ def test_operator_page_shows_two_robots_streaming(service: ServiceProcess, brows
         shown = first[source]["shown"]
         assert shown["model"] == f"{FIXTURE_MODEL} v1"
         assert shown["inference"].endswith(" ms") and shown["total"].endswith(" ms"), shown
+        assert shown["baseline"] == "–", shown  # the fixture is not fused: no baseline stage
         assert float(shown["rate"].removesuffix(" Hz")) > 0, shown
     # it keeps updating: later frames of both robots arrive and are drawn
     page.wait_for_function(

@@ -117,7 +117,8 @@ function operatorPage() {
     el.innerHTML = '<h2></h2><canvas width="320" height="400"></canvas><dl>' +
       "<dt>model</dt><dd data-f=model></dd><dt>rate</dt><dd data-f=rate></dd>" +
       "<dt>queue</dt><dd data-f=queue></dd><dt>preprocess</dt><dd data-f=preprocess></dd>" +
-      "<dt>inference</dt><dd data-f=inference></dd><dt>total</dt><dd data-f=total></dd>" +
+      "<dt>inference</dt><dd data-f=inference></dd><dt>baseline</dt><dd data-f=baseline></dd>" +
+      "<dt>total</dt><dd data-f=total></dd>" +
       "<dt>frames</dt><dd data-f=frames></dd><dt>age</dt><dd data-f=age></dd>" +
       "<dt>points</dt><dd data-f=points></dd></dl>";
     el.querySelector("h2").textContent = name;
@@ -147,7 +148,8 @@ function operatorPage() {
       };
       set("model", `${f.model} v${f.version}`);
       set("rate", f.rate_hz.toFixed(1) + " Hz");
-      for (const k of ["queue", "preprocess", "inference", "total"]) set(k, ms(f.timing_ms[k]));
+      // "baseline": a fused version's geometric baseline, beside the other stages ("–" for the network alone)
+      for (const k of ["queue", "preprocess", "inference", "baseline", "total"]) set(k, ms(f.timing_ms[k]));
       set("points", `${f.n_input} in, ${f.n_predicted} predicted`);
       set("age", ((Date.now() / 1000 - f.published_s) * 1000).toFixed(0) + " ms"); // since it was published
       set("frames", String(r.frames));
