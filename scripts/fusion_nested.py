@@ -75,7 +75,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
         sample = cache.load(i)
         ref_xyz = baseline_points(sample.scan_xyzi, reference)
         base_rows.append(scene_metrics(ref_xyz, sample))
-        base_xyz, veto_bev = baseline_evidence(sample.scan_xyzi, fusion)
+        base_xyz, veto_bev = (ref_xyz, None) if fusion == reference else baseline_evidence(sample.scan_xyzi, fusion)
         try:
             points = preprocess(sample.scan_xyzi, spec).points_xyz
         except PreprocessError:

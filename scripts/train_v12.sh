@@ -3,7 +3,7 @@
 # the network's or the baseline's, on a pixel where the scan itself sees something that is not road (a return off the
 # baseline's road region, or one above its ground band); a vetoed network point confirms nothing. The gap and threshold
 # are chosen again by the same nested cross-validation (docs/model.md, v12). No training.
-#   bash scripts/train_v12.sh       # ~20 min here once v9's runs exist
+#   bash scripts/train_v12.sh       # ~10 min here once v9's runs exist
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # v9's fold models (runs/, not in git): train_v9.sh trains what is missing (and train_v8.sh before it)

@@ -65,11 +65,10 @@ class FusionSpec:
     def from_dict(cls, d: dict[str, Any]) -> FusionSpec:
         if not isinstance(d, dict):
             raise ValueError(f"fusion must be a JSON object, got {type(d).__name__}")
-        unknown_keys = sorted(set(d) - {"kind", "gap_m", "baseline", "veto"})
+        allowed = sorted(f.name for f in fields(cls))
+        unknown_keys = sorted(set(d) - set(allowed))
         if unknown_keys:
-            raise ValueError(
-                f"fusion has unknown keys {unknown_keys}; expected some of ['baseline', 'gap_m', 'kind', 'veto']"
-            )
+            raise ValueError(f"fusion has unknown keys {unknown_keys}; expected some of {allowed}")
         raw = d.get("baseline", {})
         if not isinstance(raw, dict):
             raise ValueError(f"fusion.baseline must be a JSON object, got {type(raw).__name__}")
@@ -80,15 +79,12 @@ class FusionSpec:
         known = dict(raw)
         if isinstance(known.get("sensor_height_m"), list):  # JSON's array; BaselineConfig checks its values
             known["sensor_height_m"] = tuple(known["sensor_height_m"])
-        # absent keys take the dataclass defaults
-        veto = d.get("veto", "none")
-        if not isinstance(veto, str):
-            raise ValueError(f"fusion veto must be one of {VETOES}, got {veto!r}")
+        # absent keys take the dataclass defaults; __post_init__ checks the veto
         return cls(
             kind=str(d.get("kind", cls.kind)),
             gap_m=float(d.get("gap_m", cls.gap_m)),
             baseline=BaselineConfig(**known),
-            veto=veto,
+            veto=d.get("veto", cls.veto),
         )
 
 
@@ -97,8 +93,10 @@ def baseline_evidence(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, n
     veto pixels, or None when `spec.veto` is "none"). Deterministic."""
     from terrain_spec.baseline import GeometricBaseline
 
-    points, seen_nonroad = GeometricBaseline(spec.baseline).predict_with_nonroad(scan)
-    return points, (seen_nonroad if spec.veto == "seen-nonroad" else None)
+    baseline = GeometricBaseline(spec.baseline)
+    if spec.veto == "none":  # no veto image to build
+        return baseline.predict(scan), None
+    return baseline.predict_with_nonroad(scan)
 
 
 def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
@@ -117,10 +115,9 @@ def timed_baseline(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, np.n
 def vetoed(points_xyz: np.ndarray, veto_bev: np.ndarray) -> np.ndarray:
     """(M,) bool: the points of (M, 3) whose bird's-eye-view pixel is set in the (256, 256) `veto_bev`.
     Points outside the grid are never vetoed (nothing there is known)."""
-    from terrain_spec.grid import bev_pixels
+    from terrain_spec.grid import on_bev_mask
 
-    i, j, inside = bev_pixels(points_xyz)
-    return inside & veto_bev[i, j]
+    return on_bev_mask(points_xyz, veto_bev)
 
 
 def fuse(

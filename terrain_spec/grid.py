@@ -42,6 +42,17 @@ def rasterize(points_xyz: np.ndarray) -> np.ndarray:
     return pixels_image(*bev_pixels(points_xyz))
 
 
+def on_bev_mask(points_xyz: np.ndarray, mask_bev: np.ndarray) -> np.ndarray:
+    """(N,) bool: the point's BEV pixel is inside the grid and `mask_bev` (256, 256) is true there."""
+    mask = np.asarray(mask_bev)
+    if mask.shape != BEV_SHAPE:
+        raise ValueError(f"mask_bev must have shape {BEV_SHAPE}, got {mask.shape}")
+    i, j, inside = bev_pixels(points_xyz)
+    hit = np.zeros(i.shape[0], dtype=bool)
+    hit[inside] = mask[i[inside], j[inside]].astype(bool)
+    return hit
+
+
 def pixels_image(i: np.ndarray, j: np.ndarray, on: np.ndarray) -> np.ndarray:
     """(256, 256) bool image of the pixels (i, j) of `bev_pixels` where `on` (e.g. its `inside`)."""
     img = np.zeros(BEV_SHAPE, dtype=bool)

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from terrain_spec import grid
-from terrain_spec.grid import BEV_SHAPE, VOLUME_MIN_M
+from terrain_spec.grid import BEV_SHAPE, VOLUME_MIN_M  # noqa: F401 (BEV_SHAPE: the grid as metrics sees it, test_grid.py)
 
 BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
 
@@ -112,13 +112,7 @@ def bev_pixels(points_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def on_bev_mask(points_xyz: np.ndarray, mask_bev: np.ndarray) -> np.ndarray:
     """(N,) bool: the point's BEV pixel is inside the grid and `mask_bev` (256, 256) is true there."""
-    mask = np.asarray(mask_bev)
-    if mask.shape != BEV_SHAPE:
-        raise ValueError(f"mask_bev must have shape {BEV_SHAPE}, got {mask.shape}")
-    i, j, inside = bev_pixels(points_xyz)
-    hit = np.zeros(i.shape[0], dtype=bool)
-    hit[inside] = mask[i[inside], j[inside]].astype(bool)
-    return hit
+    return grid.on_bev_mask(_as_points("points_xyz", points_xyz), mask_bev)
 
 
 def accuracy(pred_xyz: np.ndarray, g_bev: np.ndarray) -> float:
