@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     pre = result["preprocess"]["total"]["median_ms"]  # type: ignore[index]
     print(f"preprocess 124k-point scan: {pre:.1f} ms (median of {args.repeats})")
     scans = real_scans(8)
-    inputs = np.stack([preprocess(s, manifest.preprocess).points_xyz for s in scans])  # (8, n_points, 3)
+    inputs = np.stack([preprocess(s, manifest.preprocess).network_input for s in scans])  # (8, n_points, 3 | 4)
     result["forward"] = fwd = bench_forward(module, inputs, (1, 4, 8), args.repeats)
     result["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY", "default")
     if args.forward_only:

@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     xs = []
     for f in files:
         scan = np.fromfile(f, "<f4").reshape(-1, 4)
-        xs.append(torch.from_numpy(np.ascontiguousarray(preprocess(scan, spec).points_xyz))[None])
+        xs.append(torch.from_numpy(preprocess(scan, spec).network_input)[None])
     torch.set_num_threads(1)
     result: dict = {
         "what": f"{args.model} v{args.a} (a) against v{args.b} (b), one process, {args.rounds} rounds alternating "

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,8 @@ def main() -> int:
         sample = cache.load(idx)
         model, _ = load_model(args.run / name / "ckpt_last.pt")
         with torch.inference_mode():
-            pred, conf = model(torch.from_numpy(preprocess(sample.scan_xyzi, spec).points_xyz)[None])
+            x = preprocess(sample.scan_xyzi, replace(spec, intensity=model.cfg.bev_intensity)).network_input
+            pred, conf = model(torch.from_numpy(x)[None])
         pred, conf = pred[0].numpy(), conf[0].numpy()
         base = baseline_points(sample.scan_xyzi, FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted)))
         if args.versions:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
         base_rows.append(scene_metrics(ref_xyz, sample))
         base_xyz, veto_bev = (ref_xyz, None) if fusion == reference else baseline_evidence(sample.scan_xyzi, fusion)
         try:
-            points = preprocess(sample.scan_xyzi, spec).points_xyz
+            points = preprocess(sample.scan_xyzi, replace(spec, intensity=model.cfg.bev_intensity)).network_input
         except PreprocessError:
             pred, conf = np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
         else:

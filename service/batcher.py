@@ -30,7 +30,7 @@ class Pending:
     """One request waiting for the inference thread."""
 
     key: Hashable  # batches never mix keys: (model name, version)
-    payload: Any  # what `run_batch` needs, e.g. (LoadedModel, (n_points, 3) array)
+    payload: Any  # what `run_batch` needs, e.g. (LoadedModel, (n_points, 3 | 4) network input)
     enqueued_at: float  # time.monotonic() seconds
     deadline: float | None = None  # absolute time.monotonic() seconds; None = none
     future: concurrent.futures.Future[Any] = field(default_factory=concurrent.futures.Future)

@@ -57,7 +57,7 @@ class LoadedModel:
     loaded_at: float = field(default_factory=time.time)
 
     def forward(self, points_bn3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Run the TorchScript module on a (B, n_points, 3) float32 batch -> (B, M, 3) xyz, (B, M) confidence."""
+        """Run the TorchScript module on a (B, n_points, 3 | 4) float32 batch -> (B, M, 3) xyz, (B, M) confidence."""
         with torch.inference_mode():
             out = self.module(torch.from_numpy(np.ascontiguousarray(points_bn3, dtype=np.float32)))
         pred, conf = out
@@ -88,7 +88,7 @@ def fingerprint(version_dir: Path) -> Fingerprint:
 
 
 def synthetic_batch(manifest: ModelManifest, batch: int, seed: int = 0) -> np.ndarray:
-    """(batch, n_points, 3) float32 points spread over the model's region of interest."""
+    """(batch, n_points, 3 | 4) float32 points spread over the model's region of interest (`probe_batch`)."""
     return probe_batch(manifest.preprocess, batch, seed)
 
 
@@ -99,10 +99,11 @@ def check_outputs(out: object, batch: int, manifest: ModelManifest) -> None:
         raise VersionRefused("wrong_outputs", f"forward must return (pred_xyz, confidence) tensors, got {type(out)}")
     pred, conf = out
     if tuple(pred.shape) != (batch, m, 3) or tuple(conf.shape) != (batch, m):
+        cols = 4 if manifest.preprocess.intensity else 3
         raise VersionRefused(
             "wrong_shapes",
-            f"forward on a [{batch}, {manifest.n_points}, 3] batch returned pred {list(pred.shape)} and confidence "
-            f"{list(conf.shape)}; the manifest says [{batch}, {m}, 3] and [{batch}, {m}]",
+            f"forward on a [{batch}, {manifest.n_points}, {cols}] batch returned pred {list(pred.shape)} and "
+            f"confidence {list(conf.shape)}; the manifest says [{batch}, {m}, 3] and [{batch}, {m}]",
         )
     if pred.dtype != torch.float32 or conf.dtype != torch.float32:
         raise VersionRefused("wrong_dtype", f"outputs must be float32, got {pred.dtype} and {conf.dtype}")

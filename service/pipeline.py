@@ -61,7 +61,7 @@ Scan = bytes | bytearray | memoryview | np.ndarray  # float32 LE rows of `Predic
 
 @dataclass
 class _Prepared:
-    points_xyz: np.ndarray  # (n_points, 3): the network input
+    network_input: np.ndarray  # (n_points, 3 | 4): x, y, z[, relative intensity] (Preprocessed.network_input)
     input_xyz: np.ndarray | None  # (N', 3) finite input rows, for output=extended
     dropped_nonfinite: int
 
@@ -71,7 +71,7 @@ def _finish(points: np.ndarray, pre: Preprocessed, keep_input: bool) -> _Prepare
     if keep_input:
         xyz = points[:, :3]
         input_xyz = xyz[np.isfinite(xyz).all(axis=1)] if pre.n_nonfinite else xyz
-    return _Prepared(pre.points_xyz, input_xyz, pre.n_nonfinite)
+    return _Prepared(pre.network_input, input_xyz, pre.n_nonfinite)
 
 
 def format_rows(output: str, pred_xyz: np.ndarray, conf: np.ndarray, threshold: float,
@@ -194,7 +194,7 @@ class Pipeline:
     def run_batch(self, batch: list[Pending]) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
         """Stack a batch of one model version, forward once, split: (pred, conf, queue_s, inference_s) each."""
         lm: LoadedModel = batch[0].payload[0]
-        x = np.stack([p.payload[1] for p in batch])  # (B, n_points, 3)
+        x = np.stack([p.payload[1] for p in batch])  # (B, n_points, 3 | 4)
         self._set_threads(self.threads_for(len(batch)))
         t0 = time.perf_counter()
         pred, conf = lm.forward(x)  # (B, M, 3), (B, M)
@@ -284,7 +284,7 @@ class Pipeline:
             try:
                 pre: Preprocessed = await loop.run_in_executor(pool, preprocess, points, lm.manifest.preprocess)
             except PreprocessError as exc:
-                raise ServiceError(422, "too_few_points", f"{exc} (model {lm.name!r} version {lm.version})") from exc
+                raise ServiceError(422, exc.code, f"{exc} (model {lm.name!r} version {lm.version})") from exc
             except BrokenProcessPool as exc:  # a worker process died (killed, out of memory): a new pool, then retry
                 log.error("a preprocessing process died (%s); starting new ones", exc)
                 if self._pool is pool:  # the first to notice replaces it; meanwhile others are told not_ready
@@ -298,7 +298,7 @@ class Pipeline:
             t_pre = time.monotonic()
             self.metrics.preprocess.labels(*labels).observe(t_pre - t_pre0)
             self._check_deadline(deadline, "during preprocessing", t0)
-            fut = self.batcher.submit((lm.name, lm.version), (lm, prep.points_xyz), deadline)
+            fut = self.batcher.submit((lm.name, lm.version), (lm, prep.network_input), deadline)
             pred, conf, queue_s, inference_s = await asyncio.wrap_future(fut)
             thr = req.threshold if req.threshold is not None else lm.manifest.confidence_threshold
             baseline_s = None

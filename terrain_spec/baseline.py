@@ -34,9 +34,16 @@ import numpy as np
 from scipy import ndimage
 
 from terrain_spec.baseline_config import BaselineConfig
-from terrain_spec.grid import BEV_PIXEL_M, BEV_SHAPE, VOLUME_MAX_M, VOLUME_MIN_M, bev_pixels, pixels_image, rasterize
-
-BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
+from terrain_spec.grid import (
+    BEV_ORIGIN_XY_M,
+    BEV_PIXEL_M,
+    BEV_SHAPE,
+    VOLUME_MAX_M,
+    VOLUME_MIN_M,
+    bev_pixels,
+    pixels_image,
+    rasterize,
+)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ VOLUME_MAX_M: tuple[float, float, float] = (51.2, 25.6, 4.4)
 BEV_SHAPE: tuple[int, int] = (GRID_SHAPE[0], GRID_SHAPE[1])
 BEV_PIXEL_M = VOXEL_M
 BEV_EXTENT_M = BEV_SHAPE[0] * BEV_PIXEL_M  # 51.2 m: the side of the square BEV grid
+BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])  # (x, y) of pixel (0, 0)'s corner
 
 
 def bev_pixels(points_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -137,9 +137,11 @@ class ModelManifest:
 
     def validate(self) -> None:
         """Check the tensor specs agree with the TorchScript interface and the preprocessing."""
-        if len(self.inputs) != 1 or tuple(self.inputs[0].shape[1:]) != (self.preprocess.n_points, 3):
+        cols = 4 if self.preprocess.intensity else 3  # x, y, z[, relative intensity]
+        if len(self.inputs) != 1 or tuple(self.inputs[0].shape[1:]) != (self.preprocess.n_points, cols):
             raise ManifestError(
-                f"inputs must be one tensor of shape [-1, {self.preprocess.n_points}, 3], got {self.inputs}"
+                f"inputs must be one tensor of shape [-1, {self.preprocess.n_points}, {cols}], got {self.inputs} "
+                f"(x, y, z{', relative intensity' if self.preprocess.intensity else ''} per point)"
             )
         if len(self.outputs) != 2:
             raise ManifestError(f"outputs must be (pred_xyz [-1, M, 3], confidence [-1, M]), got {self.outputs}")

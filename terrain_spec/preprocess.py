@@ -18,7 +18,16 @@ SAMPLERS = ("bucket_fps_kdline", "naive_fps")
 
 
 class PreprocessError(ValueError):
-    """The scan cannot be turned into a network input (e.g. too few points in the region of interest)."""
+    """The scan cannot be turned into a network input (e.g. too few points in the region of interest).
+    `code` names the reason for an API's error answer."""
+
+    code = "too_few_points"
+
+
+class MissingIntensityError(PreprocessError):
+    """The model takes each point's intensity and the scan has rows of x, y, z only."""
+
+    code = "needs_intensity"
 
 
 @dataclass(frozen=True)
@@ -39,6 +48,10 @@ class PreprocessSpec:
     # Far fewer points go into FPS (62,724 -> 26,109 at 0.1 m on a KITTI scan): preprocessing 8 % faster,
     # thinning included (bench/results/sampler.json); 0 = off, the sampler sees every ROI point (v1-v4)
     voxel_m: float = 0.0
+    # True: the network also takes every sampled point's intensity relative to the mean of the sampled
+    # points' (a 4th input column; the scan must carry intensities). Relative, so that a lidar with another
+    # intensity scale reads the same; a scan whose intensities are all 0 reads 1 everywhere (no information)
+    intensity: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # reserved for forward-compatible options
 
     def __post_init__(self) -> None:
@@ -73,10 +86,18 @@ class Preprocessed:
     points_xyz: np.ndarray  # (n_points, 3) float32, sensor frame, metres
     n_in_roi: int  # finite points inside the ROI before sampling
     n_nonfinite: int  # rows dropped because a coordinate was NaN or inf
+    intensity_rel: np.ndarray | None = None  # (n_points,) float32 when the spec asks for intensity
+
+    @property
+    def network_input(self) -> np.ndarray:
+        """(n_points, 3) float32 x, y, z, or (n_points, 4) with the relative intensity as the 4th column."""
+        if self.intensity_rel is None:
+            return self.points_xyz
+        return np.ascontiguousarray(np.column_stack([self.points_xyz, self.intensity_rel]), dtype=np.float32)
 
 
-def crop_roi(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
-    """Rows of (N, 3) `points_xyz` inside the half-open box [roi_min_m, roi_max_m).
+def roi_mask(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
+    """(N,) bool: the rows of (N, 3) `points_xyz` inside the half-open box [roi_min_m, roi_max_m).
 
     NaN and inf rows are never inside (every comparison with NaN is false). Compared column by
     column: about 3x faster than a broadcast (N, 3) comparison reduced along axis 1.
@@ -86,7 +107,12 @@ def crop_roi(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
         col = points_xyz[:, axis]
         inside &= col >= np.float32(lo)
         inside &= col < np.float32(hi)
-    return points_xyz[inside]
+    return inside
+
+
+def crop_roi(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
+    """Rows of (N, 3) `points_xyz` inside the half-open box [roi_min_m, roi_max_m) (`roi_mask`)."""
+    return points_xyz[roi_mask(points_xyz, spec)]
 
 
 def count_nonfinite(points_xyz: np.ndarray) -> int:
@@ -184,9 +210,14 @@ def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
     arr = np.asarray(points)
     if arr.ndim != 2 or arr.shape[1] < 3:
         raise PreprocessError(f"expected an (N, 3) or (N, 4) point array, got shape {arr.shape}")
+    if spec.intensity and arr.shape[1] < 4:
+        raise MissingIntensityError(
+            f"this model needs each point's intensity (rows of x, y, z, intensity), got rows of {arr.shape[1]} values"
+        )
     xyz = arr[:, :3] if arr.dtype == np.float32 else arr[:, :3].astype(np.float32)
     n_nonfinite = count_nonfinite(xyz)
-    roi = np.ascontiguousarray(crop_roi(xyz, spec))  # also drops the non-finite rows
+    inside = roi_mask(xyz, spec)  # also drops the non-finite rows
+    roi = np.ascontiguousarray(xyz[inside])
     n_roi = roi.shape[0]
     if n_roi < spec.min_points:
         raise PreprocessError(
@@ -194,11 +225,22 @@ def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
             f"{list(spec.roi_min_m)}..{list(spec.roi_max_m)} m; the model needs at least {spec.min_points}"
         )
     if n_roi > spec.n_points:
-        pool = roi
+        pool_idx = None
         if spec.voxel_m > 0:
-            reduced = roi[voxel_first(roi, spec.voxel_m, spec.roi_min_m, spec.roi_max_m)]
-            pool = reduced if reduced.shape[0] >= spec.n_points else roi  # too sparse to reduce: all points
-        sampled = pool[fps_indices(pool, spec.n_points, spec)]
+            reduced = voxel_first(roi, spec.voxel_m, spec.roi_min_m, spec.roi_max_m)
+            pool_idx = reduced if reduced.shape[0] >= spec.n_points else None  # too sparse to reduce: all points
+        pool = roi if pool_idx is None else roi[pool_idx]
+        picked = fps_indices(pool, spec.n_points, spec)
+        idx = picked if pool_idx is None else pool_idx[picked]  # rows of `roi`
     else:
-        sampled = roi[np.arange(spec.n_points) % n_roi]
-    return Preprocessed(points_xyz=np.ascontiguousarray(sampled), n_in_roi=n_roi, n_nonfinite=n_nonfinite)
+        idx = np.arange(spec.n_points) % n_roi
+    sampled = roi[idx]
+    intensity_rel = None
+    if spec.intensity:
+        raw = np.asarray(arr[:, 3][inside][idx], dtype=np.float32)
+        raw = np.where(np.isfinite(raw), raw, np.float32(0.0))
+        mean = float(raw.mean())
+        intensity_rel = (raw / np.float32(mean)).astype(np.float32) if mean > 1e-6 else np.ones_like(raw)
+    return Preprocessed(
+        points_xyz=np.ascontiguousarray(sampled), n_in_roi=n_roi, n_nonfinite=n_nonfinite, intensity_rel=intensity_rel
+    )

@@ -64,10 +64,14 @@ def open_version(version_dir: str | Path) -> tuple[ModelManifest, Path]:
 
 def probe_batch(spec: PreprocessSpec, batch: int, seed: int = 0) -> np.ndarray:
     """A deterministic (batch, n_points, 3) float32 input spread over the spec's region of interest:
-    what a version is tried on before it serves, and what the export compares TorchScript and eager on."""
+    what a version is tried on before it serves, and what the export compares TorchScript and eager on.
+    With `spec.intensity`, (batch, n_points, 4): relative intensities in [0, 2) as the 4th column."""
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(spec.roi_min_m, np.float32), np.asarray(spec.roi_max_m, np.float32)
-    return (lo + rng.random((batch, spec.n_points, 3), dtype=np.float32) * (hi - lo)).astype(np.float32)
+    xyz = (lo + rng.random((batch, spec.n_points, 3), dtype=np.float32) * (hi - lo)).astype(np.float32)
+    if not spec.intensity:
+        return xyz
+    return np.concatenate([xyz, 2.0 * rng.random((batch, spec.n_points, 1), dtype=np.float32)], axis=-1)
 
 
 @contextmanager

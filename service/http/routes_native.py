@@ -35,7 +35,8 @@ _ERRORS = {
          "TERRAIN_BODY_TIMEOUT_S)",
     413: "too_large: more than TERRAIN_MAX_POINTS points or TERRAIN_MAX_BODY_BYTES bytes (refused before reading)",
     415: "unsupported_media_type: Content-Type is not application/octet-stream",
-    422: "too_few_points (fewer finite points in the region of interest than the model needs) / bad_parameter",
+    422: "too_few_points (fewer finite points in the region of interest than the model needs) / needs_intensity "
+    "(the version takes each point's intensity and the rows hold x, y, z only) / bad_parameter",
     503: "queue_full (with Retry-After seconds: too many in flight, or the expected wait is over "
          "TERRAIN_MAX_QUEUE_WAIT_MS) / too_many_uploads / shutting_down",
     504: "deadline_exceeded: the deadline passed before the request ran",

@@ -55,7 +55,8 @@ INFER_OPENAPI: dict[str, Any] = {
         },
         **{str(k): {"description": d, **_ERR} for k, d in (
             (400, "malformed request"), (401, "unauthorized"), (404, "unknown model/version"),
-            (413, "too large"), (422, "too few points / bad parameter"), (503, "queue full"), (504, "deadline"))},
+            (413, "too large"), (422, "too few points / needs intensity / bad parameter"), (503, "queue full"),
+            (504, "deadline"))},
     },
 }
 

@@ -54,6 +54,10 @@ class ModelConfig:
     # one more BEV point input: its height above the lowest return within one cell around it, in
     # metres, so that a road means the same on a slope as on the flat (queries.py, height_above_ground)
     bev_ground_relative: bool = False
+    # one more BEV point input: its intensity relative to the mean of the input points' (a 4th input
+    # column, PreprocessSpec.intensity), so that asphalt, concrete and grass, which reflect differently,
+    # can be told apart where their heights cannot
+    bev_intensity: bool = False
     n_queries: int = 768
     dec_depth: int = 0  # transformer decoder blocks over the queries (v1: 1)
     patch_size: int = 4  # points out of every query: M = n_queries * patch_size
@@ -107,6 +111,11 @@ class ModelConfig:
             )
         if self.k_geo > self.n_proxies:
             raise ValueError(f"k_geo ({self.k_geo}) must be <= n_proxies ({self.n_proxies})")
+
+    @property
+    def n_inputs(self) -> int:
+        """Columns of a point of the input: x, y, z and, with bev_intensity, its relative intensity."""
+        return 4 if self.bev_intensity else 3
 
     @property
     def n_predicted(self) -> int:

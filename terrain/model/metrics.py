@@ -48,9 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from terrain_spec import grid
-from terrain_spec.grid import BEV_SHAPE, VOLUME_MIN_M  # noqa: F401 (BEV_SHAPE: the grid as metrics sees it, test_grid.py)
-
-BEV_ORIGIN_XY_M: tuple[float, float] = (VOLUME_MIN_M[0], VOLUME_MIN_M[1])
+from terrain_spec.grid import BEV_ORIGIN_XY_M, BEV_SHAPE  # noqa: F401 (the grid as metrics sees it, test_grid.py)
 
 HIST_EDGES_M: tuple[float, ...] = (0.4, 0.8, 1.2, 1.6, 2.0)  # upper edges of the paper's bins
 WITHIN_M: tuple[float, ...] = (0.4, 0.8, 1.2)  # cumulative shares used by the acceptance criteria

@@ -48,6 +48,7 @@ class TerrainNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.n_points = cfg.n_points
+        self.n_inputs = cfg.n_inputs
         self.n_queries = cfg.n_queries
         self.patch_size = cfg.patch_size
         self.patch_scale = cfg.patch_scale_m / cfg.norm_scale_m  # in normalised units
@@ -94,6 +95,7 @@ class TerrainNet(nn.Module):
                     cfg.bev_unet_levels,
                     cfg.bev_free_space,
                     cfg.bev_ground_relative,
+                    cfg.bev_intensity,
                 ),
             )
             if self.use_anchors
@@ -111,17 +113,21 @@ class TerrainNet(nn.Module):
         self.fold_out = nn.Linear(hidden, 4)
 
     def forward(self, points_xyz: Tensor) -> tuple[Tensor, Tensor]:
-        """points_xyz (B, n_points, 3) metres -> (pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1])."""
+        """points_xyz (B, n_points, 3) metres (bev_intensity: (B, n_points, 4), the 4th column the relative
+        intensity) -> (pred_xyz (B, M, 3) metres, confidence (B, M) in [0, 1])."""
         pred, confidence, _ = self.forward_train(points_xyz)
         return pred, confidence
 
     def forward_train(self, points_xyz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """As forward, plus the anchor logits (B, A) the loss trains (empty (B, 0) for global queries)."""
-        if points_xyz.dim() != 3 or points_xyz.shape[1] != self.n_points or points_xyz.shape[2] != 3:
-            raise ValueError(f"expected points_xyz of shape (B, {self.n_points}, 3), got {list(points_xyz.shape)}")
+        if points_xyz.dim() != 3 or points_xyz.shape[1] != self.n_points or points_xyz.shape[2] != self.n_inputs:
+            raise ValueError(
+                f"expected points_xyz of shape (B, {self.n_points}, {self.n_inputs}), got {list(points_xyz.shape)}"
+            )
         b = points_xyz.shape[0]
         center = self.norm_center  # a registered buffer, (3,)
-        xyz = (points_xyz - center) / self.norm_scale  # (B, N, 3), about [-1, 1]
+        xyz = (points_xyz[..., :3] - center) / self.norm_scale  # (B, N, 3), about [-1, 1]
+        point_extra = points_xyz[..., 3:]  # (B, N, n_inputs - 3): the relative intensity, or nothing
 
         p_xyz, p_feat = self.grouper(xyz)  # (B, P, 3), (B, P, C)
         p_pos = self.pos_embed(p_xyz)
@@ -130,7 +136,8 @@ class TerrainNet(nn.Module):
             x = blk(x, p_pos, p_xyz)
         x = self.enc_norm(x)  # (B, P, d)
 
-        coarse, q, q_logit, anchor_logits = self.queries(x, p_pos, p_xyz, xyz)  # (B, Q, 3), (B, Q, d), (B, Q), (B, A)
+        # (B, Q, 3), (B, Q, d), (B, Q), (B, A)
+        coarse, q, q_logit, anchor_logits = self.queries(x, p_pos, p_xyz, xyz, point_extra)
         q_pos = self.pos_embed(coarse)
         for blk in self.decoder:
             q = blk(q, q_pos, x, p_pos)

@@ -33,7 +33,9 @@ class GlobalQueries(nn.Module):
         self.coarse = nn.Sequential(nn.Linear(global_dim, global_dim), nn.GELU(), nn.Linear(global_dim, 3 * n_queries))
         self.query_feat = nn.Sequential(nn.Linear(global_dim + 3, dim), nn.GELU(), nn.Linear(dim, dim))
 
-    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def forward(
+        self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor, point_extra: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         b = x.shape[0]
         g = self.global_proj(x).max(dim=1)[0]  # (B, G)
         coarse = self.coarse(g).reshape(b, self.n_queries, 3)  # (B, Q, 3)
@@ -155,6 +157,7 @@ class BevEncoder(nn.Module):
         unet_levels: int = 0,
         free_space: bool = False,
         ground_relative: bool = False,
+        intensity: bool = False,
     ) -> None:
         super().__init__()
         if stride not in (1, 2):
@@ -170,7 +173,8 @@ class BevEncoder(nn.Module):
         # ground_relative: one more point input, its height above the lowest return nearby (metres)
         self.with_ground = ground_relative
         self.scale_m = norm_scale_m
-        n_in = (5 if self.with_offset else 3) + (1 if ground_relative else 0)
+        # intensity: one more point input, the relative intensity (the forward's point_extra), last
+        n_in = (5 if self.with_offset else 3) + (1 if ground_relative else 0) + (1 if intensity else 0)
         self.point = nn.Sequential(nn.Linear(n_in, c), nn.GELU(), nn.Linear(c, c))
         self.with_free_space = free_space
         origin_n = (-norm_center_m[0] / norm_scale_m, -norm_center_m[1] / norm_scale_m)
@@ -197,7 +201,9 @@ class BevEncoder(nn.Module):
         ground = -F.max_pool2d(-lowest.reshape(b, 1, f, f), 3, stride=1, padding=1)  # min over 3 x 3 cells
         return ((z_n - ground.reshape(b, f * f).gather(1, cell)) * self.scale_m).unsqueeze(-1)
 
-    def forward(self, xyz: Tensor) -> Tensor:
+    def forward(self, xyz: Tensor, point_extra: Tensor) -> Tensor:
+        """xyz (B, N, 3) normalised, point_extra (B, N, E): more per-point inputs (E = 0, or 1: the relative
+        intensity) -> (B, grid * grid, c)."""
         b, n, _ = xyz.shape
         f = self.fine
         u = (xyz[..., 0] - self.x0_n) / self.cell_n  # (B, N) position in fine cells
@@ -210,6 +216,7 @@ class BevEncoder(nn.Module):
             inputs += [(u - i).unsqueeze(-1) - 0.5, (v - j).unsqueeze(-1) - 0.5]
         if self.with_ground:
             inputs.append(self.height_above_ground(xyz[..., 2], cell.squeeze(-1)))
+        inputs.append(point_extra)
         feat = self.point(torch.cat(inputs, dim=-1))  # (B, N, c)
         c = feat.shape[-1]
         pooled = torch.zeros(b, f * f, c, dtype=xyz.dtype, device=xyz.device)
@@ -259,9 +266,11 @@ class AnchorQueries(nn.Module):
         self.bev = bev
         self.bev_proj = nn.Linear(bev.channels, da)
 
-    def forward(self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def forward(
+        self, x: Tensor, x_pos: Tensor, p_xyz: Tensor, xyz: Tensor, point_extra: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         # x (B, P, d) encoder output, x_pos (B, P, d), p_xyz (B, P, 3) normalised proxy centres,
-        # xyz (B, N, 3) the normalised input points (for the BEV encoder)
+        # xyz (B, N, 3) the normalised input points and point_extra (B, N, E) their other inputs (BEV encoder)
         b, p, _ = x.shape
         anchors_n = self.anchors  # a registered buffer, (A, 3)
         n_a, da = anchors_n.shape[0], self.q.out_features
@@ -272,7 +281,7 @@ class AnchorQueries(nn.Module):
         att = F.scaled_dot_product_attention(q, kv[0], kv[1]).transpose(1, 2).reshape(b, n_a, da)
         anchors = anchors_n.unsqueeze(0).expand(b, -1, -1)  # (B, A, 3)
         glob = self.glob(x.max(dim=1)[0]).unsqueeze(1)  # (B, 1, da)
-        bev = self.bev_proj(self.bev(xyz))  # (B, A, da)
+        bev = self.bev_proj(self.bev(xyz, point_extra))  # (B, A, da)
         f = emb.unsqueeze(0) + att + glob + bev
         if self.k > 0:  # the anchor's nearest proxies in BEV (k = 0: the BEV CNN alone is the local view)
             _, idx = knn(anchors[..., :2].contiguous(), p_xyz[..., :2].contiguous(), self.k)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -103,7 +104,7 @@ def threshold_sweep(
     model, _ = load_model(checkpoint)
     if overrides:
         model = with_overrides(model, overrides)
-    spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
+    spec = replace(spec or PreprocessSpec(n_points=model.cfg.n_points), intensity=model.cfg.bev_intensity)
     cache = TargetCache(cache_root)
     cuts: tuple[float, ...] = tuple(float(k) for k in top_k) if top_k else thresholds
     rows: dict[float, list[dict[str, float]]] = {t: [] for t in cuts}
@@ -112,7 +113,7 @@ def threshold_sweep(
             continue
         sample = cache.load(i)
         try:
-            points = preprocess(sample.scan_xyzi, spec).points_xyz
+            points = preprocess(sample.scan_xyzi, spec).network_input
         except PreprocessError:
             pred, conf = np.zeros((0, 3)), np.zeros(0)
         else:

@@ -94,7 +94,7 @@ def build_preprocessed(cache: TargetCache, spec: PreprocessSpec, out_path: Path,
     for i in tqdm(range(len(cache)), desc=f"preprocess {cache.root.name}", unit="frame", disable=not progress):
         s = cache.load(i)
         try:
-            pts = preprocess(s.scan_xyzi, spec).points_xyz
+            pts = preprocess(s.scan_xyzi, spec).network_input  # (n_points, 3 | 4)
         except PreprocessError:
             continue  # too few points in the ROI: the service would refuse this scan too
         points.append(pts)
@@ -152,7 +152,7 @@ class TerrainDataset(Dataset):
         if not self.preprocessed_path.is_file():
             build_preprocessed(self.cache, spec, self.preprocessed_path, progress)
         with np.load(self.preprocessed_path, allow_pickle=False) as z:
-            self.points = z["points"]  # (F, n_points, 3)
+            self.points = z["points"]  # (F, n_points, 3 | 4): x, y, z[, relative intensity]
             self.y_flat = z["y_flat"]
             self.y_offsets = z["y_offsets"]
             self.g_flat = z["g_flat"]
@@ -160,8 +160,11 @@ class TerrainDataset(Dataset):
             self.mask_bits = z["mask_bits"]
             self.g_bev_bits = z["g_bev_bits"]
             self.cache_index = z["cache_index"]
-        if self.points.shape[1:] != (spec.n_points, 3):
-            raise ValueError(f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, 3)")
+        n_in = 4 if spec.intensity else 3
+        if self.points.shape[1:] != (spec.n_points, n_in):
+            raise ValueError(
+                f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, {n_in})"
+            )
         seqs = [str(self.cache.entries[int(c)].get("sequence", "")) for c in self.cache_index]
         keep = [
             r

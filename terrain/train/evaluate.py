@@ -51,7 +51,7 @@ class _TorchPredictor:
         import torch
 
         try:
-            points = preprocess(scan, self.spec).points_xyz  # (n_points, 3)
+            points = preprocess(scan, self.spec).network_input  # (n_points, 3 | 4)
         except PreprocessError:
             return np.empty((0, 3), dtype=np.float32)  # the service answers 422: nothing predicted
         with torch.inference_mode():
@@ -88,7 +88,7 @@ def checkpoint_predictor(path: Path, threshold: float = 0.5):
     from terrain.train.train import load_model
 
     model, _ = load_model(path)
-    spec = PreprocessSpec(n_points=model.cfg.n_points)
+    spec = PreprocessSpec(n_points=model.cfg.n_points, intensity=model.cfg.bev_intensity)
     pred = _TorchPredictor(f"ckpt:{Path(path).name}", model, spec, threshold, f"checkpoint {path}, eager")
     pred.n_predicted = model.cfg.n_predicted  # type: ignore[attr-defined]
     return pred

@@ -34,9 +34,10 @@ class ExportError(RuntimeError):
     """The model could not be exported (scripting failed, or TorchScript and eager outputs differ)."""
 
 
-def probe_input(n_points: int, batch: int = 2, seed: int = 0) -> torch.Tensor:
-    """A deterministic (batch, n_points, 3) input spread over the default ROI, for equality checks."""
-    return torch.from_numpy(probe_batch(PreprocessSpec(n_points=n_points), batch, seed))
+def probe_input(n_points: int, batch: int = 2, seed: int = 0, intensity: bool = False) -> torch.Tensor:
+    """A deterministic (batch, n_points, 3) input spread over the default ROI, for equality checks
+    ((batch, n_points, 4) with relative intensities for a bev_intensity network)."""
+    return torch.from_numpy(probe_batch(PreprocessSpec(n_points=n_points, intensity=intensity), batch, seed))
 
 
 def script_model(model: TerrainNet, atol: float = 1e-4) -> torch.jit.ScriptModule:
@@ -47,7 +48,7 @@ def script_model(model: TerrainNet, atol: float = 1e-4) -> torch.jit.ScriptModul
             scripted = torch.jit.script(model)
     except Exception as exc:  # torch raises several unrelated types from the compiler
         raise ExportError(f"torch.jit.script failed on TerrainNet: {exc}") from exc
-    x = probe_input(model.n_points)
+    x = probe_input(model.n_points, intensity=model.n_inputs == 4)
     with torch.no_grad():
         eager = model(x)
         ts = scripted(x)
@@ -81,6 +82,11 @@ def export_model(
     spec = preprocess or PreprocessSpec(n_points=cfg.n_points)
     if spec.n_points != cfg.n_points:
         raise ExportError(f"preprocess n_points={spec.n_points} but the model expects n_points={cfg.n_points}")
+    if spec.intensity != cfg.bev_intensity:
+        raise ExportError(
+            f"preprocess intensity={spec.intensity} but the model's bev_intensity={cfg.bev_intensity}: "
+            "the two must agree (the network takes x, y, z, relative intensity rows exactly when both are on)"
+        )
     model_dir = Path(store_root) / name
     model_dir.mkdir(parents=True, exist_ok=True)
     ver = next_version(model_dir) if version is None else int(version)
@@ -100,7 +106,7 @@ def export_model(
             version=ver,
             model_file=MODEL_FILENAME,
             sha256=sha256_file(model_path),
-            inputs=[TensorSpec("points_xyz", "float32", (-1, cfg.n_points, 3))],
+            inputs=[TensorSpec("points_xyz", "float32", (-1, cfg.n_points, cfg.n_inputs))],
             outputs=[TensorSpec("pred_xyz", "float32", (-1, m, 3)), TensorSpec("confidence", "float32", (-1, m))],
             preprocess=spec,
             confidence_threshold=float(confidence_threshold),

@@ -46,7 +46,7 @@ def sweep_checkpoint(checkpoint: str, cache: str, thresholds: list[float], threa
     root, sequences, _ = parse_cache_spec(cache)
     ds = TerrainDataset(
         root,
-        PreprocessSpec(n_points=model.cfg.n_points),
+        PreprocessSpec(n_points=model.cfg.n_points, intensity=model.cfg.bev_intensity),
         anchor_grid=model.cfg.anchor_grid,
         progress=False,
         sequences=sequences,

@@ -213,6 +213,7 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
 GROWABLE_KEYS: dict[str, str] = {
     "bev_free_space": "queries.bev.stem.0.weight",
     "bev_ground_relative": "queries.bev.point.0.weight",
+    "bev_intensity": "queries.bev.point.0.weight",
 }
 # Config keys a fine-tune may change freely over its initial weights: they change how much is computed
 # (input points, neighbours per edge convolution or geometric branch), not the shape of any weight.
@@ -320,7 +321,7 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
     set_seed(cfg.seed + rank)
     device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{rank % max(1, torch.cuda.device_count())}")
 
-    spec = PreprocessSpec(n_points=model_cfg.n_points)
+    spec = PreprocessSpec(n_points=model_cfg.n_points, intensity=model_cfg.bev_intensity)
     common = functools.partial(
         TerrainDataset,
         n_targets=cfg.n_targets,

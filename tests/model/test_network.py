@@ -58,7 +58,7 @@ def test_anchor_queries_start_on_the_best_scored_cells() -> None:
         enc = net.enc_norm(net.input_proj(net.grouper((x - net.norm_center) / net.norm_scale)[1]))
         p_xyz, _ = net.grouper((x - net.norm_center) / net.norm_scale)
         centres, _, q_logit, logits = net.queries(
-            enc, net.pos_embed(p_xyz), p_xyz, (x - net.norm_center) / net.norm_scale
+            enc, net.pos_embed(p_xyz), p_xyz, (x - net.norm_center) / net.norm_scale, x[..., 3:]
         )
     best = torch.topk(logits, SMALL.n_queries, dim=1)[1]
     assert torch.equal(centres, net.queries.anchors[best])
@@ -144,14 +144,16 @@ def test_grid_layout_gives_every_point_its_own_sub_cell() -> None:
     assert (shift[..., 2].abs() <= GRID.z_range_m + 1e-4).all()
 
 
-def _encode(net: TerrainNet, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    xyz = (x - net.norm_center) / net.norm_scale
+def _encode(
+    net: TerrainNet, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    xyz = (x[..., :3] - net.norm_center) / net.norm_scale
     p_xyz, p_feat = net.grouper(xyz)
     p_pos = net.pos_embed(p_xyz)
     h = net.input_proj(p_feat)
     for blk in net.encoder:
         h = blk(h, p_pos, p_xyz)
-    return net.enc_norm(h), p_pos, p_xyz, xyz
+    return net.enc_norm(h), p_pos, p_xyz, xyz, x[..., 3:]
 
 
 def test_grid_layout_config_is_validated() -> None:

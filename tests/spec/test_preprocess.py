@@ -224,3 +224,35 @@ def test_the_voxel_setting_samples_from_one_point_per_voxel_and_falls_back_when_
     for bad in (-0.1, 0.001, 11.0):
         with pytest.raises(ValueError, match="voxel_m must be 0"):
             PreprocessSpec(voxel_m=bad)
+
+
+@pytest.mark.parametrize("voxel_m", [0.0, 0.5])
+def test_intensity_rides_with_its_own_point_relative_to_the_sampled_mean(voxel_m: float) -> None:
+    """Every sampled point keeps its own intensity (here a function of x), divided by the mean of the
+    sampled points'; the x, y, z are those of the spec without intensity."""
+    xyz = _scan(20000, seed=3)
+    scan = np.column_stack([xyz, 0.1 + 0.01 * np.abs(xyz[:, 0])]).astype(np.float32)
+    spec = PreprocessSpec(n_points=512, min_points=64, voxel_m=voxel_m, intensity=True)
+    pre = preprocess(scan, spec)
+    x = pre.network_input
+    assert x.shape == (512, 4) and x.dtype == np.float32
+    plain = preprocess(scan, PreprocessSpec(n_points=512, min_points=64, voxel_m=voxel_m))
+    assert np.array_equal(x[:, :3], plain.points_xyz)
+    raw = 0.1 + 0.01 * np.abs(x[:, 0])
+    np.testing.assert_allclose(x[:, 3], raw / raw.mean(), rtol=1e-4)
+    assert preprocess(scan, PreprocessSpec(n_points=512, min_points=64)).network_input.shape == (512, 3)
+
+
+def test_intensity_without_information_reads_one_and_a_scan_without_it_is_refused() -> None:
+    xyz = _scan(5000, seed=4)
+    spec = PreprocessSpec(n_points=256, min_points=16, intensity=True)
+    zeros = np.column_stack([xyz, np.zeros(len(xyz))]).astype(np.float32)
+    assert np.array_equal(preprocess(zeros, spec).intensity_rel, np.ones(256, np.float32))
+    nan = zeros.copy()
+    nan[::2, 3] = np.nan  # a non-finite intensity counts as 0, the rest keep their scale
+    nan[1::2, 3] = 0.5
+    rel = preprocess(nan, spec).intensity_rel
+    assert rel is not None and np.isfinite(rel).all() and rel.min() == 0.0
+    assert np.allclose(rel[rel > 0], rel[rel > 0][0]) and abs(float(rel.mean()) - 1.0) < 1e-5
+    with pytest.raises(PreprocessError, match=r"needs each point's intensity .* got rows of 3 values"):
+        preprocess(xyz, spec)

@@ -1,0 +1,72 @@
+"""A version whose network also takes each point's relative intensity (ModelConfig.bev_intensity,
+PreprocessSpec.intensity): exported by the real export, served by the real service, its answer the same as
+the TorchScript file's offline on the same x, y, z, intensity rows; a scan without intensities is refused
+with a message that says what is missing, and the service stays up."""
+
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import torch
+from svc_testlib import make_settings, serve
+from tiny_configs import tiny_grid
+
+from terrain.model.network import TerrainNet
+from terrain.train.export import export_model
+from terrain_spec import ModelManifest, PreprocessSpec, preprocess
+from terrain_spec.store import load_torchscript
+
+OCTET = {"Content-Type": "application/octet-stream"}
+NAME = "pointr-terrain"
+
+
+@pytest.fixture(scope="module")
+def intensity_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("intensity") / "model_store"
+    torch.manual_seed(0)
+    cfg = tiny_grid(bev_intensity=True)
+    net = TerrainNet(cfg).eval()
+    with torch.no_grad():  # the intensity input's weights (grown from zero in a fine-tune) made to matter
+        net.queries.bev.point[0].weight[:, -1].normal_(0.0, 1.0)
+    export_model(net, root, NAME, preprocess=PreprocessSpec(n_points=cfg.n_points, min_points=32, intensity=True),
+                 confidence_threshold=0.3, version=1)
+    return root
+
+
+def test_its_manifest_names_four_input_columns(intensity_store: Path) -> None:
+    m = ModelManifest.read(intensity_store / NAME / "1")
+    assert m.preprocess.intensity and m.inputs[0].shape == (-1, m.preprocess.n_points, 4)
+
+
+def test_the_service_feeds_it_the_relative_intensity(intensity_store: Path, real_scan: np.ndarray) -> None:
+    vdir = intensity_store / NAME / "1"
+    m = ModelManifest.read(vdir)
+    module = load_torchscript(vdir / m.model_file)
+
+    def offline(scan: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
+        keep = conf[0] >= m.confidence_threshold
+        return np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
+
+    dimmer = real_scan.copy()
+    dimmer[:, 3] = np.where(np.arange(len(dimmer)) % 2 == 0, 0.0, dimmer[:, 3])  # other intensities, same x, y, z
+    with serve(make_settings(intensity_store)) as srv, httpx.Client(timeout=60) as c:
+        url = f"{srv.url}/v1/models/{NAME}/predict"
+        answers = []
+        for scan in (real_scan, dimmer):
+            r = c.post(url, content=scan.tobytes(), headers=OCTET)
+            assert r.status_code == 200, r.text
+            got = np.frombuffer(r.content, "<f4").reshape(-1, 4)
+            want = offline(scan)
+            assert got.shape == want.shape
+            np.testing.assert_allclose(got, want, atol=1e-4)
+            answers.append(got)
+        # the intensities reach the network: the same x, y, z with other intensities answer differently
+        assert answers[0].shape != answers[1].shape or not np.allclose(answers[0], answers[1], atol=1e-4)
+
+        r = c.post(f"{url}?fields=xyz", content=np.ascontiguousarray(real_scan[:, :3]).tobytes(), headers=OCTET)
+        assert r.status_code == 422 and r.json()["code"] == "needs_intensity"
+        assert "intensity" in r.json()["detail"] and "rows of 3 values" in r.json()["detail"]
+        assert c.get(f"{srv.url}/v2/health/ready").status_code == 200
