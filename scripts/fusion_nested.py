@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +37,10 @@ from terrain.train.eval_report import better  # noqa: E402
 from terrain.train.nested import JUDGED, judged_mean, margins, maximin  # noqa: E402
 from terrain_spec import (  # noqa: E402
     FusionSpec,
-    PreprocessError,
     PreprocessSpec,
     baseline_evidence,
     baseline_points,
     fuse,
-    preprocess,
 )
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
 from terrain_spec.fusion import VETOES  # noqa: E402
@@ -59,9 +56,8 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
     """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means).
     `baseline`: settings of the fusion's baseline (BaselineConfig fields); the reference baseline that
     the means are judged against is always the default one."""
-    import torch
-
     from terrain.data.cache import TargetCache
+    from terrain.train.crossval import forward_scan
     from terrain.train.train import load_model
 
     model, _ = load_model(checkpoint)
@@ -77,14 +73,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
         ref_xyz = baseline_points(sample.scan_xyzi, reference)
         base_rows.append(scene_metrics(ref_xyz, sample))
         base_xyz, veto_bev = (ref_xyz, None) if fusion == reference else baseline_evidence(sample.scan_xyzi, fusion)
-        try:
-            points = preprocess(sample.scan_xyzi, replace(spec, intensity=model.cfg.bev_intensity)).network_input
-        except PreprocessError:
-            pred, conf = np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
-        else:
-            with torch.inference_mode():
-                p, c = model(torch.from_numpy(points).unsqueeze(0))
-            pred, conf = p[0].numpy(), c[0].numpy()
+        pred, conf = forward_scan(model, sample.scan_xyzi, spec)
         for g in gaps:
             for t in thresholds:
                 fused = fuse(pred, conf, t, base_xyz, g, veto_bev)[0]  # g = 0: the kept points alone

@@ -4,7 +4,7 @@
 #   bash scripts/train_v4.sh            # resumable: rerun after an interruption and it continues
 #   STAGES=first bash scripts/train_v4.sh   # only the first two folds (0 and 3): an ablation's first look
 #   STAGES=folds SEED=1 ...                 # the four folds, no final run; SEED: another training seed
-# RUN, MODEL (ModelConfig overrides, space-separated KEY=VALUE) and EXTRA (more training caches,
+# RUN, MODEL (ModelConfig overrides, space-separated KEY=VALUE), CV_EXTRA (crossval options) and EXTRA (more training caches,
 # space-separated PATH[:seq=..][:repeat=N]) make it another recipe, exported nothing: the ablations in
 # scripts/train_v5.sh's header.
 # v3's recipe (scripts/real_mix.sh) with the KITTI-like synthetic worlds in place of the default ones
@@ -18,6 +18,7 @@ CV_ARGS=()
 for kv in ${MODEL:-}; do CV_ARGS+=(--model "$kv"); done
 for c in ${EXTRA:-}; do CV_ARGS+=(--extra-train-cache "$c"); done
 [ -n "${SEED:-}" ] && CV_ARGS+=(--seed "$SEED")
+for a in ${CV_EXTRA:-}; do CV_ARGS+=("$a"); done  # more crossval options, e.g. "--intensity-dropout 0.3"
 
 # 1. data: KITTI-like synthetic worlds (--profile kitti) for training, and what v3 also has
 real_mix_data synth-kitti-train --profile kitti

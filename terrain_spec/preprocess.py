@@ -15,6 +15,7 @@ import numpy as np
 from terrain_spec.grid import VOLUME_MAX_M, VOLUME_MIN_M
 
 SAMPLERS = ("bucket_fps_kdline", "naive_fps")
+MISSING_INTENSITY = ("refuse", "ones")
 
 
 class PreprocessError(ValueError):
@@ -52,11 +53,17 @@ class PreprocessSpec:
     # points' (a 4th input column; the scan must carry intensities). Relative, so that a lidar with another
     # intensity scale reads the same; a scan whose intensities are all 0 reads 1 everywhere (no information)
     intensity: bool = False
+    # what a scan of x, y, z alone gets when `intensity` is on: "refuse" (MissingIntensityError, HTTP 422
+    # needs_intensity), or "ones" (relative intensity 1 everywhere: a network trained with intensity dropout,
+    # TrainConfig.intensity_dropout, has learnt to answer that)
+    missing_intensity: str = "refuse"
     extra: dict[str, Any] = field(default_factory=dict)  # reserved for forward-compatible options
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.missing_intensity not in MISSING_INTENSITY:
+            raise ValueError(f"missing_intensity must be one of {MISSING_INTENSITY}, got {self.missing_intensity!r}")
         if not 1 <= self.min_points <= self.n_points:
             raise ValueError(f"need 1 <= min_points <= n_points, got {self.min_points}, {self.n_points}")
         if len(self.roi_min_m) != 3 or len(self.roi_max_m) != 3:  # a manifest written by hand may hold two
@@ -199,18 +206,22 @@ def fps_indices(points_xyz: np.ndarray, n_samples: int, spec: PreprocessSpec) ->
 
 
 def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
-    """Turn an (N, 3+) scan (x, y, z[, ...]) into the network's (spec.n_points, 3) float32 input.
+    """Turn an (N, 3+) scan (x, y, z[, intensity, ...]) into the network's (spec.n_points, 3) float32 input
+    (`points_xyz`; with `spec.intensity`, also the sampled points' relative intensities: `network_input`).
 
     Non-finite rows are dropped (and counted), the rest cropped to the ROI, thinned to one point per
     voxel when `spec.voxel_m` > 0 (unless that leaves fewer than `n_points`), and farthest-point
     sampled. With fewer than `n_points` but at least `min_points` points in the ROI, the sampled
     set is padded by repeating points (cyclically, deterministic), which leaves the point set
-    unchanged. Raises PreprocessError when fewer than `min_points` points remain.
+    unchanged. Raises PreprocessError when fewer than `min_points` points remain, and
+    MissingIntensityError when the spec takes intensities, the rows hold x, y, z only and its
+    `missing_intensity` is "refuse".
     """
     arr = np.asarray(points)
     if arr.ndim != 2 or arr.shape[1] < 3:
         raise PreprocessError(f"expected an (N, 3) or (N, 4) point array, got shape {arr.shape}")
-    if spec.intensity and arr.shape[1] < 4:
+    no_intensity = spec.intensity and arr.shape[1] < 4
+    if no_intensity and spec.missing_intensity == "refuse":
         raise MissingIntensityError(
             f"this model needs each point's intensity (rows of x, y, z, intensity), got rows of {arr.shape[1]} values"
         )
@@ -236,7 +247,9 @@ def preprocess(points: np.ndarray, spec: PreprocessSpec) -> Preprocessed:
         idx = np.arange(spec.n_points) % n_roi
     sampled = roi[idx]
     intensity_rel = None
-    if spec.intensity:
+    if no_intensity:  # missing_intensity "ones": what the network saw for its dropped items
+        intensity_rel = np.ones(spec.n_points, dtype=np.float32)
+    elif spec.intensity:
         raw = np.asarray(arr[:, 3][inside][idx], dtype=np.float32)
         raw = np.where(np.isfinite(raw), raw, np.float32(0.0))
         mean = float(raw.mean())

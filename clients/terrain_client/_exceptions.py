@@ -12,7 +12,7 @@ Hierarchy::
         ├── NotFound                404 unknown_model / unknown_version
         ├── PayloadTooLarge         413 too_large
         ├── UnsupportedMediaType    415 unsupported_media_type
-        ├── Unprocessable           422 too_few_points / bad_parameter
+        ├── Unprocessable           422 too_few_points / needs_intensity / bad_parameter
         ├── Overloaded              503 queue_full (.retry_after_s from Retry-After)
         └── DeadlineExceeded        504 deadline_exceeded
 

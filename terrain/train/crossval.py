@@ -80,6 +80,23 @@ def scoring(args: argparse.Namespace) -> dict[str, Any]:
     return {"thresholds": list(THRESHOLDS), "selection": "f_obs", "eval_cache_created": created}
 
 
+def forward_scan(model: Any, scan: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, np.ndarray]:
+    """One (N, 3+) scan through a TerrainNet as the service runs it (batch 1): ((M, 3) float32 points, (M,)
+    confidences); none where the service would refuse the scan (PreprocessError). `spec` gets the model's
+    own input columns (its intensity setting)."""
+    import torch
+
+    from terrain_spec import PreprocessError, preprocess
+
+    try:
+        x = preprocess(scan, replace(spec, intensity=model.cfg.bev_intensity)).network_input
+    except PreprocessError:
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
+    with torch.inference_mode():
+        p, c = model(torch.from_numpy(x).unsqueeze(0))
+    return p[0].numpy(), c[0].numpy()
+
+
 def threshold_sweep(
     checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec | None = None,
     overrides: dict[str, Any] | None = None, thresholds: tuple[float, ...] = THRESHOLDS,
@@ -94,17 +111,15 @@ def threshold_sweep(
     the same number of points on every scan, as the baseline's.
     `floor_k` (with thresholds): a scan where fewer than floor_k points pass the threshold keeps its
     floor_k most confident instead (a coverage floor)."""
-    import torch
-
     from terrain.data.cache import TargetCache
     from terrain.model.metrics import scene_metrics
     from terrain.train.train import load_model
-    from terrain_spec import PreprocessError, PreprocessSpec, preprocess
+    from terrain_spec import PreprocessSpec
 
     model, _ = load_model(checkpoint)
     if overrides:
         model = with_overrides(model, overrides)
-    spec = replace(spec or PreprocessSpec(n_points=model.cfg.n_points), intensity=model.cfg.bev_intensity)
+    spec = spec or PreprocessSpec(n_points=model.cfg.n_points)
     cache = TargetCache(cache_root)
     cuts: tuple[float, ...] = tuple(float(k) for k in top_k) if top_k else thresholds
     rows: dict[float, list[dict[str, float]]] = {t: [] for t in cuts}
@@ -112,14 +127,8 @@ def threshold_sweep(
         if str(entry.get("sequence")) not in sequences:
             continue
         sample = cache.load(i)
-        try:
-            points = preprocess(sample.scan_xyzi, spec).network_input
-        except PreprocessError:
-            pred, conf = np.zeros((0, 3)), np.zeros(0)
-        else:
-            with torch.inference_mode():
-                p, c = model(torch.from_numpy(points).unsqueeze(0))
-            pred, conf = p[0].numpy().astype(np.float64), c[0].numpy()
+        pred, conf = forward_scan(model, sample.scan_xyzi, spec)
+        pred = pred.astype(np.float64)
         order = np.argsort(-conf, kind="stable")  # most confident first (M points: cheap)
         for t in cuts:
             kept = order[: int(t)] if top_k else np.flatnonzero(conf >= t)
@@ -187,6 +196,7 @@ def run_fold(args: argparse.Namespace, i: int, test: list[str], train_seqs: list
         max_minutes=args.max_minutes,
         preprocessed_dir=args.preprocessed_dir,
         progress=False,
+        intensity_dropout=args.intensity_dropout,
     )
     from terrain.train.overrides import parse_overrides
 
@@ -324,6 +334,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--final", action="store_true", help="also train the recipe on every sequence (OUT/final)")
     p.add_argument("--model", action="append", default=[], metavar="KEY=VALUE", help="ModelConfig override")
     p.add_argument("--preprocessed-dir", default=None, help="where the preprocessed inputs are cached")
+    p.add_argument("--intensity-dropout", type=float, default=0.0,
+                   help="probability that a training item loses its intensities (a bev_intensity network)")
 
 
 def save_record(path: Path, args: dict[str, Any], name: str, record: dict[str, Any]) -> dict[str, Any]:

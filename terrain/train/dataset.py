@@ -139,7 +139,11 @@ class TerrainDataset(Dataset):
         sequences: list[str] | None = None,
         exclude_sequences: list[str] | None = None,
         anchor_grid: int = 32,
+        intensity_dropout: float = 0.0,
     ) -> None:
+        if not 0.0 <= intensity_dropout <= 1.0:
+            raise ValueError(f"intensity_dropout must be a probability in [0, 1], got {intensity_dropout}")
+        self.intensity_dropout = intensity_dropout
         self.cache = TargetCache(cache_root)
         self.spec = spec
         self.n_targets = n_targets
@@ -227,6 +231,10 @@ class TerrainDataset(Dataset):
             table = table[:, ::-1].copy()
             table[..., 1] *= -1.0
             cells = cells[:, ::-1].copy()
+        # drawn only when on, so that every other recipe's items stay what they were
+        drop = self.augment and self.intensity_dropout > 0 and points.shape[1] == 4
+        if drop and rng.random() < self.intensity_dropout:
+            points[:, 3] = 1.0  # "no intensities": what an x, y, z scan is fed (PreprocessSpec.missing_intensity)
         return {
             "points": torch.from_numpy(points),
             "y_xyz": torch.from_numpy(y),

@@ -56,6 +56,10 @@ class TrainConfig:
     grad_clip: float = 1.0
     n_targets: int = 1024  # Y sampled to this many points per item and step (target -> prediction term)
     augment: bool = True
+    # with augment, a bev_intensity network's training item loses its intensities (relative intensity 1
+    # everywhere, what PreprocessSpec(missing_intensity="ones") feeds a scan of x, y, z) with this probability,
+    # so that the network also answers scans without them
+    intensity_dropout: float = 0.0
     seed: int = 0
     threads: int = 2
     log_every: int = 10
@@ -335,14 +339,16 @@ def train(cfg: TrainConfig, model_cfg: ModelConfig | None = None, loss_cfg: Loss
             raise ValueError(f"holdout_sequences={cfg.holdout_sequences} but {cfg.train_cache} has {len(all_seqs)}")
         holdout = all_seqs[-cfg.holdout_sequences :]
     main_ds = common(
-        cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout
+        cfg.train_cache, spec, augment=cfg.augment, seed=cfg.seed, progress=False, exclude_sequences=holdout,
+        intensity_dropout=cfg.intensity_dropout,
     )
     train_ds: TerrainDataset | MixedDataset = main_ds
     if cfg.extra_train_caches:
         parts = [(main_ds, 1)]
         for extra in cfg.extra_train_caches:
             path, seqs, repeat = parse_cache_spec(extra)
-            ds = common(path, spec, augment=cfg.augment, seed=cfg.seed, progress=cfg.progress, sequences=seqs)
+            ds = common(path, spec, augment=cfg.augment, seed=cfg.seed, progress=cfg.progress, sequences=seqs,
+                        intensity_dropout=cfg.intensity_dropout)
             parts.append((ds, repeat))
         train_ds = MixedDataset(parts)
     val_ds = None

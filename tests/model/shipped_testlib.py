@@ -39,6 +39,6 @@ def assert_same_outputs(old: int, new: int, sequences: tuple[str, ...], frame: s
     with torch.inference_mode():
         for seq in sequences:
             scan = np.fromfile(MINI / seq / "velodyne" / f"{frame}.bin", "<f4").reshape(-1, 4)
-            x = torch.from_numpy(np.ascontiguousarray(preprocess(scan, spec).points_xyz))[None]
+            x = torch.from_numpy(preprocess(scan, spec).network_input)[None]
             for u, v in zip(m_old(x), m_new(x), strict=True):
                 assert torch.equal(u, v), f"sequence {seq}: v{new} differs from v{old} by {float((u - v).abs().max())}"

@@ -40,7 +40,7 @@ def offline(store: Path, scan: np.ndarray, threshold: float | None = None) -> tu
     assert m.fusion is not None
     module = load_torchscript(vdir / m.model_file)
     with torch.inference_mode():
-        pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).points_xyz)[None])
+        pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
     thr = m.confidence_threshold if threshold is None else threshold
     base_xyz, veto_bev = baseline_evidence(scan, m.fusion)  # veto_bev None unless the manifest has a veto
     xyz, c = fuse(pred[0].numpy(), conf[0].numpy(), thr, base_xyz, m.fusion.gap_m, veto_bev)

@@ -1,7 +1,9 @@
 """A version whose network also takes each point's relative intensity (ModelConfig.bev_intensity,
 PreprocessSpec.intensity): exported by the real export, served by the real service, its answer the same as
 the TorchScript file's offline on the same x, y, z, intensity rows; a scan without intensities is refused
-with a message that says what is missing, and the service stays up."""
+with a message that says what is missing, and the service stays up, unless the version's manifest says
+`missing_intensity: "ones"` (a network trained with intensity dropout), which answers it with relative
+intensity 1 everywhere."""
 
 from pathlib import Path
 
@@ -29,8 +31,9 @@ def intensity_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     net = TerrainNet(cfg).eval()
     with torch.no_grad():  # the intensity input's weights (grown from zero in a fine-tune) made to matter
         net.queries.bev.point[0].weight[:, -1].normal_(0.0, 1.0)
-    export_model(net, root, NAME, preprocess=PreprocessSpec(n_points=cfg.n_points, min_points=32, intensity=True),
-                 confidence_threshold=0.3, version=1)
+    for version, missing in ((1, "refuse"), (2, "ones")):
+        spec = PreprocessSpec(n_points=cfg.n_points, min_points=32, intensity=True, missing_intensity=missing)
+        export_model(net, root, NAME, preprocess=spec, confidence_threshold=0.3, version=version)
     return root
 
 
@@ -52,8 +55,8 @@ def test_the_service_feeds_it_the_relative_intensity(intensity_store: Path, real
 
     dimmer = real_scan.copy()
     dimmer[:, 3] = np.where(np.arange(len(dimmer)) % 2 == 0, 0.0, dimmer[:, 3])  # other intensities, same x, y, z
-    with serve(make_settings(intensity_store)) as srv, httpx.Client(timeout=60) as c:
-        url = f"{srv.url}/v1/models/{NAME}/predict"
+    with serve(make_settings(intensity_store, version_policy="all")) as srv, httpx.Client(timeout=60) as c:
+        url = f"{srv.url}/v1/models/{NAME}/versions/1/predict"
         answers = []
         for scan in (real_scan, dimmer):
             r = c.post(url, content=scan.tobytes(), headers=OCTET)
@@ -70,3 +73,24 @@ def test_the_service_feeds_it_the_relative_intensity(intensity_store: Path, real
         assert r.status_code == 422 and r.json()["code"] == "needs_intensity"
         assert "intensity" in r.json()["detail"] and "rows of 3 values" in r.json()["detail"]
         assert c.get(f"{srv.url}/v2/health/ready").status_code == 200
+
+
+def test_a_version_that_takes_missing_intensities_as_ones_answers_rows_of_x_y_z(
+    intensity_store: Path, real_scan: np.ndarray
+) -> None:
+    vdir = intensity_store / NAME / "2"
+    m = ModelManifest.read(vdir)
+    assert m.preprocess.missing_intensity == "ones"
+    module = load_torchscript(vdir / m.model_file)
+    ones = real_scan.copy()
+    ones[:, 3] = 1.0  # the same relative intensity, 1, as an x, y, z scan is fed
+    with torch.inference_mode():
+        pred, conf = module(torch.from_numpy(preprocess(ones, m.preprocess).network_input)[None])
+    keep = conf[0] >= m.confidence_threshold
+    want = np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
+    xyz = np.ascontiguousarray(real_scan[:, :3])
+    assert np.array_equal(preprocess(xyz, m.preprocess).network_input, preprocess(ones, m.preprocess).network_input)
+    with serve(make_settings(intensity_store, version_policy="all")) as srv, httpx.Client(timeout=60) as c:
+        r = c.post(f"{srv.url}/v1/models/{NAME}/versions/2/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)
+        assert r.status_code == 200, r.text
+        np.testing.assert_allclose(np.frombuffer(r.content, "<f4").reshape(-1, 4), want, atol=1e-4)

@@ -73,7 +73,7 @@ def test_shipped_model_batched_forward_equals_single_forwards(shipped_store: Pat
     store = ModelStore(shipped_store)
     store.scan()
     lm = store.get(DEFAULT_MODEL)
-    xs = np.stack([preprocess(real_scan[i::4], lm.manifest.preprocess).points_xyz for i in range(4)])  # (4, n, 3)
+    xs = np.stack([preprocess(real_scan[i::4], lm.manifest.preprocess).network_input for i in range(4)])  # (4, n, 3|4)
     pred_b, conf_b = lm.forward(xs)
     thr = lm.manifest.confidence_threshold
     for i in range(4):

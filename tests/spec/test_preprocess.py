@@ -256,3 +256,14 @@ def test_intensity_without_information_reads_one_and_a_scan_without_it_is_refuse
     assert np.allclose(rel[rel > 0], rel[rel > 0][0]) and abs(float(rel.mean()) - 1.0) < 1e-5
     with pytest.raises(PreprocessError, match=r"needs each point's intensity .* got rows of 3 values"):
         preprocess(xyz, spec)
+
+
+def test_missing_intensity_ones_feeds_an_xyz_scan_relative_intensity_one() -> None:
+    xyz = _scan(5000, seed=5)
+    spec = PreprocessSpec(n_points=256, min_points=16, intensity=True, missing_intensity="ones")
+    pre = preprocess(xyz, spec)
+    assert np.array_equal(pre.network_input[:, 3], np.ones(256, np.float32))
+    assert np.array_equal(pre.points_xyz, preprocess(xyz, PreprocessSpec(n_points=256, min_points=16)).points_xyz)
+    assert PreprocessSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(ValueError, match=r"missing_intensity must be one of \('refuse', 'ones'\), got 'zeros'"):
+        PreprocessSpec(missing_intensity="zeros")

@@ -228,3 +228,27 @@ def test_init_from_may_change_what_is_computed_but_not_a_weight(caches: tuple[Pa
     wider = ModelConfig.from_dict({**TINY.to_dict(), "anchor_dim": TINY.anchor_dim * 2})
     with pytest.raises(ValueError, match=r"differs from this run's in \['anchor_dim'\]"):
         train(_cfg(caches, tmp_path / "wider", steps=1, init_from=str(base / "ckpt_last.pt")), wider)
+
+
+def test_intensity_dropout_gives_some_items_no_intensities_and_leaves_the_rest(caches: tuple[Path, Path]) -> None:
+    """A dropped item's 4th column is 1 everywhere (what a scan of x, y, z is fed); x, y, z, the other items
+    and a dataset without augmentation stay as they were."""
+    spec = PreprocessSpec(n_points=TINY.n_points, min_points=16, intensity=True)
+    plain = TerrainDataset(caches[0], spec, n_targets=64, augment=True, progress=False, anchor_grid=TINY.anchor_grid)
+    always = TerrainDataset(caches[0], spec, n_targets=64, augment=True, progress=False, anchor_grid=TINY.anchor_grid,
+                            intensity_dropout=1.0)
+    half = TerrainDataset(caches[0], spec, n_targets=64, augment=True, progress=False, anchor_grid=TINY.anchor_grid,
+                          intensity_dropout=0.5)
+    off = TerrainDataset(caches[0], spec, n_targets=64, augment=False, progress=False, anchor_grid=TINY.anchor_grid,
+                         intensity_dropout=1.0)
+    dropped = 0
+    for i in range(len(plain)):
+        a, b, h, o = plain[i]["points"], always[i]["points"], half[i]["points"], off[i]["points"]
+        assert a.shape[1] == 4 and torch.equal(a[:, :3], b[:, :3]) and torch.equal(a[:, :3], h[:, :3])
+        assert torch.all(b[:, 3] == 1.0) and not torch.all(a[:, 3] == 1.0) and not torch.all(o[:, 3] == 1.0)
+        same, ones = torch.equal(h, a), bool(torch.all(h[:, 3] == 1.0))
+        assert same != ones
+        dropped += ones
+    assert 0 < dropped < len(plain)
+    with pytest.raises(ValueError, match="intensity_dropout must be a probability"):
+        TerrainDataset(caches[0], spec, n_targets=64, progress=False, intensity_dropout=1.5)
