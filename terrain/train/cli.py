@@ -154,11 +154,9 @@ def _run_export(args: argparse.Namespace) -> int:
     if args.fusion_gap_m is not None:
         settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
         fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto)
-    spec = PreprocessSpec(
-        n_points=model.cfg.n_points,
-        intensity=model.cfg.bev_intensity,
-        **parse_overrides(args.preprocess, PreprocessSpec),
-    )
+    # the model's own input columns unless overridden (export_model refuses a spec that disagrees with them)
+    preprocess = {"n_points": model.cfg.n_points, "intensity": model.cfg.bev_intensity}
+    spec = PreprocessSpec(**{**preprocess, **parse_overrides(args.preprocess, PreprocessSpec)})
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
     thr = args.confidence_threshold

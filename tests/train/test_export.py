@@ -81,3 +81,18 @@ def test_cli_export_from_a_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixt
     assert man["preprocess"]["voxel_m"] == 0.1 and man["preprocess"]["n_points"] == SMALL.n_points
     with pytest.raises(SystemExit, match="bad override 'voxel=0.1' for PreprocessSpec"):
         cli_main([*argv, "--preprocess", "voxel=0.1"])
+
+
+def test_export_refuses_a_preprocessing_that_disagrees_with_the_networks_input_columns(tmp_path: Path) -> None:
+    from terrain_spec.preprocess import PreprocessSpec
+
+    net = TerrainNet(tiny_v1(bev_intensity=True)).eval()
+    with pytest.raises(ExportError, match=r"preprocess intensity=False but the model's bev_intensity=True"):
+        export_model(net, tmp_path / "store", preprocess=PreprocessSpec(n_points=net.n_points))
+    vdir = export_model(net, tmp_path / "store", preprocess=PreprocessSpec(n_points=net.n_points, intensity=True))
+    m = ModelManifest.read(vdir)
+    assert m.inputs[0].shape == (-1, net.n_points, 4) and m.preprocess.intensity
+    x = probe_input(net.n_points, intensity=True)
+    with torch.no_grad():
+        for a, b in zip(net(x), load_torchscript(vdir / m.model_file)(x), strict=True):
+            assert torch.allclose(a, b, atol=1e-5)
