@@ -75,6 +75,8 @@ class PreprocessSpec:
             raise ValueError(f"empty ROI: min {self.roi_min_m} max {self.roi_max_m}")
         if not (self.voxel_m == 0.0 or 0.01 <= self.voxel_m <= 10.0):
             raise ValueError(f"voxel_m must be 0 (off) or a voxel edge of 0.01-10 m, got {self.voxel_m}")
+        if self.voxel_m > 0:  # a grid too fine for voxel_first's keys fails here, not on every scan
+            voxel_grid(self.voxel_m, self.roi_min_m, self.roi_max_m)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -147,6 +149,23 @@ def naive_fps(points_xyz: np.ndarray, n_samples: int, start_idx: int = 0) -> np.
 DENSE_VOXEL_TABLE_MAX = 1 << 23  # voxels: a first-index table up to 32 MB (0.2 m over the default ROI: 2.2M)
 
 
+def voxel_grid(
+    voxel_m: float, roi_min_m: tuple[float, float, float], roi_max_m: tuple[float, float, float]
+) -> tuple[np.ndarray, int]:
+    """((3,) int64 voxels per axis, their product) of the grid `voxel_first` keys points on: one more than
+    fit in the ROI along each axis (a point on the far edge has its own). ValueError when the keys would
+    not fit in int32 (PreprocessSpec refuses such a voxel edge at once)."""
+    lo, hi = np.asarray(roi_min_m, np.float32), np.asarray(roi_max_m, np.float32)
+    span = np.ceil((hi - lo) / np.float32(voxel_m)).astype(np.int64) + 1
+    n_voxels = int(np.prod(span))
+    if n_voxels >= 2**31:
+        raise ValueError(
+            f"{voxel_m} m voxels over the ROI {list(roi_min_m)}..{list(roi_max_m)} m are {n_voxels:,} voxels, "
+            f"more than the 2^31 - 1 that int32 keys hold: take a larger voxel_m or a smaller ROI"
+        )
+    return span, n_voxels
+
+
 def voxel_first(
     points_xyz: np.ndarray, voxel_m: float, roi_min_m: tuple[float, float, float], roi_max_m: tuple[float, float, float]
 ) -> np.ndarray:
@@ -157,11 +176,8 @@ def voxel_first(
     One int32 key per point (257 x 257 x 33 voxels for the default ROI at 0.2 m), built axis by axis
     (contiguous columns), then the first point of every key: by a table over the voxels where it is
     small enough (1.6 ms for a KITTI scan's 62k ROI points), else by a stable sort (4.4 ms)."""
-    lo, hi = np.asarray(roi_min_m, np.float32), np.asarray(roi_max_m, np.float32)
-    span = np.ceil((hi - lo) / np.float32(voxel_m)).astype(np.int64) + 1
-    n_voxels = int(np.prod(span))
-    if n_voxels >= 2**31:
-        raise ValueError(f"{voxel_m} m voxels over the ROI {list(roi_min_m)}..{list(roi_max_m)} m are too many")
+    lo = np.asarray(roi_min_m, np.float32)
+    span, n_voxels = voxel_grid(voxel_m, roi_min_m, roi_max_m)
     key = np.zeros(points_xyz.shape[0], dtype=np.int32)
     for axis in range(3):  # key = (i * span_y + j) * span_z + k
         cell = ((points_xyz[:, axis] - lo[axis]) / np.float32(voxel_m)).astype(np.int32)  # truncation = floor

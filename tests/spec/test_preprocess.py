@@ -7,6 +7,8 @@ import pytest
 from terrain_spec import PreprocessError, PreprocessSpec, preprocess
 from terrain_spec.preprocess import crop_roi, fps_indices, naive_fps
 
+VOLUME_MIN, VOLUME_MAX = PreprocessSpec().roi_min_m, PreprocessSpec().roi_max_m
+
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 REAL_SCAN = SHARED_DATA / "semantic-kitti-mini" / "sequences" / "00" / "velodyne" / "000000.bin"
 
@@ -267,3 +269,48 @@ def test_missing_intensity_ones_feeds_an_xyz_scan_relative_intensity_one() -> No
     assert PreprocessSpec.from_dict(spec.to_dict()) == spec
     with pytest.raises(ValueError, match=r"missing_intensity must be one of \('refuse', 'ones'\), got 'zeros'"):
         PreprocessSpec(missing_intensity="zeros")
+
+
+def test_voxel_edges_of_exactly_1_cm_and_10_m_are_allowed() -> None:
+    small = {"roi_min_m": (0.0, 0.0, 0.0), "roi_max_m": (1.0, 1.0, 1.0)}
+    assert PreprocessSpec(voxel_m=0.01, **small).voxel_m == 0.01 and PreprocessSpec(voxel_m=10.0).voxel_m == 10.0
+    for bad in (0.009, 10.01, -0.2):
+        with pytest.raises(ValueError, match="voxel_m must be 0"):
+            PreprocessSpec(voxel_m=bad)
+
+
+def test_a_voxel_grid_too_fine_for_int32_keys_is_refused_by_the_spec_not_on_every_scan() -> None:
+    """1 cm over the default ROI is 1.7e10 voxels: the spec (and so a manifest holding it) is refused with
+    the count, where before every scan's preprocessing failed."""
+    from terrain_spec.preprocess import voxel_first, voxel_grid
+
+    too_many = r"0.01 m voxels over the ROI .* are 16,809,994,881 voxels, more than the 2\^31 - 1"
+    with pytest.raises(ValueError, match=too_many):
+        PreprocessSpec(voxel_m=0.01)
+    assert voxel_grid(0.02, VOLUME_MIN, VOLUME_MAX)[1] < 2**31  # the finest 1 cm step the default ROI takes
+    # between 2^31 and 2^32 voxels: 1001 x 1001 x 3001 of 1 m
+    roi = ((0.0, 0.0, 0.0), (1000.0, 1000.0, 3000.0))
+    with pytest.raises(ValueError, match=r"1.0 m voxels over the ROI \[0.0, 0.0, 0.0\]..\[1000.0, 1000.0, 3000.0\] m"):
+        voxel_first(np.zeros((4, 3), np.float32), 1.0, *roi)
+
+
+def test_points_beyond_the_grid_count_in_the_nearest_voxel() -> None:
+    """voxel_first clips each axis to the grid: a point below the ROI's corner shares voxel 0 with one just
+    inside it, and the last voxel along an axis (the far edge's own) stays apart from the one before it."""
+    from terrain_spec.preprocess import voxel_first
+
+    roi = ((0.0, 0.0, 0.0), (4.0, 4.0, 4.0))  # 1 m voxels: 5 per axis, index 4 for the far edge
+    pts = np.array([[0.5, 0.5, 0.5], [-3.0, 0.5, 0.5], [3.5, 0.5, 0.5], [4.0, 0.5, 0.5]], np.float32)
+    assert voxel_first(pts, 1.0, *roi).tolist() == [0, 2, 3]
+
+
+def test_thinning_that_leaves_exactly_n_points_samples_those_points() -> None:
+    """64 occupied 1 m voxels, two points in each (the first of each listed first): the thinned pool holds
+    exactly n_points = 64, so the sample is those 64 first points, not a sample of all 128."""
+    gx, gy = np.meshgrid(np.arange(8) + 1.3, np.arange(8) - 3.3, indexing="ij")  # 0.3 m into their voxels
+    first = np.column_stack([gx.ravel(), gy.ravel(), np.full(64, 0.5)]).astype(np.float32)
+    second = first + np.float32(0.4)  # the same 1 m voxel (the grid is anchored at the ROI's corner)
+    scan = np.concatenate([first, second])
+    spec = PreprocessSpec(n_points=64, min_points=16, voxel_m=1.0, bucket_height=5)
+    got = preprocess(scan, spec).points_xyz
+    assert sorted(map(tuple, got.tolist())) == sorted(map(tuple, first.tolist()))
