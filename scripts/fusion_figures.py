@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +32,6 @@ from terrain_spec import (  # noqa: E402
     baseline_evidence,
     baseline_points,
     fuse,
-    preprocess,
 )
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
 
@@ -50,8 +48,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=REPO / "docs" / "figures")
     p.add_argument("--versions", default=None, help="A,B: two fused store versions' rules side by side")
     args = p.parse_args()
-    import torch
-
+    from terrain.train.crossval import forward_scan
     from terrain.train.train import load_model
 
     summary = json.loads((args.run / "summary_fusion.json").read_text())
@@ -65,10 +62,7 @@ def main() -> int:
                    if str(e.get("sequence")) == seq and str(e["path"]).endswith(f"{args.frame}.npz"))
         sample = cache.load(idx)
         model, _ = load_model(args.run / name / "ckpt_last.pt")
-        with torch.inference_mode():
-            x = preprocess(sample.scan_xyzi, replace(spec, intensity=model.cfg.bev_intensity)).network_input
-            pred, conf = model(torch.from_numpy(x)[None])
-        pred, conf = pred[0].numpy(), conf[0].numpy()
+        pred, conf = forward_scan(model, sample.scan_xyzi, spec)
         base = baseline_points(sample.scan_xyzi, FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted)))
         if args.versions:
             preds = {}

@@ -10,7 +10,7 @@ its nested cross-validation chose for that fold: the manifest's `metrics.crossva
 network alone at the network-alone thresholds of `--alone-thresholds` (v9's nested ones by default). The
 label-free baseline is scored beside them. Prints per-fold rows and the means over folds (the tables'
 numbers); `--out` writes them as JSON. Two runs that differ by less than two training seeds do
-(docs/model.md, "What is missing") have not been shown to differ. ~1 min per fold model here.
+(docs/model.md, "What is missing") have not been shown to differ. ~1 min per run of four fold models here.
 """
 
 from __future__ import annotations

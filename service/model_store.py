@@ -99,7 +99,7 @@ def check_outputs(out: object, batch: int, manifest: ModelManifest) -> None:
         raise VersionRefused("wrong_outputs", f"forward must return (pred_xyz, confidence) tensors, got {type(out)}")
     pred, conf = out
     if tuple(pred.shape) != (batch, m, 3) or tuple(conf.shape) != (batch, m):
-        cols = 4 if manifest.preprocess.intensity else 3
+        cols = manifest.preprocess.n_inputs
         raise VersionRefused(
             "wrong_shapes",
             f"forward on a [{batch}, {manifest.n_points}, {cols}] batch returned pred {list(pred.shape)} and "

@@ -137,7 +137,7 @@ class ModelManifest:
 
     def validate(self) -> None:
         """Check the tensor specs agree with the TorchScript interface and the preprocessing."""
-        cols = 4 if self.preprocess.intensity else 3  # x, y, z[, relative intensity]
+        cols = self.preprocess.n_inputs  # x, y, z[, relative intensity]
         if len(self.inputs) != 1 or tuple(self.inputs[0].shape[1:]) != (self.preprocess.n_points, cols):
             raise ManifestError(
                 f"inputs must be one tensor of shape [-1, {self.preprocess.n_points}, {cols}], got {self.inputs} "

@@ -78,6 +78,11 @@ class PreprocessSpec:
         if self.voxel_m > 0:  # a grid too fine for voxel_first's keys fails here, not on every scan
             voxel_grid(self.voxel_m, self.roi_min_m, self.roi_max_m)
 
+    @property
+    def n_inputs(self) -> int:
+        """Columns of a network input point: x, y, z and, with `intensity`, the relative intensity."""
+        return 4 if self.intensity else 3
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 

@@ -164,10 +164,9 @@ class TerrainDataset(Dataset):
             self.mask_bits = z["mask_bits"]
             self.g_bev_bits = z["g_bev_bits"]
             self.cache_index = z["cache_index"]
-        n_in = 4 if spec.intensity else 3
-        if self.points.shape[1:] != (spec.n_points, n_in):
+        if self.points.shape[1:] != (spec.n_points, spec.n_inputs):
             raise ValueError(
-                f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, {n_in})"
+                f"{self.preprocessed_path}: inputs {self.points.shape}, expected (F, {spec.n_points}, {spec.n_inputs})"
             )
         seqs = [str(self.cache.entries[int(c)].get("sequence", "")) for c in self.cache_index]
         keep = [
