@@ -116,14 +116,13 @@ def bench_train_step(manifest, inputs: np.ndarray, scans: list[np.ndarray], batc
     The ML side's training loop has no importable one-step function, so this mirrors its loop body
     (terrain/train/train.py) with the shipped model's loss config (from its manifest), the anchor
     targets, the per-pixel target table, weight decay and gradient clip."""
-    from terrain.model.config import ModelConfig
+    from terrain.model.config import manifest_model_config
     from terrain.model.loss import LossConfig, terrain_loss
     from terrain.model.network import TerrainNet
     from terrain.train.dataset import nearest_target_table, target_cells
     from terrain.train.train import TrainConfig
 
-    cfg_d = {k: v for k, v in manifest.model_config.items() if k != "n_parameters"}
-    model = TerrainNet(ModelConfig.from_dict(cfg_d)).train()
+    model = TerrainNet(manifest_model_config(manifest.model_config)).train()
     tcfg = TrainConfig(train_cache="", out_dir="")
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=tcfg.weight_decay)
     loss_cfg = LossConfig.from_dict(manifest.training.get("loss_config", {}))

@@ -13,7 +13,8 @@ over the baseline on the eight judged means, terrain/train/nested.py); the final
 outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
 `--baseline KEY=VALUE` changes the fusion's baseline (v11: directions=none); the means are always judged
 against the default baseline. `--veto seen-nonroad` (v12) keeps every point of the answer off the pixels where
-the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py).
+the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py). `--mirror-support-px 2` (v13)
+runs every model with test-time mirroring (terrain/model/mirror.py).
 Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
 with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
@@ -52,18 +53,25 @@ def key(gap_m: float, threshold: float) -> str:
 
 def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec,
                 gaps: tuple[float, ...], thresholds: tuple[float, ...],
-                baseline: dict[str, Any], veto: str = "none") -> tuple[dict[str, Any], dict[str, float]]:
+                baseline: dict[str, Any], veto: str = "none",
+                mirror_support_px: int = 0) -> tuple[dict[str, Any], dict[str, float]]:
     """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means).
     `baseline`: settings of the fusion's baseline (BaselineConfig fields); the reference baseline that
-    the means are judged against is always the default one."""
+    the means are judged against is always the default one. `mirror_support_px` > 0: the model runs with
+    test-time mirroring (terrain/model/mirror.py), as a version exported with it serves."""
     from terrain.data.cache import TargetCache
     from terrain.train.crossval import forward_scan
     from terrain.train.train import load_model
 
     model, _ = load_model(checkpoint)
+    n_predicted = model.cfg.n_predicted  # the baseline's point budget: M of the network, mirrored or not
+    if mirror_support_px > 0:
+        from terrain.model.mirror import MirrorAgreement
+
+        model = MirrorAgreement(model, mirror_support_px).eval()
     cache = TargetCache(cache_root)
-    reference = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
-    fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": model.cfg.n_predicted, **baseline}), veto=veto)
+    reference = FusionSpec(baseline=BaselineConfig(n_points=n_predicted))
+    fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": n_predicted, **baseline}), veto=veto)
     rows: dict[str, list[dict[str, float]]] = {key(g, t): [] for g in gaps for t in thresholds}
     base_rows = []
     for i, entry in enumerate(cache.entries):
@@ -88,7 +96,8 @@ def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tu
 
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
-               thresholds: tuple[float, ...], baseline: dict[str, Any], veto: str = "none") -> dict[str, Any]:
+               thresholds: tuple[float, ...], baseline: dict[str, Any], veto: str = "none",
+               mirror_support_px: int = 0) -> dict[str, Any]:
     record = json.loads((run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
     out: dict[str, Any] = {}
@@ -96,7 +105,7 @@ def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
         if name == "final" or "test" not in fold:
             continue
         curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds, baseline,
-                                  veto)
+                                  veto, mirror_support_px)
         out[name] = {"test": fold["test"], "curve": curve, "baseline": base}
         print(f"{run.name}/{name} {fold['test']} scored", flush=True)
     return out
@@ -114,6 +123,8 @@ def main() -> int:
                    "reference baseline stays the default")
     p.add_argument("--veto", default="none", choices=VETOES,
                    help="no answer point where the scan sees something that is not road (v12: seen-nonroad)")
+    p.add_argument("--mirror-support-px", type=int, default=0,
+                   help="> 0: every model runs with test-time mirroring, support within this many BEV pixels (v13: 2)")
     p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()
@@ -122,11 +133,11 @@ def main() -> int:
     baseline = parse_overrides(args.baseline, BaselineConfig)
     gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
     spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
-    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, args.veto)
+    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, args.veto, args.mirror_support_px)
     folds: dict[str, Any] = {}
     for name, fold in outer.items():
         inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds, baseline,
-                           args.veto)
+                           args.veto, args.mirror_support_px)
         inner_seqs = sorted(s for f in inner.values() for s in f["test"])
         if set(inner_seqs) & set(fold["test"]):
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
@@ -143,7 +154,7 @@ def main() -> int:
     gap_final, thr_final = (float(v) for v in final.split("@"))
     (args.run / args.sweep_out).write_text(json.dumps(
         {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
-         "veto": args.veto,
+         "veto": args.veto, "mirror_support_px": args.mirror_support_px,
          "outer": outer,
          "inner": {n: f.pop("inner") for n, f in folds.items()}}, indent=1) + "\n")
 
@@ -170,6 +181,7 @@ def main() -> int:
             "final_gap_m": gap_final,
             "fusion_baseline": baseline,  # the fusion's baseline settings beyond the default (n_points = M)
             "fusion_veto": args.veto,
+            "mirror_support_px": args.mirror_support_px,  # test-time mirroring (0: none)
             # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
             "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
             "threshold_rule": "nested cross-validation over (fusion gap, threshold), maximin relative margin over "

@@ -4,10 +4,10 @@ another on the same folds, without the nested choice (which needs the inner fold
     .venv/bin/python scripts/score_fixed.py runs/cv-v6-k8 runs/cv-v13-int [--version 12] [--out FILE.json]
 
 For every RUN (a `terrain-model crossval` folder with fold0..fold3) and each outer fold, the fold's model
-runs once per frame of its two held-out sequences, as served (the version's sampler; the model's own
-input columns), and is scored two ways: fused as the version fuses (its fusion, at the gap and threshold
-its nested cross-validation chose for that fold: the manifest's `metrics.crossval_real_folds`), and the
-network alone at the network-alone thresholds of `--alone-thresholds` (v9's nested ones by default). The
+runs once per frame of its two held-out sequences, as served (the version's sampler and test-time
+mirroring; the model's own input columns), and is scored two ways: fused as the version fuses (its fusion,
+at the gap and threshold its nested cross-validation chose for that fold: the manifest's
+`metrics.crossval_real_folds`), and the network alone at the network-alone thresholds of `--alone-thresholds` (v9's nested ones by default). The
 label-free baseline is scored beside them. Prints per-fold rows and the means over folds (the tables'
 numbers); `--out` writes them as JSON. Two runs that differ by less than two training seeds do
 (docs/model.md, "What is missing") have not been shown to differ. ~1 min per run of four fold models here.
@@ -52,6 +52,11 @@ def fold_rows(checkpoint: Path, cache_root: str, sequences: list[str], manifest:
     model, _ = load_model(checkpoint)
     fusion = replace(manifest.fusion, baseline=replace(manifest.fusion.baseline, n_points=model.cfg.n_predicted))
     reference = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
+    mirror_px = int(manifest.model_config.get("mirror_support_px", 0))
+    if mirror_px:  # the version runs its network with test-time mirroring: so does its fold model here
+        from terrain.model.mirror import MirrorAgreement
+
+        model = MirrorAgreement(model, mirror_px).eval()
     cache = TargetCache(cache_root)
     rows: dict[str, list[dict[str, float]]] = {"fused": [], "alone": [], "baseline": []}
     for i, entry in enumerate(cache.entries):

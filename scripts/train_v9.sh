@@ -14,10 +14,12 @@
 # 3. the final model (trained on all 8) takes the same rule applied to the 4 outer folds' curves.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ -f runs/cv-v6-k8/final/ckpt_last.pt ] && [ -d model_store/pointr-terrain/8 ] || bash scripts/train_v8.sh
 source scripts/real_mix.sh
-RUN=runs/cv-v6-k8
 STAGES=${STAGES:-all}
+# the inner folds need only v2 and the data; the rest needs v8 (its final run and export)
+[ "$STAGES" = inner ] || { [ -f runs/cv-v6-k8/final/ckpt_last.pt ] && [ -d model_store/pointr-terrain/8 ]; } \
+  || bash scripts/train_v8.sh
+RUN=runs/cv-v6-k8
 PAIRS=(00,01 02,03 04,05 06,07)
 
 inner() {  # inner OUTER_FOLD INNER_FOLD: one inner training, resumable

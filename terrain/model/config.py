@@ -141,6 +141,16 @@ class ModelConfig:
         return cls(**{**PRE_V2_VALUES, **d})
 
 
+# What an export adds to a manifest's model_config beside the network's own keys: its parameter count, and
+# the test-time mirroring it was compiled with (terrain/model/mirror.py; absent: none).
+EXPORT_KEYS = ("n_parameters", "mirror_support_px")
+
+
+def manifest_model_config(model_config: dict[str, Any]) -> ModelConfig:
+    """A store manifest's `model_config` -> the network's ModelConfig (the export's own keys left out)."""
+    return ModelConfig.from_dict({k: v for k, v in model_config.items() if k not in EXPORT_KEYS})
+
+
 # Keys added with v2 and the value v1 code had for them: a saved config that lacks them (the v1
 # checkpoints and manifests) keeps meaning the model it was written for.
 PRE_V2_VALUES: dict[str, Any] = {"bev_stride": 2, "bev_dilations": [1, 2, 4, 8], "patch_layout": "fold"}

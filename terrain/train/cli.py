@@ -99,7 +99,14 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="export a checkpoint as TorchScript + manifest into the model store")
-    p.add_argument("--checkpoint", required=True)
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", help="a training checkpoint (ckpt_last.pt)")
+    source.add_argument(
+        "--network-from",
+        metavar="VERSION_DIR",
+        help="the network of a store version (e.g. model_store/pointr-terrain/12), its weights bit for bit: "
+        "to export it again with other serving settings; its training record is copied",
+    )
     p.add_argument("--store", default="model_store")
     p.add_argument("--name", default="pointr-terrain")
     p.add_argument("--version", type=int, default=None, help="default: the next free version number")
@@ -140,23 +147,25 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         help="seen-nonroad: no answer point where the scan sees something that is not road "
         "(terrain_spec/fusion.py; with --fusion-gap-m)",
     )
+    p.add_argument(
+        "--mirror-support-px",
+        type=int,
+        default=0,
+        help="test-time mirroring (terrain/model/mirror.py): the network also runs on the y-mirrored scan, and "
+        "each point's confidence is averaged with the other view's best within this many 0.2 m BEV pixels; "
+        "the file answers 2 M points (v13: 2); default 0: none",
+    )
 
 
 def _run_export(args: argparse.Namespace) -> int:
     from terrain.train.export import export_model
-    from terrain.train.overrides import parse_overrides
     from terrain.train.train import load_model
-    from terrain_spec import FusionSpec, PreprocessSpec
-    from terrain_spec.baseline import BaselineConfig
 
+    if args.network_from:
+        return _export_from_store(args)
     model, ckpt = load_model(args.checkpoint)
-    fusion = None
-    if args.fusion_gap_m is not None:
-        settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
-        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto)
     # the model's own input columns unless overridden (export_model refuses a spec that disagrees with them)
-    preprocess = {"n_points": model.cfg.n_points, "intensity": model.cfg.bev_intensity}
-    spec = PreprocessSpec(**{**preprocess, **parse_overrides(args.preprocess, PreprocessSpec)})
+    spec, fusion = _export_settings(args, model)
     history = ckpt["state"].get("history", [])
     vals = [h for h in history if h.get("kind") == "val" and h.get("step") == ckpt["state"].get("best_step")]
     thr = args.confidence_threshold
@@ -191,6 +200,40 @@ def _run_export(args: argparse.Namespace) -> int:
         version=args.version,
         overwrite=args.overwrite,
         fusion=fusion,
+        mirror_support_px=args.mirror_support_px,
+    )
+    print(path)
+    return 0
+
+
+def _export_settings(args: argparse.Namespace, model: Any) -> tuple[Any, Any]:
+    """(PreprocessSpec, FusionSpec | None) of an export: the model's input columns and M unless overridden."""
+    from terrain.train.overrides import parse_overrides
+    from terrain_spec import FusionSpec, PreprocessSpec
+    from terrain_spec.baseline import BaselineConfig
+
+    fusion = None
+    if args.fusion_gap_m is not None:
+        settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
+        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto)
+    preprocess = {"n_points": model.cfg.n_points, "intensity": model.cfg.bev_intensity}
+    return PreprocessSpec(**{**preprocess, **parse_overrides(args.preprocess, PreprocessSpec)}), fusion
+
+
+def _export_from_store(args: argparse.Namespace) -> int:
+    """`export --network-from VERSION_DIR`: a store version's network with this command's serving settings."""
+    from terrain.train.export import export_model, network_from_store
+
+    if args.confidence_threshold is None:
+        raise SystemExit("export --network-from needs --confidence-threshold (there is no validation to take it from)")
+    model, source = network_from_store(Path(args.network_from))
+    spec, fusion = _export_settings(args, model)
+    training = {**source.training, "network_from": f"{source.name}/{source.version}", "network_sha256": source.sha256}
+    metrics: dict[str, Any] = json.loads(Path(args.metrics).read_text()) if args.metrics else {}
+    path = export_model(
+        model, Path(args.store), args.name, preprocess=spec, confidence_threshold=args.confidence_threshold,
+        training=training, metrics=metrics, description=args.description, version=args.version,
+        overwrite=args.overwrite, fusion=fusion, mirror_support_px=args.mirror_support_px,
     )
     print(path)
     return 0

@@ -18,13 +18,14 @@ from typing import Any
 import torch
 
 from terrain.model.config import ModelConfig
+from terrain.model.mirror import MirrorAgreement
 from terrain.model.network import TerrainNet, count_parameters
 from terrain_spec.fusion import FusionSpec
 from terrain_spec.manifest import ModelManifest, TensorSpec, sha256_file
 from terrain_spec.preprocess import PreprocessSpec
 from terrain_spec.store import load_torchscript, next_version, probe_batch, torchscript_warnings_silenced
 
-__all__ = ["ExportError", "export_model", "load_torchscript", "probe_input", "script_model"]
+__all__ = ["ExportError", "export_model", "load_torchscript", "network_from_store", "probe_input", "script_model"]
 __all__ += ["torchscript_warnings_silenced"]  # the store's, re-exported for the model tests
 
 MODEL_FILENAME = "model.pt"
@@ -40,14 +41,14 @@ def probe_input(n_points: int, batch: int = 2, seed: int = 0, intensity: bool = 
     return torch.from_numpy(probe_batch(PreprocessSpec(n_points=n_points, intensity=intensity), batch, seed))
 
 
-def script_model(model: TerrainNet, atol: float = 1e-4) -> torch.jit.ScriptModule:
+def script_model(model: TerrainNet | MirrorAgreement, atol: float = 1e-4) -> torch.jit.ScriptModule:
     """TorchScript-compile `model` (eval mode) and check its outputs equal the eager model's."""
     model = model.eval()
     try:
         with torchscript_warnings_silenced():
             scripted = torch.jit.script(model)
     except Exception as exc:  # torch raises several unrelated types from the compiler
-        raise ExportError(f"torch.jit.script failed on TerrainNet: {exc}") from exc
+        raise ExportError(f"torch.jit.script failed on {type(model).__name__}: {exc}") from exc
     x = probe_input(model.n_points, intensity=model.n_inputs == 4)
     with torch.no_grad():
         eager = model(x)
@@ -71,8 +72,12 @@ def export_model(
     version: int | None = None,
     overwrite: bool = False,
     fusion: FusionSpec | None = None,
+    mirror_support_px: int = 0,
 ) -> Path:
     """Write `store_root/name/<version>/` and return that folder.
+
+    `mirror_support_px` > 0 compiles the model with test-time mirroring (`MirrorAgreement`): the file
+    answers 2 M points per scan, and the manifest's model_config records the setting.
 
     `version=None` takes the next free number. An existing version is replaced only with
     `overwrite=True`; the new files are written to a temporary folder first and moved into place,
@@ -94,13 +99,19 @@ def export_model(
     if final.exists() and not overwrite:
         raise ExportError(f"{final} already exists; pass overwrite=True (or no version) to write it")
 
-    scripted = script_model(model)
+    if mirror_support_px < 0:
+        raise ExportError(f"mirror_support_px must be >= 0 BEV pixels, got {mirror_support_px}")
+    served = MirrorAgreement(model, mirror_support_px).eval() if mirror_support_px else model
+    scripted = script_model(served)
     tmp = Path(tempfile.mkdtemp(prefix=f".{ver}-", dir=model_dir))
     try:
         model_path = tmp / MODEL_FILENAME
         with torchscript_warnings_silenced():
             scripted.save(str(model_path))
-        m = cfg.n_predicted
+        m = cfg.n_predicted * (2 if mirror_support_px else 1)  # a mirrored file answers both views
+        model_config = {**cfg.to_dict(), "n_parameters": count_parameters(model)}
+        if mirror_support_px:
+            model_config["mirror_support_px"] = int(mirror_support_px)
         manifest = ModelManifest(
             name=name,
             version=ver,
@@ -114,7 +125,7 @@ def export_model(
             torch_version=torch.__version__,
             created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             description=description,
-            model_config={**cfg.to_dict(), "n_parameters": count_parameters(model)},
+            model_config=model_config,
             training=dict(training or {}),
             metrics=dict(metrics or {}),
         )
@@ -128,3 +139,17 @@ def export_model(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def network_from_store(version_dir: Path) -> tuple[TerrainNet, ModelManifest]:
+    """The eager TerrainNet inside a store version (its manifest's config, the TorchScript file's weights,
+    sha256-checked; a mirrored file's inner network) and that version's manifest: to export a shipped
+    network again with other serving settings, bit for bit the same weights."""
+    from terrain.train.train import initial_weights
+    from terrain_spec.store import open_version
+
+    manifest, _ = open_version(Path(version_dir))
+    cfg, weights = initial_weights(version_dir)
+    model = TerrainNet(cfg)
+    model.load_state_dict(weights)
+    return model.eval(), manifest

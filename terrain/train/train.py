@@ -202,11 +202,14 @@ def initial_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
     if not path.is_dir():
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         return ModelConfig.from_dict(ckpt["model_config"]), ckpt["model"]
+    from terrain.model.config import manifest_model_config
     from terrain_spec.store import load_torchscript, open_version
 
     manifest, model_file = open_version(path)
-    cfg = ModelConfig.from_dict({k: v for k, v in manifest.model_config.items() if k != "n_parameters"})
+    cfg = manifest_model_config(manifest.model_config)
     weights = load_torchscript(model_file).state_dict()
+    if manifest.model_config.get("mirror_support_px"):  # the network inside a MirrorAgreement
+        weights = {k.removeprefix("net."): v for k, v in weights.items() if k.startswith("net.")}
     # files exported before `AnchorQueries.local` became nn.Identity (anchor_k = 0) carry its unused Linear
     expected = set(TerrainNet(cfg).state_dict())
     return cfg, {k: v for k, v in weights.items() if k in expected}

@@ -1,0 +1,60 @@
+"""A version exported with test-time mirroring (terrain/model/mirror.py): the real export writes a file that
+answers 2 M points per scan, the real service loads it without knowing about mirroring (the manifest's
+outputs say 2 M) and answers as the file does offline, one scan at a time and in a batch."""
+
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import torch
+from svc_testlib import make_settings, serve
+from tiny_configs import tiny_grid
+
+from terrain.model.network import TerrainNet
+from terrain.train.export import export_model
+from terrain_spec import ModelManifest, PreprocessSpec, preprocess
+from terrain_spec.store import load_torchscript
+
+OCTET = {"Content-Type": "application/octet-stream"}
+NAME = "pointr-terrain"
+
+
+@pytest.fixture(scope="module")
+def mirror_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("mirror") / "model_store"
+    torch.manual_seed(0)
+    cfg = tiny_grid()
+    spec = PreprocessSpec(n_points=cfg.n_points, min_points=32)
+    export_model(TerrainNet(cfg).eval(), root, NAME, preprocess=spec, confidence_threshold=0.3, mirror_support_px=2)
+    return root
+
+
+def test_the_service_answers_a_mirrored_version_as_its_file_does(mirror_store: Path, real_scan: np.ndarray) -> None:
+    vdir = mirror_store / NAME / "1"
+    m = ModelManifest.read(vdir)
+    assert m.n_predicted == 2 * tiny_grid().n_predicted
+    module = load_torchscript(vdir / m.model_file)
+    scans = [real_scan, real_scan[::2].copy()]
+
+    def offline(scan: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
+        keep = conf[0] >= m.confidence_threshold
+        return np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
+
+    with serve(make_settings(mirror_store, max_batch_size=2, max_queue_delay_ms=50)) as srv, \
+            httpx.Client(timeout=60) as c:
+        url = f"{srv.url}/v1/models/{NAME}/predict"
+
+        def ask(scan: np.ndarray) -> np.ndarray:
+            r = c.post(url, content=scan.tobytes(), headers=OCTET)
+            assert r.status_code == 200, r.text
+            return np.frombuffer(r.content, "<f4").reshape(-1, 4)
+
+        for scan in scans:  # one at a time
+            np.testing.assert_allclose(ask(scan), offline(scan), atol=1e-4)
+        with ThreadPoolExecutor(2) as pool:  # together, so that the batcher may stack them
+            for scan, got in zip(scans, pool.map(ask, scans), strict=True):
+                np.testing.assert_allclose(got, offline(scan), atol=1e-4)
