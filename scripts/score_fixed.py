@@ -5,12 +5,13 @@ another on the same folds, without the nested choice (which needs the inner fold
 
 For every RUN (a `terrain-model crossval` folder with fold0..fold3) and each outer fold, the fold's model
 runs once per frame of its two held-out sequences, as served (the version's sampler and test-time
-mirroring; the model's own input columns), and is scored two ways: fused as the version fuses (its fusion,
-at the gap and threshold its nested cross-validation chose for that fold: the manifest's
-`metrics.crossval_real_folds`), and the network alone at the network-alone thresholds of `--alone-thresholds` (v9's nested ones by default). The
-label-free baseline is scored beside them. Prints per-fold rows and the means over folds (the tables'
-numbers); `--out` writes them as JSON. Two runs that differ by less than two training seeds do
-(docs/model.md, "What is missing") have not been shown to differ. ~1 min per run of four fold models here.
+mirroring; the model's own input columns), and is scored two ways: fused as the version fuses (its
+fusion, at the gap and threshold its nested cross-validation chose for that fold: the manifest's
+`metrics.crossval_real_folds`), and the network alone at the network-alone thresholds of
+`--alone-thresholds` (v9's nested ones by default). The label-free baseline is scored beside them.
+Prints per-fold rows and the means over folds (the tables' numbers); `--out` writes them as JSON. Two
+runs that differ by less than two training seeds do (docs/model.md, "What is missing") have not been
+shown to differ. ~1 min per run of four fold models here.
 """
 
 from __future__ import annotations
