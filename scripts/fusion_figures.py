@@ -2,7 +2,7 @@
 a cross-validation, one held-out frame in the seed's Fig. 1 style, three panels: by default the fold's network
 alone at its nested threshold, the network fused with the baseline at its nested (gap, threshold) (v10), and
 the baseline; with --versions A,B, the fold's answer by store version A's rule and by B's (each at the
-fold's own nested setting from the version's manifest), and the baseline.
+fold's own nested setting from the version's manifest, mirrored where the version is: v13), and the baseline.
 
     .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --frame 000005 --out docs/figures
     -> docs/figures/v10_cv_fold{i}_{seq}_{frame}.png (the folds' settings from RUN/summary_fusion.json)
@@ -48,15 +48,21 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=REPO / "docs" / "figures")
     p.add_argument("--versions", default=None, help="A,B: two fused store versions' rules side by side")
     args = p.parse_args()
+    from terrain.model.mirror import MirrorAgreement
     from terrain.train.crossval import forward_scan
     from terrain.train.train import load_model
 
-    summary = json.loads((args.run / "summary_fusion.json").read_text())
-    v9 = json.loads((args.run / "summary_nested.json").read_text())["crossval_real_folds"]
+    versions = [v.strip() for v in args.versions.split(",")] if args.versions else []
+    manifests = {v: ModelManifest.read(REPO / "model_store" / "pointr-terrain" / v) for v in versions}
+    if versions:  # each fold at each version's own nested setting
+        folds = manifests[versions[0]].metrics["crossval_real_folds"]
+    else:  # v10's figures: the run's own nested summaries (scripts/train_v9.sh, train_v10.sh)
+        folds = json.loads((args.run / "summary_fusion.json").read_text())["crossval_real_folds"]
+        v9 = json.loads((args.run / "summary_nested.json").read_text())["crossval_real_folds"]
     record = json.loads((args.run / "crossval.json").read_text())
     cache = TargetCache(record["args"]["eval_cache"])
     spec = PreprocessSpec(n_points=4096, voxel_m=0.2, bucket_height=5)
-    for name, fold in sorted(summary["crossval_real_folds"].items()):
+    for name, fold in sorted(folds.items()):
         seq = fold["test"][0]
         idx = next(i for i, e in enumerate(cache.entries)
                    if str(e.get("sequence")) == seq and str(e["path"]).endswith(f"{args.frame}.npz"))
@@ -64,18 +70,21 @@ def main() -> int:
         model, _ = load_model(args.run / name / "ckpt_last.pt")
         pred, conf = forward_scan(model, sample.scan_xyzi, spec)
         base = baseline_points(sample.scan_xyzi, FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted)))
-        if args.versions:
+        if versions:
             preds = {}
-            for v in args.versions.split(","):
-                m = ModelManifest.read(REPO / "model_store" / "pointr-terrain" / v.strip())
+            for v, m in manifests.items():
                 assert m.fusion is not None, f"version {v} has no fusion"
                 setting = m.metrics["crossval_real_folds"][name]
                 thr, gap = float(setting["threshold"]), float(setting["gap_m"])
+                px = int(m.model_config.get("mirror_support_px", 0))
+                v_pred, v_conf = (pred, conf) if not px else forward_scan(MirrorAgreement(model, px).eval(),
+                                                                         sample.scan_xyzi, spec)
                 v_base, veto_bev = baseline_evidence(sample.scan_xyzi, m.fusion)
-                label = f"v{v.strip()}'s rule (>= {thr:g}, {gap:g} m{', veto' if veto_bev is not None else ''})"
-                preds[label] = fuse(pred, conf, thr, v_base, gap, veto_bev)[0]
+                label = (f"v{v}'s rule (>= {thr:g}, {gap:g} m{', veto' if veto_bev is not None else ''}"
+                         f"{', mirrored' if px else ''})")
+                preds[label] = fuse(v_pred, v_conf, thr, v_base, gap, veto_bev)[0]
             preds["label-free baseline"] = base
-            tag = "_".join(f"v{v.strip()}" for v in args.versions.split(","))
+            tag = "_".join(f"v{v}" for v in versions)
         else:
             t9, t10, gap = float(v9[name]["threshold"]), float(fold["threshold"]), float(fold["gap_m"])
             preds = {
