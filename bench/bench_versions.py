@@ -42,15 +42,19 @@ def real_frames() -> list[Path]:
 
 
 def outputs_equal(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs: list[torch.Tensor]) -> dict:
-    equal, worst = 0, 0.0
+    equal, worst, shapes = 0, 0.0, "all outputs"
     with torch.inference_mode():
         for x in xs:
             pa, pb = a(x), b(x)
+            if any(u.shape != v.shape for u, v in zip(pa, pb, strict=True)):
+                # another number of outputs (a mirrored version answers 2 M): compare B's first M slots
+                pb = tuple(v[:, : u.shape[1]] for u, v in zip(pa, pb, strict=True))
+                shapes = "b's first M of its outputs"
             if all(torch.equal(u, v) for u, v in zip(pa, pb, strict=True)):
                 equal += 1
             else:
                 worst = max(worst, max(float((u - v).abs().max()) for u, v in zip(pa, pb, strict=True)))
-    return {"frames": len(xs), "equal_bit_for_bit": equal, "largest_difference_elsewhere": worst}
+    return {"frames": len(xs), "equal_bit_for_bit": equal, "largest_difference_elsewhere": worst, "compared": shapes}
 
 
 def paired_times(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs: list[torch.Tensor], batch: int,

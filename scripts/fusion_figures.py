@@ -2,7 +2,7 @@
 a cross-validation, one held-out frame in the seed's Fig. 1 style, three panels: by default the fold's network
 alone at its nested threshold, the network fused with the baseline at its nested (gap, threshold) (v10), and
 the baseline; with --versions A,B, the fold's answer by store version A's rule and by B's (each at the
-fold's own nested setting from the version's manifest, mirrored where the version is: v13), and the baseline.
+fold's own nested setting from the version's manifest, mirrored where the version is), and the baseline.
 
     .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --frame 000005 --out docs/figures
     -> docs/figures/v10_cv_fold{i}_{seq}_{frame}.png (the folds' settings from RUN/summary_fusion.json)

@@ -13,8 +13,8 @@ over the baseline on the eight judged means, terrain/train/nested.py); the final
 outer folds' curves. No outer fold's test pair plays a part in choosing its own setting.
 `--baseline KEY=VALUE` changes the fusion's baseline (v11: directions=none); the means are always judged
 against the default baseline. `--veto seen-nonroad` (v12) keeps every point of the answer off the pixels where
-the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py). `--mirror-support-px 2` (v13)
-runs every model with test-time mirroring (terrain/model/mirror.py).
+the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py). `--mirror-support-px 2`
+runs every model with test-time mirroring (terrain/model/mirror.py; docs/model.md, "After v12").
 Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
 with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
@@ -124,7 +124,7 @@ def main() -> int:
     p.add_argument("--veto", default="none", choices=VETOES,
                    help="no answer point where the scan sees something that is not road (v12: seen-nonroad)")
     p.add_argument("--mirror-support-px", type=int, default=0,
-                   help="> 0: every model runs with test-time mirroring, support within this many BEV pixels (v13: 2)")
+                   help="> 0: every model runs with test-time mirroring, support within this many BEV pixels (e.g. 2)")
     p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()

@@ -11,7 +11,8 @@ predicts drops to half, below a fused version's threshold. The answer is both vi
 
 It wraps a model; it is not a model of its own (no weights, nothing to train), and it is compiled
 with it into the store's TorchScript file (`terrain-model export --mirror-support-px`), so the
-service runs it without knowing about it. docs/model.md, v13.
+service runs it without knowing about it. Measured on the real folds and not shipped: a trade of coverage
+for observed precision at twice the forward (docs/model.md, "After v12", test-time mirroring).
 """
 
 from __future__ import annotations

@@ -153,7 +153,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="test-time mirroring (terrain/model/mirror.py): the network also runs on the y-mirrored scan, and "
         "each point's confidence is averaged with the other view's best within this many 0.2 m BEV pixels; "
-        "the file answers 2 M points (v13: 2); default 0: none",
+        "the file answers 2 M points and costs two forwards (docs/model.md: measured, not shipped); default 0: none",
     )
 
 
