@@ -4,6 +4,8 @@
 # sequences (where every fold model is overconfident: docs/model.md, v9).
 #   bash scripts/train_v9.sh              # resumable: every training skips what is on disk
 #   STAGES=inner bash scripts/train_v9.sh   # only the 12 inner trainings
+#   STAGES=inner INNER_RUN=runs/cv-v13-int INNER_MODEL="k_group=8 bev_intensity=true" bash scripts/train_v9.sh
+#                                           # another recipe's inner folds (its outer folds from train_v4.sh)
 # 1. inner folds: for each outer fold i of runs/cv-v6-k8 (test 00,01 / 02,03 / 04,05 / 06,07), the same recipe
 #    trains on 2 of the fold's 3 training pairs and is scored on the third (runs/cv-v6-k8/inner{i}), so the
 #    outer test pair reaches no training and no threshold choice;
@@ -20,12 +22,17 @@ STAGES=${STAGES:-all}
 [ "$STAGES" = inner ] || { [ -f runs/cv-v6-k8/final/ckpt_last.pt ] && [ -d model_store/pointr-terrain/8 ]; } \
   || bash scripts/train_v8.sh
 RUN=runs/cv-v6-k8
+MODEL_ARGS=(--model k_group=8)
+if [ "$STAGES" = inner ]; then  # another recipe's inner folds: INNER_RUN, INNER_MODEL (ModelConfig KEY=VALUE ...)
+  RUN=${INNER_RUN:-$RUN}
+  if [ -n "${INNER_MODEL:-}" ]; then MODEL_ARGS=(); for kv in $INNER_MODEL; do MODEL_ARGS+=(--model "$kv"); done; fi
+fi
 PAIRS=(00,01 02,03 04,05 06,07)
 
 inner() {  # inner OUTER_FOLD INNER_FOLD: one inner training, resumable
   local i=$1 j=$2 folds=() p
   for p in "${!PAIRS[@]}"; do [ "$p" = "$i" ] || folds+=("${PAIRS[$p]}"); done
-  FOLDS=$(IFS=/; echo "${folds[*]}") real_mix_cv cache/synth-kitti-train "$RUN/inner$i" --model k_group=8 \
+  FOLDS=$(IFS=/; echo "${folds[*]}") real_mix_cv cache/synth-kitti-train "$RUN/inner$i" "${MODEL_ARGS[@]}" \
     --only "$j" --figures 0 > "$RUN/inner$i-fold$j.log" 2>&1
 }
 jobs=()
