@@ -108,6 +108,23 @@ def copy_version(store: Path, src_version: int, dst_version: int, name: str = FI
     return dst
 
 
+def offline_answer(version_dir: Path, scan: Any) -> Any:
+    """The (K, 4) float32 rows a non-fused version's TorchScript file answers for `scan` offline: its manifest's
+    preprocessing, a batch-1 forward, the points at or above its threshold with their confidences (what the
+    service must send back)."""
+    import numpy as np
+
+    from terrain_spec import preprocess
+    from terrain_spec.store import load_torchscript
+
+    manifest = ModelManifest.read(version_dir)
+    module = load_torchscript(version_dir / manifest.model_file)
+    with torch.inference_mode():
+        pred, conf = module(torch.from_numpy(preprocess(scan, manifest.preprocess).network_input)[None])
+    keep = conf[0] >= manifest.confidence_threshold
+    return np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
+
+
 def make_settings(store: Path, **overrides: Any) -> Settings:
     base: dict[str, Any] = dict(
         model_store=store,

@@ -11,13 +11,12 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from svc_testlib import make_settings, serve
+from svc_testlib import make_settings, offline_answer, serve
 from tiny_configs import tiny_grid
 
 from terrain.model.network import TerrainNet
 from terrain.train.export import export_model
 from terrain_spec import ModelManifest, PreprocessSpec, preprocess
-from terrain_spec.store import load_torchscript
 
 OCTET = {"Content-Type": "application/octet-stream"}
 NAME = "pointr-terrain"
@@ -44,14 +43,6 @@ def test_its_manifest_names_four_input_columns(intensity_store: Path) -> None:
 
 def test_the_service_feeds_it_the_relative_intensity(intensity_store: Path, real_scan: np.ndarray) -> None:
     vdir = intensity_store / NAME / "1"
-    m = ModelManifest.read(vdir)
-    module = load_torchscript(vdir / m.model_file)
-
-    def offline(scan: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
-        keep = conf[0] >= m.confidence_threshold
-        return np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
 
     dimmer = real_scan.copy()
     dimmer[:, 3] = np.where(np.arange(len(dimmer)) % 2 == 0, 0.0, dimmer[:, 3])  # other intensities, same x, y, z
@@ -62,7 +53,7 @@ def test_the_service_feeds_it_the_relative_intensity(intensity_store: Path, real
             r = c.post(url, content=scan.tobytes(), headers=OCTET)
             assert r.status_code == 200, r.text
             got = np.frombuffer(r.content, "<f4").reshape(-1, 4)
-            want = offline(scan)
+            want = offline_answer(vdir, scan)
             assert got.shape == want.shape
             np.testing.assert_allclose(got, want, atol=1e-4)
             answers.append(got)
@@ -81,13 +72,9 @@ def test_a_version_that_takes_missing_intensities_as_ones_answers_rows_of_x_y_z(
     vdir = intensity_store / NAME / "2"
     m = ModelManifest.read(vdir)
     assert m.preprocess.missing_intensity == "ones"
-    module = load_torchscript(vdir / m.model_file)
     ones = real_scan.copy()
     ones[:, 3] = 1.0  # the same relative intensity, 1, as an x, y, z scan is fed
-    with torch.inference_mode():
-        pred, conf = module(torch.from_numpy(preprocess(ones, m.preprocess).network_input)[None])
-    keep = conf[0] >= m.confidence_threshold
-    want = np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
+    want = offline_answer(vdir, ones)
     xyz = np.ascontiguousarray(real_scan[:, :3])
     assert np.array_equal(preprocess(xyz, m.preprocess).network_input, preprocess(ones, m.preprocess).network_input)
     with serve(make_settings(intensity_store, version_policy="all")) as srv, httpx.Client(timeout=60) as c:

@@ -9,13 +9,12 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from svc_testlib import make_settings, serve
+from svc_testlib import make_settings, offline_answer, serve
 from tiny_configs import tiny_grid
 
 from terrain.model.network import TerrainNet
 from terrain.train.export import export_model
-from terrain_spec import ModelManifest, PreprocessSpec, preprocess
-from terrain_spec.store import load_torchscript
+from terrain_spec import ModelManifest, PreprocessSpec
 
 OCTET = {"Content-Type": "application/octet-stream"}
 NAME = "pointr-terrain"
@@ -33,16 +32,8 @@ def mirror_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_service_answers_a_mirrored_version_as_its_file_does(mirror_store: Path, real_scan: np.ndarray) -> None:
     vdir = mirror_store / NAME / "1"
-    m = ModelManifest.read(vdir)
-    assert m.n_predicted == 2 * tiny_grid().n_predicted
-    module = load_torchscript(vdir / m.model_file)
+    assert ModelManifest.read(vdir).n_predicted == 2 * tiny_grid().n_predicted
     scans = [real_scan, real_scan[::2].copy()]
-
-    def offline(scan: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
-        keep = conf[0] >= m.confidence_threshold
-        return np.concatenate([pred[0][keep].numpy(), conf[0][keep, None].numpy()], axis=1)
 
     with serve(make_settings(mirror_store, max_batch_size=2, max_queue_delay_ms=50)) as srv, \
             httpx.Client(timeout=60) as c:
@@ -54,7 +45,7 @@ def test_the_service_answers_a_mirrored_version_as_its_file_does(mirror_store: P
             return np.frombuffer(r.content, "<f4").reshape(-1, 4)
 
         for scan in scans:  # one at a time
-            np.testing.assert_allclose(ask(scan), offline(scan), atol=1e-4)
+            np.testing.assert_allclose(ask(scan), offline_answer(vdir, scan), atol=1e-4)
         with ThreadPoolExecutor(2) as pool:  # together, so that the batcher may stack them
             for scan, got in zip(scans, pool.map(ask, scans), strict=True):
-                np.testing.assert_allclose(got, offline(scan), atol=1e-4)
+                np.testing.assert_allclose(got, offline_answer(vdir, scan), atol=1e-4)
