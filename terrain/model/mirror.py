@@ -7,7 +7,7 @@ unstable. `MirrorAgreement` runs both views as one batch, mirrors the second vie
 gives every point of either view the confidence (own + support) / 2, where `support` is the highest
 confidence of the other view's points within `support_px` BEV pixels (0.2 m) of the point's pixel
 (0 where none). A point both views predict keeps about its confidence; one that only one view
-predicts drops to half, below a fused version's threshold. The answer is both views' points: 2 M slots.
+predicts drops to half its own. The answer is both views' points: 2 M slots.
 
 It wraps a model; it is not a model of its own (no weights, nothing to train), and it is compiled
 with it into the store's TorchScript file (`terrain-model export --mirror-support-px`), so the
