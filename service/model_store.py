@@ -11,7 +11,10 @@ request that already holds a `LoadedModel` finishes on it even if that version i
 A loaded version is never touched again (copy a new version folder instead of editing one).
 
 Version policy (Triton's): `latest` serves the highest version that loads; `all` every version that
-loads; `specific` the listed versions. Requests that pin no version get the highest loaded one.
+loads; `specific` the listed versions. Requests that pin no version get the highest loaded one, except
+that a scan of x, y, z rows goes to the highest loaded version that takes x, y, z (`takes_xyz`) when the
+highest needs each point's intensity: so an intensity version can be the default without refusing
+x, y, z clients. For that, `latest` also loads the highest version that takes x, y, z.
 """
 
 from __future__ import annotations
@@ -76,6 +79,12 @@ class ScanReport:
             "unloaded": [{"name": n, "version": v} for n, v in self.unloaded],
             "refused": [{"name": n, "version": v, "detail": m} for n, v, m in self.refused],
         }
+
+
+def takes_xyz(manifest: ModelManifest) -> bool:
+    """Whether a version answers a scan of x, y, z rows (no intensities) as it was trained to."""
+    spec = manifest.preprocess
+    return not spec.intensity or spec.missing_intensity != "refuse"
 
 
 def fingerprint(version_dir: Path) -> Fingerprint:
@@ -155,6 +164,28 @@ def load_version(name: str, version_dir: Path, warmup_batch_sizes: tuple[int, ..
     return LoadedModel(name=name, version=version, manifest=manifest, module=module, path=version_dir, fingerprint=fp)
 
 
+def _xyz_version(table: dict[int, LoadedModel]) -> int | None:
+    """The highest version of `table` that takes scans of x, y, z rows, or None."""
+    return max((v for v, lm in table.items() if takes_xyz(lm.manifest)), default=None)
+
+
+def _manifest_takes_xyz(version_dir: Path) -> bool:
+    """`takes_xyz` of a version folder not loaded yet; True when its manifest cannot be read (loading it
+    then refuses it with the reason)."""
+    try:
+        return takes_xyz(ModelManifest.read(version_dir))
+    except (ManifestError, OSError):
+        return True
+
+
+def _default_version(table: dict[int, LoadedModel], xyz_only: bool) -> int:
+    if xyz_only:
+        v = _xyz_version(table)
+        if v is not None:
+            return v
+    return max(table)
+
+
 class ModelStore:
     """Loaded versions of every model under `root`, kept in sync with the folder by `scan()`."""
 
@@ -191,13 +222,15 @@ class ModelStore:
     def versions(self, name: str) -> list[int]:
         return sorted(self._models.get(name, {}))
 
-    def get(self, name: str, version: int | None = None) -> LoadedModel:
-        """The loaded version (highest when `version` is None); ServiceError 404 when there is none."""
+    def get(self, name: str, version: int | None = None, *, xyz_only: bool = False) -> LoadedModel:
+        """The loaded version; ServiceError 404 when there is none. With `version` None: the highest, or for
+        a scan of x, y, z rows (`xyz_only`) the highest that takes them (the highest when none does: its
+        preprocessing then refuses the scan with 422 needs_intensity)."""
         table = self._models.get(name)
         if not table:
             raise ServiceError(404, "unknown_model", f"unknown model {name!r}; loaded models: {self.names()}")
         if version is None:
-            return table[max(table)]
+            return table[_default_version(table, xyz_only)]
         lm = table.get(version)
         if lm is None:
             raise ServiceError(
@@ -205,13 +238,13 @@ class ModelStore:
             )
         return lm
 
-    def metric_labels(self, name: object, version: int | None = None) -> tuple[str, str]:
+    def metric_labels(self, name: object, version: int | None = None, *, xyz_only: bool = False) -> tuple[str, str]:
         """(model, version) labels of a request: what answers it, else the model if loaded, else `_unknown`
         with no version, so that clients sending junk cannot grow the label set."""
         if not isinstance(name, str) or name not in self._models:
             return UNKNOWN_MODEL_LABEL, ""
         try:
-            return name, str(self.get(name, version).version)
+            return name, str(self.get(name, version, xyz_only=xyz_only).version)
         except ServiceError:
             return name, ""
 
@@ -233,6 +266,9 @@ class ModelStore:
             "name": name,
             "versions": self.versions(name),
             "latest": lm.version,
+            # the version that answers scans of x, y, z rows with no version pinned (`latest` unless that
+            # version needs intensities; null when no loaded version takes x, y, z)
+            "latest_xyz": _xyz_version(self._models.get(name, {})),
             "n_points": m.n_points,
             "n_predicted": m.n_predicted,
             "max_points": m.max_points,
@@ -288,10 +324,13 @@ class ModelStore:
                 current = self._models.get(name, {})
                 table: dict[int, LoadedModel] = {}
                 for vdir in self._candidates(mdir):
+                    # latest: the highest, and below it the highest that takes x, y, z if the highest does not
+                    if self.policy == "latest" and table and not _manifest_takes_xyz(vdir):
+                        continue
                     lm = self._try(name, vdir, current, report)
                     if lm is not None:
                         table[lm.version] = lm
-                        if self.policy == "latest":
+                        if self.policy == "latest" and _xyz_version(table) is not None:
                             break
                 if table:
                     new[name] = table

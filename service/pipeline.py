@@ -210,9 +210,12 @@ class Pipeline:
         return out
 
     # --- the contract, on the event loop ---
-    def check(self, req: PredictRequest) -> LoadedModel:
-        """What can be refused before a body is read: 404 model/version, 422 outputs or fields."""
-        lm = self.store.get(req.model, req.version)
+    def check(self, req: PredictRequest, n_columns: int | None = None) -> LoadedModel:
+        """What can be refused before a body is read: 404 model/version, 422 outputs or fields. Returns the
+        version that answers: a scan of x, y, z rows (`req.fields` "xyz", or `n_columns` 3 for an array)
+        with no version pinned goes to the highest that takes them (ModelStore.get)."""
+        xyz_only = n_columns == 3 if n_columns is not None else req.fields == "xyz"
+        lm = self.store.get(req.model, req.version, xyz_only=xyz_only)
         bad = [out for out in req.outputs if out not in OUTPUTS]
         if bad or not req.outputs:
             raise bad_parameter("output", "'predicted' or 'extended'", bad[0] if bad else req.outputs)
@@ -255,6 +258,8 @@ class Pipeline:
         unless the transport already did (to refuse with 503 before reading a body)."""
         lm = self.check(req)
         points = self.decode(req, scan)
+        if points.shape[1] == 3 and req.version is None:  # an (N, 3) array whatever `req.fields` says
+            lm = self.check(req, n_columns=3)
         # A caller that passes its only reference (HTTP's body) lets the scan go once it is preprocessed
         # (output "predicted" needs only the sample): under load, queued requests then hold 48 kB, not 2 MB.
         del scan

@@ -89,6 +89,9 @@ class ModelInfo:
     description: str = ""
     max_points: int = 0  # the most points one answer holds: M, plus a fused version's baseline points
     fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m", "veto"} of a fused version (v10 on), else None
+    # the version that answers scans of x, y, z rows (fields="xyz") with no version pinned: `latest` unless
+    # that version needs intensities; None when no loaded version takes x, y, z
+    latest_xyz: int | None = None
 
     @classmethod
     def from_json(cls, obj: Mapping[str, Any]) -> ModelInfo:
@@ -105,6 +108,9 @@ class ModelInfo:
             # a server from before fusion sends neither: its answers hold at most M points
             max_points=int(obj.get("max_points", obj["n_predicted"])),
             fusion=dict(obj["fusion"]) if obj.get("fusion") else None,
+            # a server from before the routing sends none: every version it serves takes x, y, z
+            latest_xyz=int(obj["latest_xyz"]) if obj.get("latest_xyz") is not None
+            else None if "latest_xyz" in obj else int(obj["latest"]),
         )
 
 

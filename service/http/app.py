@@ -56,7 +56,8 @@ def error_response(request: Request, err: ServiceError) -> JSONResponse:
     t0 = request.scope.get("terrain_t0", time.monotonic())
     version = str(request.path_params.get("version", ""))
     number = int(version) if _VERSION_TEXT.fullmatch(version) else None  # not int("²") or 5,000 digits
-    model, version = pipeline.store.metric_labels(request.path_params.get("name"), number)
+    xyz_only = request.query_params.get("fields") == "xyz"  # the version an x, y, z scan goes to (ModelStore.get)
+    model, version = pipeline.store.metric_labels(request.path_params.get("name"), number, xyz_only=xyz_only)
     pipeline.metrics.observe_error(_transport(request), err, time.monotonic() - t0, model, version)
     body: dict[str, object] = err.to_dict()
     if _transport(request) == "v2":

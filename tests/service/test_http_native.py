@@ -67,8 +67,8 @@ def test_nonfinite_coordinates_are_dropped_and_counted(server, real_scan: np.nda
 
 def test_model_listing(server) -> None:
     models = httpx.get(server.url + "/v1/models").json()["models"]
-    assert models == [{"name": FIXTURE_MODEL, "versions": [1], "latest": 1, "n_points": 256, "n_predicted": 64,
-                       "max_points": 64, "confidence_threshold": 0.5, "fusion": None}]
+    assert models == [{"name": FIXTURE_MODEL, "versions": [1], "latest": 1, "latest_xyz": 1, "n_points": 256,
+                       "n_predicted": 64, "max_points": 64, "confidence_threshold": 0.5, "fusion": None}]
     one = httpx.get(server.url + f"/v1/models/{FIXTURE_MODEL}").json()
     assert one["metrics"] == {"fixture": True} and "fixture" in one["description"] and one["latest"] == 1
     assert_error(httpx.get(server.url + "/v1/models/nope"), 404, "unknown_model")
