@@ -57,20 +57,22 @@ def outputs_equal(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs: list
     return {"frames": len(xs), "equal_bit_for_bit": equal, "largest_difference_elsewhere": worst, "compared": shapes}
 
 
-def paired_times(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs: list[torch.Tensor], batch: int,
-                 rounds: int) -> dict:
-    batches = [torch.cat(xs[i:i + batch]) for i in range(0, len(xs) - batch + 1, batch)]
+def paired_times(a: torch.jit.ScriptModule, b: torch.jit.ScriptModule, xs_a: list[torch.Tensor],
+                 xs_b: list[torch.Tensor], batch: int, rounds: int) -> dict:
+    """Median ms per scan of A on `xs_a` and B on `xs_b` (the same frames, each version's own input)."""
+    batches = {key: [torch.cat(xs[i:i + batch]) for i in range(0, len(xs) - batch + 1, batch)]
+               for key, xs in (("a", xs_a), ("b", xs_b))}
     times: dict[str, list[float]] = {"a": [], "b": []}
     with torch.inference_mode():
-        for m in (a, b):  # one warm-up pass each
-            m(batches[0])
+        for key, m in (("a", a), ("b", b)):  # one warm-up pass each
+            m(batches[key][0])
         for r in range(rounds):
             order = (("a", a), ("b", b)) if r % 2 == 0 else (("b", b), ("a", a))
             for key, m in order:
                 t0 = time.perf_counter()
-                for x in batches:
+                for x in batches[key]:
                     m(x)
-                times[key].append(1000 * (time.perf_counter() - t0) / (len(batches) * batch))
+                times[key].append(1000 * (time.perf_counter() - t0) / (len(batches[key]) * batch))
     ratios = [tb / ta for ta, tb in zip(times["a"], times["b"], strict=True)]
     return {
         "ms_per_scan_a": round(float(np.median(times["a"])), 2),
@@ -92,31 +94,36 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path)
     args = p.parse_args(argv)
     folder = args.store / args.model
-    manifest = json.loads((folder / str(args.a) / "manifest.json").read_text())
-    spec = PreprocessSpec(**manifest["preprocess"])
+    specs = [PreprocessSpec(**json.loads((folder / str(v) / "manifest.json").read_text())["preprocess"])
+             for v in (args.a, args.b)]
+    # versions whose networks take other input columns (an intensity version against an x, y, z one) each
+    # get their own input; otherwise both get A's, so that their outputs can be compared
+    same_input = specs[0].n_inputs == specs[1].n_inputs
     ma, mb = (load_torchscript(folder / str(v) / "model.pt") for v in (args.a, args.b))
     files = real_frames()
-    xs = []
+    xs_a, xs_b = [], []
     for f in files:
         scan = np.fromfile(f, "<f4").reshape(-1, 4)
-        xs.append(torch.from_numpy(preprocess(scan, spec).network_input)[None])
+        xs_a.append(torch.from_numpy(preprocess(scan, specs[0]).network_input)[None])
+        xs_b.append(xs_a[-1] if same_input else torch.from_numpy(preprocess(scan, specs[1]).network_input)[None])
     torch.set_num_threads(1)
+    inputs = f"inputs preprocessed with v{args.a}'s spec" if same_input else "each version's input from its own spec"
     result: dict = {
         "what": f"{args.model} v{args.a} (a) against v{args.b} (b), one process, {args.rounds} rounds alternating "
-                f"which goes first, {args.frames} real frames per round; inputs preprocessed with v{args.a}'s spec",
+                f"which goes first, {args.frames} real frames per round; {inputs}",
         "created_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
         "loadavg_start": list(os.getloadavg()),
-        "outputs": outputs_equal(ma, mb, xs),
+        "outputs": outputs_equal(ma, mb, xs_a) if same_input else "not compared: the versions take other inputs",
         "forward": {},
     }
-    step = max(1, len(xs) // args.frames)
-    subset = xs[::step][: args.frames]
+    step = max(1, len(files) // args.frames)
+    subset_a, subset_b = xs_a[::step][: args.frames], xs_b[::step][: args.frames]
     for threads in (int(v) for v in args.threads.split(",")):
         torch.set_num_threads(threads)
         for batch in (int(v) for v in args.batches.split(",")):
             key = f"threads_{threads}_batch_{batch}"
-            result["forward"][key] = paired_times(ma, mb, subset, batch, args.rounds)
+            result["forward"][key] = paired_times(ma, mb, subset_a, subset_b, batch, args.rounds)
             print(key, json.dumps(result["forward"][key]), flush=True)
     result["loadavg_end"] = list(os.getloadavg())
     out = args.out or REPO / "bench" / "results" / f"model_v{args.a}_v{args.b}_paired.json"

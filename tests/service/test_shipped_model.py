@@ -66,6 +66,28 @@ def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path
         assert np.allclose(np.frombuffer(r2.content, "<f4").reshape(-1, 4), rows, atol=1e-5)  # same weights
 
 
+def test_shipped_store_answers_xyz_scans_with_the_highest_version_that_takes_them(
+    shipped_store: Path, real_scan: np.ndarray
+) -> None:
+    """The default version needs intensities (v13 on); a scan of x, y, z rows goes to `latest_xyz`."""
+    from service.model_store import takes_xyz
+
+    versions = sorted(int(p.name) for p in (shipped_store / DEFAULT_MODEL).iterdir() if p.name.isdigit())
+    manifests = {v: ModelManifest.read(shipped_store / DEFAULT_MODEL / str(v)) for v in versions}
+    xyz_version = max(v for v in versions if takes_xyz(manifests[v]))
+    xyz = np.ascontiguousarray(real_scan[:, :3])
+    with serve(make_settings(shipped_store)) as srv, httpx.Client(timeout=60) as c:
+        (entry,) = c.get(f"{srv.url}/v1/models").json()["models"]
+        assert entry["latest"] == versions[-1] and entry["latest_xyz"] == xyz_version
+        url = f"{srv.url}/v1/models/{DEFAULT_MODEL}"
+        r = c.post(f"{url}/predict", content=real_scan.tobytes(), headers=OCTET)
+        assert r.status_code == 200 and r.headers["X-Model-Version"] == str(versions[-1])
+        r = c.post(f"{url}/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)
+        assert r.status_code == 200 and r.headers["X-Model-Version"] == str(xyz_version)
+        pinned = c.post(f"{url}/versions/{xyz_version}/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)
+        assert pinned.status_code == 200 and pinned.content == r.content
+
+
 def test_shipped_model_batched_forward_equals_single_forwards(shipped_store: Path, real_scan: np.ndarray) -> None:
     from service.model_store import ModelStore
     from terrain_spec import preprocess
