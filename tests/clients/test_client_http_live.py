@@ -61,10 +61,14 @@ def test_extended_output_is_the_input_then_the_prediction(client, scan):
 
 
 def test_xyz_arrays_and_every_file_format_are_accepted(client, scan, scan_path, tmp_path):
-    xyz = client.predict(scan[:, :3])
+    (m,) = (m for m in client.models() if m.name == "pointr-terrain")
+    # x, y, z rows go to the highest version that takes them (v12 while the default v13 needs intensities)
+    assert client.predict(scan[:, :3]).version == m.latest_xyz
     for path in (scan_path, save_points(tmp_path / "s.npy", scan), save_points(tmp_path / "s.pcd", scan)):
-        pred = client.predict(path)
-        assert pred.version == xyz.version and pred.predicted_xyz.shape == (pred.n_predicted, 3), path
+        pred = client.predict(path)  # x, y, z, intensity rows in every format: the latest version
+        assert pred.version == m.latest and pred.predicted_xyz.shape == (pred.n_predicted, 3), path
+    xyz_file = client.predict(save_points(tmp_path / "s3.pcd", scan[:, :3]))
+    assert xyz_file.version == m.latest_xyz
 
 
 def test_nonfinite_rows_are_reported_dropped(client, scan):

@@ -43,8 +43,9 @@ def test_zenoh_predict_matches_the_http_answers_shape_model_and_version(zclient,
 
 
 def test_zenoh_extended_output_and_xyz_input(zclient, scan):
-    served = zclient.predict(scan).version
-    pred = zclient.predict(scan[:, :3], output="extended", version=served)
+    served_xyz = zclient.predict(scan[:, :3]).version  # the highest version that takes x, y, z (latest_xyz)
+    assert served_xyz <= zclient.predict(scan).version
+    pred = zclient.predict(scan[:, :3], output="extended", version=served_xyz)
     n = scan.shape[0]
     assert pred.extended_xyz.shape == (n + pred.n_predicted, 3)
     assert not pred.is_predicted[:n].any() and pred.is_predicted[n:].all()
