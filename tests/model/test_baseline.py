@@ -222,3 +222,78 @@ def test_more_cells_than_n_points_are_subsampled_even_when_they_are_few(n_cells:
     assert pts.shape == (64, 3) and pts.dtype == np.float32
     assert len({tuple(p) for p in pts.tolist()}) == 64  # distinct cell centres, on the plane
     np.testing.assert_allclose(pts[:, 2], -1.73, rtol=1e-6)
+
+
+@pytest.mark.parametrize("n_points", [300, 1200, 3072])
+def test_lattice_thinning_keeps_an_even_sub_lattice_of_at_most_n_points_cells(n_points: int) -> None:
+    cells = np.zeros((256, 256), dtype=bool)
+    cells[40:120, 60:200] = True  # 11,200 cells of 0.2 m: a 16 x 28 m road
+    plane = B.Plane(0.0, 0.0, -1.73)
+    pts = B._cells_to_points(cells, plane, n_points=n_points, thinning="lattice")
+    assert 0 < len(pts) <= n_points and pts.dtype == np.float32
+    cell_i = np.round((pts[:, 0] - B.BEV_ORIGIN_XY_M[0]) / B.BEV_PIXEL_M - 0.5).astype(int)
+    cell_j = np.round((pts[:, 1] - B.BEV_ORIGIN_XY_M[1]) / B.BEV_PIXEL_M - 0.5).astype(int)
+    assert cells[cell_i, cell_j].all() and len(set(zip(cell_i.tolist(), cell_j.tolist(), strict=True))) == len(pts)
+    # exactly the cells of the densest sub-lattice that fits: every denser one holds more than n_points
+    ci, cj = np.nonzero(cells)
+    counts = [int(((ci % si == 0) & (cj % sj == 0)).sum()) for si, sj in B._LATTICE_STEPS]
+    k = next(i for i, n in enumerate(counts) if n <= n_points)
+    si, sj = B._LATTICE_STEPS[k]
+    assert all(n > n_points for n in counts[:k]) and len(pts) == counts[k]
+    assert (cell_i % si == 0).all() and (cell_j % sj == 0).all()
+    # even: every cell of the road lies within one lattice step of a kept point (no hole FPS would not leave)
+    from scipy.spatial import cKDTree
+
+    centres = np.column_stack([B.BEV_ORIGIN_XY_M[0] + B.BEV_PIXEL_M * (ci + 0.5),
+                               B.BEV_ORIGIN_XY_M[1] + B.BEV_PIXEL_M * (cj + 0.5)])
+    gap_m, _ = cKDTree(pts[:, :2]).query(centres)
+    assert gap_m.max() <= B.BEV_PIXEL_M * np.hypot(si - 1, sj - 1) + 1e-6
+
+
+def test_lattice_thinning_leaves_fewer_cells_than_n_points_and_the_default_alone() -> None:
+    rng = np.random.default_rng(0)
+    cells = np.zeros((256, 256), dtype=bool)
+    cells.ravel()[rng.choice(256 * 256, 900, replace=False)] = True
+    plane = B.Plane(0.0, 0.0, -1.73)
+    every = B._cells_to_points(cells, plane, n_points=1000, thinning="lattice")
+    assert len(every) == 900 and np.array_equal(every, B._cells_to_points(cells, plane, n_points=1000))
+    # a tiny n_points no sub-lattice reaches: the sparsest lattice, then farthest point sampling
+    cells[:] = True
+    assert len(B._cells_to_points(cells, plane, n_points=64, thinning="lattice")) == 64
+    with pytest.raises(ValueError, match="thinning must be one of"):
+        B.BaselineConfig(thinning="random")
+
+
+def test_the_hilbert_index_visits_every_pixel_once_each_step_to_a_neighbour() -> None:
+    h = B._hilbert_index(8)
+    assert h.shape == (256, 256) and sorted(h.ravel().tolist()) == list(range(256 * 256))
+    where = np.zeros((256 * 256, 2), dtype=np.int64)
+    ii, jj = np.mgrid[0:256, 0:256]
+    where[h.ravel()] = np.column_stack([ii.ravel(), jj.ravel()])
+    assert (np.abs(np.diff(where, axis=0)).sum(axis=1) == 1).all()
+    assert h[0, 0] == 0 and h[255, 0] == 256 * 256 - 1  # from one corner to the next, as the classic curve
+
+
+@pytest.mark.parametrize("n_points", [300, 3072])
+def test_hilbert_thinning_keeps_n_points_cells_spread_as_evenly_as_farthest_point_sampling(n_points: int) -> None:
+    from scipy.spatial import cKDTree
+
+    cells = np.zeros((256, 256), dtype=bool)
+    cells[40:120, 60:139] = True  # 6,320 cells
+    cells[150:160, 10:250] = True  # and a 2 m wide side road: 2,400 more
+    plane = B.Plane(0.0, 0.0, -1.73)
+    ci, cj = np.nonzero(cells)
+    centres = np.column_stack([B.BEV_ORIGIN_XY_M[0] + B.BEV_PIXEL_M * (ci + 0.5),
+                               B.BEV_ORIGIN_XY_M[1] + B.BEV_PIXEL_M * (cj + 0.5)])
+    gaps = {}
+    for thinning in ("fps", "hilbert"):
+        pts = B._cells_to_points(cells, plane, n_points=n_points, thinning=thinning)
+        assert pts.shape == (n_points, 3) and len({tuple(p) for p in pts.tolist()}) == n_points
+        assert cKDTree(centres).query(pts[:, :2])[0].max() < 1e-4  # cell centres (float32)
+        gaps[thinning] = cKDTree(pts[:, :2]).query(centres)[0]
+    # every cell about as near to a kept one as farthest point sampling leaves it, on average and at worst
+    assert gaps["hilbert"].mean() <= 1.1 * gaps["fps"].mean()
+    assert gaps["hilbert"].max() <= 2.0 * gaps["fps"].max()
+    # and the same every time
+    assert np.array_equal(B._cells_to_points(cells, plane, n_points, "hilbert"),
+                          B._cells_to_points(cells, plane, n_points, "hilbert"))
