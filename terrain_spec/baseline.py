@@ -362,60 +362,8 @@ def extend_road(road: np.ndarray, observed_nonroad: np.ndarray, unknown: np.ndar
     return strips & ~observed_nonroad
 
 
-# (row step, column step) of the sub-lattices "lattice" thinning tries, densest first: 1/2, 1/4, 1/6, ... of the cells
-_LATTICE_STEPS = tuple(sorted(((a, b) for a in range(1, 17) for b in (a, a + 1)), key=lambda s: (s[0] * s[1], s)))[1:]
-
-
-def _hilbert_index(order: int) -> np.ndarray:
-    """(2^order, 2^order) int64: every pixel's position along the Hilbert curve over the image."""
-    n = 1 << order
-    x, y = (a.astype(np.int64) for a in np.mgrid[0:n, 0:n])
-    d = np.zeros_like(x)
-    s = n >> 1
-    while s > 0:
-        rx, ry = (x & s) > 0, (y & s) > 0
-        d += s * s * ((3 * rx) ^ ry)
-        flip = ~ry  # rotate the quadrant (the classic xy2d)
-        x = np.where(flip & rx, s - 1 - x, x)
-        y = np.where(flip & rx, s - 1 - y, y)
-        x, y = np.where(flip, y, x), np.where(flip, x, y)
-        s >>= 1
-    return d
-
-
-_HILBERT_256 = None  # built on first use (0.2 s would otherwise be paid by every import)
-
-
-def _hilbert_pick(ci: np.ndarray, cj: np.ndarray, n_points: int) -> np.ndarray:
-    """(n_points,) indices into the cells: evenly spaced along the Hilbert curve, which keeps nearby cells
-    nearby, so the picks spread over the road about as farthest point sampling's do."""
-    global _HILBERT_256
-    if _HILBERT_256 is None:
-        _HILBERT_256 = _hilbert_index(8)
-    order = np.argsort(_HILBERT_256[ci, cj], kind="stable")
-    return order[np.floor(np.arange(n_points) * (len(ci) / n_points)).astype(np.int64)]
-
-
-def _lattice(ci: np.ndarray, cj: np.ndarray, n_points: int) -> np.ndarray:
-    """(C,) bool: the cells (rows ci, columns cj) of the densest sub-lattice of `_LATTICE_STEPS` holding at
-    most `n_points` of them (else the sparsest, which farthest point sampling then thins: a tiny n_points).
-    Anchored at pixel (0, 0), so a cell's choice does not depend on the others."""
-    keep = np.ones(len(ci), dtype=bool)
-    for si, sj in _LATTICE_STEPS:
-        keep = (ci % si == 0) & (cj % sj == 0)
-        if int(keep.sum()) <= n_points:
-            break
-    return keep
-
-
-def _cells_to_points(cells: np.ndarray, plane: Plane, n_points: int, thinning: str = "fps") -> np.ndarray:
+def _cells_to_points(cells: np.ndarray, plane: Plane, n_points: int) -> np.ndarray:
     ci, cj = np.nonzero(cells)
-    if len(ci) > n_points and thinning == "lattice":
-        keep = _lattice(ci, cj, n_points)
-        ci, cj = ci[keep], cj[keep]
-    elif len(ci) > n_points and thinning == "hilbert":
-        pick = _hilbert_pick(ci, cj, n_points)
-        ci, cj = ci[pick], cj[pick]
     x = BEV_ORIGIN_XY_M[0] + BEV_PIXEL_M * (ci + 0.5)
     y = BEV_ORIGIN_XY_M[1] + BEV_PIXEL_M * (cj + 0.5)
     pts = np.column_stack([x, y, plane.z(x, y)]).astype(np.float32)
@@ -487,7 +435,7 @@ class GeometricBaseline:
         s = _min_sq_distance_px(cfg.d_y_m)
         if s > 0:
             cells &= ~_disk_dilation(road_px, s - 1)
-        return _cells_to_points(cells, plane, cfg.n_points, cfg.thinning)
+        return _cells_to_points(cells, plane, cfg.n_points)
 
     @staticmethod
     def _points_in_volume(scan: np.ndarray) -> np.ndarray:

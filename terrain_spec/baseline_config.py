@@ -7,7 +7,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 DIRECTIONS = ("global", "local", "both", "none")  # where the rays come from; "none": no rays
-THINNINGS = ("fps", "lattice", "hilbert")  # how more road cells than n_points are thinned (GeometricBaseline)
 
 
 @dataclass(frozen=True)
@@ -33,10 +32,6 @@ class BaselineConfig:
     sensor_height_m: tuple[float, float] = (0.5, 3.0)  # a ground plane must lie this far below the sensor
     ransac_iters: int = 60
     seed: int = 0
-    # more road cells than n_points: "fps", farthest point sampling of the cell centres (every version up to
-    # v13), or "lattice", the cells of the densest sub-lattice (every si-th row, sj-th column) that keeps at
-    # most n_points: as even, without the sampler's ~5 ms per scan
-    thinning: str = "fps"
 
     def __post_init__(self) -> None:
         """Every setting checked here, so that a manifest's `fusion.baseline` with a wrong type or range is
@@ -74,8 +69,6 @@ class BaselineConfig:
                 f"fusion.baseline.obstacle_min_m ({self.obstacle_min_m}) must be below "
                 f"obstacle_max_m ({self.obstacle_max_m})"
             )
-        if self.thinning not in THINNINGS:
-            raise ValueError(f"fusion.baseline.thinning must be one of {THINNINGS}, got {self.thinning!r}")
         if self.directions not in DIRECTIONS:
             raise ValueError(f"fusion.baseline.directions must be one of {DIRECTIONS}, got {self.directions!r}")
         ext = self.max_extension_m
