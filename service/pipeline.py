@@ -48,9 +48,10 @@ from service.contract import (
 )
 from service.errors import ServiceError, bad_parameter
 from service.metrics import Metrics
-from service.model_store import LoadedModel, ModelStore
+from service.model_store import LoadedModel, ModelStore, takes_xyz
 from terrain_spec import Preprocessed, PreprocessError, fuse, preprocess
 from terrain_spec.fusion import timed_baseline
+from terrain_spec.preprocess import intensity_informative
 
 __all__ = ["Pipeline"]
 
@@ -258,7 +259,12 @@ class Pipeline:
         unless the transport already did (to refuse with 503 before reading a body)."""
         lm = self.check(req)
         points = self.decode(req, scan)
-        if points.shape[1] == 3 and req.version is None:  # an (N, 3) array whatever `req.fields` says
+        # unpinned, for a version that needs intensities: a scan whose intensities tell nothing (an (N, 3)
+        # array whatever `req.fields` says, or a constant column: a driver that sends zeros) is answered as
+        # one of x, y, z (ModelStore.get)
+        if req.version is None and not takes_xyz(lm.manifest) and (
+            points.shape[1] == 3 or not intensity_informative(points[:, 3])
+        ):
             lm = self.check(req, n_columns=3)
         # A caller that passes its only reference (HTTP's body) lets the scan go once it is preprocessed
         # (output "predicted" needs only the sample): under load, queued requests then hold 48 kB, not 2 MB.

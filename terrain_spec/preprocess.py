@@ -129,6 +129,22 @@ def crop_roi(points_xyz: np.ndarray, spec: PreprocessSpec) -> np.ndarray:
     return points_xyz[roi_mask(points_xyz, spec)]
 
 
+def intensity_informative(intensity: np.ndarray) -> bool:
+    """Whether an (N,) intensity column tells the points apart: False when every relative intensity
+    `preprocess` makes of it reads 1, what a scan of x, y, z alone is fed: a constant column, all zeros,
+    nothing positive (a mean <= 0 reads 1), nothing finite (non-finite intensities read 0). Judged over the
+    whole column, not the sample whose mean `preprocess` divides by."""
+    col = np.asarray(intensity)
+    if col.size == 0:
+        return False
+    finite = np.isfinite(col).all()
+    lo, hi = (float(col.min()), float(col.max())) if finite else (0.0, 0.0)
+    if not finite:  # rare: the values preprocess reads, non-finite as 0
+        clean = np.where(np.isfinite(col), col, 0.0)
+        lo, hi = float(clean.min()), float(clean.max())
+    return hi > lo and hi > 0
+
+
 def count_nonfinite(points_xyz: np.ndarray) -> int:
     """Rows of (N, 3) `points_xyz` with a NaN or inf coordinate."""
     finite = np.isfinite(points_xyz[:, 0])

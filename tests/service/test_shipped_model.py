@@ -86,6 +86,12 @@ def test_shipped_store_answers_xyz_scans_with_the_highest_version_that_takes_the
         assert r.status_code == 200 and r.headers["X-Model-Version"] == str(xyz_version)
         pinned = c.post(f"{url}/versions/{xyz_version}/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)
         assert pinned.status_code == 200 and pinned.content == r.content
+        # a driver that sends zero intensities: as x, y, z rows too (v13 would read relative intensity 1)
+        zeros = real_scan.copy()
+        zeros[:, 3] = 0.0
+        r = c.post(f"{url}/predict", content=zeros.tobytes(), headers=OCTET)
+        assert r.status_code == 200 and r.headers["X-Model-Version"] == str(xyz_version)
+        assert r.content == pinned.content
 
 
 def test_shipped_model_batched_forward_equals_single_forwards(shipped_store: Path, real_scan: np.ndarray) -> None:

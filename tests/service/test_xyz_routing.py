@@ -1,6 +1,7 @@
 """An intensity version as the default: a scan of x, y, z rows with no version pinned goes to the highest
-version that takes x, y, z (ModelStore.get), so clients without intensities keep an answer; a scan with
-intensities gets the highest version. Real exports, the real service on a socket, both HTTP protocols."""
+version that takes x, y, z (ModelStore.get), so clients without intensities keep an answer, and so does a
+scan whose intensity column tells nothing (constant, all zeros); a scan with intensities gets the highest
+version. Real exports, the real service on a socket, both HTTP protocols."""
 
 import json
 import shutil
@@ -102,6 +103,17 @@ def test_the_service_routes_xyz_scans_to_the_version_that_takes_them(store_xyz_t
             got = np.frombuffer(r.content, "<f4").reshape(-1, 4)
             assert got.shape == want.shape
             np.testing.assert_allclose(got, want, atol=1e-4)
+
+        # intensities that tell nothing (a driver that sends zeros, or one value): answered as x, y, z rows
+        for value in (0.0, 0.25):
+            flat = real_scan.copy()
+            flat[:, 3] = value
+            r = c.post(url, content=flat.tobytes(), headers=OCTET)
+            assert r.status_code == 200 and r.headers["X-Model-Version"] == "1", r.text
+            np.testing.assert_allclose(np.frombuffer(r.content, "<f4").reshape(-1, 4),
+                                       offline_answer(root / NAME / "1", flat), atol=1e-4)
+        pinned = c.post(f"{srv.url}/v1/models/{NAME}/versions/2/predict", content=flat.tobytes(), headers=OCTET)
+        assert pinned.status_code == 200 and pinned.headers["X-Model-Version"] == "2"
 
         # pinned: the intensity version itself, which refuses x, y, z rows and says why
         r = c.post(f"{srv.url}/v1/models/{NAME}/versions/2/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)

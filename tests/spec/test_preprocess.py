@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from terrain_spec import PreprocessError, PreprocessSpec, preprocess
-from terrain_spec.preprocess import crop_roi, fps_indices, naive_fps
+from terrain_spec.preprocess import crop_roi, fps_indices, intensity_informative, naive_fps
 
 VOLUME_MIN, VOLUME_MAX = PreprocessSpec().roi_min_m, PreprocessSpec().roi_max_m
 
@@ -258,6 +258,34 @@ def test_intensity_without_information_reads_one_and_a_scan_without_it_is_refuse
     assert np.allclose(rel[rel > 0], rel[rel > 0][0]) and abs(float(rel.mean()) - 1.0) < 1e-5
     with pytest.raises(PreprocessError, match=r"needs each point's intensity .* got rows of 3 values"):
         preprocess(xyz, spec)
+
+
+@pytest.mark.parametrize(
+    ("column", "informative"),
+    [
+        ([0.0, 0.0, 0.0], False),  # a driver that sends zeros
+        ([0.3, 0.3, 0.3], False),  # one value: every relative intensity reads 1
+        ([np.nan, np.inf, -np.inf], False),  # nothing finite: every value reads 0
+        ([np.inf, 0.0, 0.0], False),  # inf reads 0 like the rest
+        ([], False),
+        ([0.3, 0.3, 0.31], True),
+        ([np.nan, 1.0, 1.0], True),  # NaN reads 0 against the 1s
+        ([-1.0, 0.0], False),  # a mean <= 0 reads 1 everywhere
+        ([-1.0, 2.0], True),
+    ],
+)
+def test_intensity_informative_is_whether_the_relative_intensities_differ(
+    column: list[float], informative: bool
+) -> None:
+    col = np.asarray(column, dtype=np.float32)
+    assert intensity_informative(col) is informative
+    if len(col):  # the same answer as the relative intensities preprocess makes of it
+        xyz = _scan(len(col) * 100, seed=6)
+        scan = np.column_stack([xyz, np.resize(col, len(xyz))]).astype(np.float32)
+        spec = PreprocessSpec(n_points=len(xyz), min_points=1, intensity=True, roi_min_m=(-1e3,) * 3,
+                              roi_max_m=(1e3,) * 3)
+        rel = preprocess(scan, spec).intensity_rel
+        assert rel is not None and (not np.allclose(rel, 1.0, atol=1e-5)) is informative
 
 
 def test_missing_intensity_ones_feeds_an_xyz_scan_relative_intensity_one() -> None:
