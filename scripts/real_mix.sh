@@ -53,3 +53,14 @@ real_mix_export() {
       --confidence-threshold "$thr" --metrics "$metrics" --description "${description//THRESHOLD/$thr}" "$@"
   fi
 }
+
+# fused_nested_choice RUN SUMMARY: v12's nested choice of fusion gap and threshold (the veto, v11's cheaper
+# baseline, v12's grid; scripts/fusion_nested.py, ~8 min) over RUN's outer and inner folds, written to SUMMARY
+# unless it exists; prints "THRESHOLD GAP_M", the final choice
+fused_nested_choice() {
+  local run=$1 summary=$2
+  [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" --gaps 0,0.4,0.8,1.2,1.6 \
+    --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
+    --summary "$summary" >&2
+  $B/python -c "import json; s = json.load(open('$summary')); print(s['final_threshold'], s['final_gap_m'])"
+}

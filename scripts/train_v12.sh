@@ -6,16 +6,13 @@
 #   bash scripts/train_v12.sh       # ~10 min here once v9's runs exist
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/real_mix.sh  # B, fused_nested_choice
 # v9's fold models (runs/, not in git): train_v9.sh trains what is missing (and train_v8.sh before it)
 [ -f runs/cv-v6-k8/inner3/fold2/ckpt_last.pt ] && [ -f runs/cv-v6-k8/final/ckpt_last.pt ] || bash scripts/train_v9.sh
-B=.venv/bin
 RUN=runs/cv-v6-k8
 SUMMARY=$RUN/summary_fusion_veto.json
-[ -f "$SUMMARY" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$RUN" --gaps 0,0.4,0.8,1.2,1.6 \
-  --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
-  --summary "$SUMMARY"
-read -r thr gap < <($B/python -c "import json; s = json.load(open('$SUMMARY')); \
-print(s['final_threshold'], s['final_gap_m'])")
+choice=$(fused_nested_choice "$RUN" "$SUMMARY")  # fails the script if the choice does
+read -r thr gap <<< "$choice"
 [ -d model_store/pointr-terrain/12 ] || $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" \
   --store model_store --version 12 --confidence-threshold "$thr" --fusion-gap-m "$gap" \
   --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$SUMMARY" \

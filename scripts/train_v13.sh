@@ -6,7 +6,7 @@
 #   bash scripts/train_v13.sh     # resumable: every training skips what is on disk; ~2 h here from nothing
 set -euo pipefail
 cd "$(dirname "$0")/.."
-B=.venv/bin
+source scripts/real_mix.sh  # B, fused_nested_choice
 RUN=runs/cv-v13-int
 MODEL="k_group=8 bev_intensity=true"
 # 1. the 4 outer folds and the final run on all 8 sequences (v6's recipe with the intensity input; ~35 min)
@@ -15,11 +15,8 @@ RUN=cv-v13-int MODEL="$MODEL" bash scripts/train_v4.sh
 STAGES=inner INNER_RUN=$RUN INNER_MODEL="$MODEL" bash scripts/train_v9.sh
 # 3. gap and threshold by nested cross-validation against the full baseline, v12's grid (~8 min)
 SUMMARY=$RUN/summary_fusion_veto.json
-[ -f "$SUMMARY" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$RUN" --gaps 0,0.4,0.8,1.2,1.6 \
-  --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
-  --summary "$SUMMARY"
-read -r thr gap < <($B/python -c "import json; s = json.load(open('$SUMMARY')); \
-print(s['final_threshold'], s['final_gap_m'])")
+choice=$(fused_nested_choice "$RUN" "$SUMMARY")  # fails the script if the choice does
+read -r thr gap <<< "$choice"
 [ -d model_store/pointr-terrain/13 ] || $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" \
   --store model_store --version 13 --confidence-threshold "$thr" --fusion-gap-m "$gap" \
   --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$SUMMARY" \

@@ -31,6 +31,27 @@ def assert_nested_folds(metrics: dict) -> None:
         assert not set(fold["inner_sequences"]) & set(fold["test"]) and len(fold["inner_sequences"]) == 6
 
 
+def assert_fused_nested_choice(version: int, veto: str | None) -> dict:
+    """A fused version's gap and threshold are its nested cross-validation's final choice (v11's cheaper
+    baseline, `veto` as its manifest names it), and that estimate beats the full label-free baseline (v10's
+    reference, the same for every fused version) on all eight judged means. Returns the manifest's metrics."""
+    import pytest
+
+    from terrain.train.eval_report import better
+    from terrain.train.nested import JUDGED
+
+    m = manifest(version)
+    metrics = m["metrics"]
+    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
+    assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
+    assert metrics["fusion_baseline"] == {"directions": "none"} and metrics.get("fusion_veto") == veto
+    assert_nested_folds(metrics)
+    mean = metrics["crossval_real_mean"]
+    assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
+    assert mean["baseline-scan"] == manifest(10)["metrics"]["crossval_real_mean"]["baseline-scan"]
+    return metrics
+
+
 def assert_same_outputs(old: int, new: int, sequences: tuple[str, ...], frame: str) -> None:
     """Versions `old` and `new` give bit-identical outputs on `frame` of each sequence, fed with `new`'s sampler."""
     torch.set_num_threads(1)

@@ -10,10 +10,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
-
-from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED  # noqa: E402
+from shipped_testlib import MINI, assert_fused_nested_choice, assert_same_outputs, manifest  # noqa: E402
 
 SAME_EXCEPT = {"version", "description", "created_utc", "sha256", "confidence_threshold", "metrics", "fusion"}
 
@@ -27,16 +24,7 @@ def test_v11_is_v10_but_for_the_fusions_baseline_its_setting_and_their_scores() 
 
 
 def test_v11s_setting_is_the_nested_choice_and_its_estimate_beats_the_full_baseline_on_every_mean() -> None:
-    m = manifest(11)
-    metrics = m["metrics"]
-    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
-    assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
-    assert metrics["fusion_baseline"] == {"directions": "none"}
-    assert_nested_folds(metrics)
-    mean = metrics["crossval_real_mean"]
-    assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
-    # judged against the full baseline (v10's reference), not against its own cheaper one
-    assert mean["baseline-scan"] == manifest(10)["metrics"]["crossval_real_mean"]["baseline-scan"]
+    assert_fused_nested_choice(11, None)
 
 
 @pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")

@@ -10,10 +10,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, assert_nested_folds, assert_same_outputs, manifest  # noqa: E402
-
-from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED  # noqa: E402
+from shipped_testlib import MINI, assert_fused_nested_choice, assert_same_outputs, manifest  # noqa: E402
 
 SAME_EXCEPT = {"version", "description", "created_utc", "sha256", "confidence_threshold", "metrics", "fusion"}
 
@@ -27,15 +24,8 @@ def test_v12_is_v11_but_for_the_veto_its_setting_and_their_scores() -> None:
 
 
 def test_v12s_setting_is_the_nested_choice_and_its_estimate_beats_the_full_baseline_on_every_mean() -> None:
-    m = manifest(12)
-    metrics = m["metrics"]
-    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
-    assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
-    assert metrics["fusion_baseline"] == {"directions": "none"} and metrics["fusion_veto"] == "seen-nonroad"
-    assert_nested_folds(metrics)
+    metrics = assert_fused_nested_choice(12, "seen-nonroad")
     mean = metrics["crossval_real_mean"]
-    assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
-    assert mean["baseline-scan"] == manifest(10)["metrics"]["crossval_real_mean"]["baseline-scan"]
     # the veto buys observed precision: v12's nested estimate over v11's
     v11 = manifest(11)["metrics"]["crossval_real_mean"]["model"]
     assert mean["model"]["acc_obs"] > v11["acc_obs"] and mean["model"]["cd_pt_obs_m"] < v11["cd_pt_obs_m"]

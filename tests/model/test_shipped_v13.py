@@ -12,10 +12,8 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from shipped_testlib import MINI, STORE, assert_nested_folds, manifest  # noqa: E402
+from shipped_testlib import MINI, STORE, assert_fused_nested_choice, manifest  # noqa: E402
 
-from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED  # noqa: E402
 from terrain_spec import PreprocessSpec, preprocess  # noqa: E402
 from terrain_spec.store import load_torchscript  # noqa: E402
 
@@ -47,15 +45,7 @@ def test_v13_is_v12_but_for_the_intensity_input_and_its_threshold() -> None:
 
 
 def test_v13s_setting_is_the_nested_choice_and_its_estimate_beats_the_full_baseline_on_every_mean() -> None:
-    m = manifest(13)
-    metrics = m["metrics"]
-    assert m["confidence_threshold"] == pytest.approx(metrics["final_threshold"])
-    assert m["fusion"]["gap_m"] == pytest.approx(metrics["final_gap_m"])
-    assert metrics["fusion_baseline"] == {"directions": "none"} and metrics["fusion_veto"] == "seen-nonroad"
-    assert_nested_folds(metrics)
-    mean = metrics["crossval_real_mean"]
-    assert [k for k in JUDGED if not better(k, mean["model"][k], mean["baseline-scan"][k])] == []
-    assert mean["baseline-scan"] == manifest(12)["metrics"]["crossval_real_mean"]["baseline-scan"]
+    assert_fused_nested_choice(13, "seen-nonroad")
 
 
 @pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
