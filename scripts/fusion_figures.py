@@ -8,6 +8,8 @@ fold's own nested setting from the version's manifest, mirrored where the versio
     -> docs/figures/v10_cv_fold{i}_{seq}_{frame}.png (the folds' settings from RUN/summary_fusion.json)
     .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --versions 11,12 --frame 000004
     -> docs/figures/v11_v12_cv_fold{i}_{seq}_{frame}.png
+    .venv/bin/python scripts/fusion_figures.py runs/cv-v6-k8 --versions 12,13 --run-for 13=runs/cv-v13-int
+    -> v13's rule on its own fold models (another recipe, with the intensity input)
 """
 
 from __future__ import annotations
@@ -47,7 +49,10 @@ def main() -> int:
     p.add_argument("--frame", default="000005", help="frame of each fold's first test sequence")
     p.add_argument("--out", type=Path, default=REPO / "docs" / "figures")
     p.add_argument("--versions", default=None, help="A,B: two fused store versions' rules side by side")
+    p.add_argument("--run-for", action="append", default=[], metavar="VERSION=RUN",
+                   help="with --versions: that version's fold models come from RUN (another recipe's folds)")
     args = p.parse_args()
+    run_for = dict(kv.split("=", 1) for kv in args.run_for)
     from terrain.model.mirror import MirrorAgreement
     from terrain.train.crossval import forward_scan
     from terrain.train.train import load_model
@@ -77,8 +82,12 @@ def main() -> int:
                 setting = m.metrics["crossval_real_folds"][name]
                 thr, gap = float(setting["threshold"]), float(setting["gap_m"])
                 px = int(m.model_config.get("mirror_support_px", 0))
-                v_pred, v_conf = (pred, conf) if not px else forward_scan(MirrorAgreement(model, px).eval(),
-                                                                         sample.scan_xyzi, spec)
+                v_model, v_pred, v_conf = model, pred, conf
+                if v in run_for:  # another recipe's fold models (forward_scan feeds each its own input columns)
+                    v_model, _ = load_model(Path(run_for[v]) / name / "ckpt_last.pt")
+                    v_pred, v_conf = forward_scan(v_model, sample.scan_xyzi, spec)
+                if px:
+                    v_pred, v_conf = forward_scan(MirrorAgreement(v_model, px).eval(), sample.scan_xyzi, spec)
                 v_base, veto_bev = baseline_evidence(sample.scan_xyzi, m.fusion)
                 label = (f"v{v}'s rule (>= {thr:g}, {gap:g} m{', veto' if veto_bev is not None else ''}"
                          f"{', mirrored' if px else ''})")
