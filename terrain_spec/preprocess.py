@@ -137,11 +137,9 @@ def intensity_informative(intensity: np.ndarray) -> bool:
     col = np.asarray(intensity)
     if col.size == 0:
         return False
-    finite = np.isfinite(col).all()
-    lo, hi = (float(col.min()), float(col.max())) if finite else (0.0, 0.0)
-    if not finite:  # rare: the values preprocess reads, non-finite as 0
-        clean = np.where(np.isfinite(col), col, 0.0)
-        lo, hi = float(clean.min()), float(clean.max())
+    if not np.isfinite(col).all():  # rare: the values preprocess reads, non-finite as 0
+        col = np.where(np.isfinite(col), col, 0.0)
+    lo, hi = float(col.min()), float(col.max())
     return hi > lo and hi > 0
 
 
