@@ -58,9 +58,6 @@ class ModelConfig:
     # column, PreprocessSpec.intensity), so that asphalt, concrete and grass, which reflect differently,
     # can be told apart where their heights cannot
     bev_intensity: bool = False
-    # the relative intensity (needs bev_intensity's 4th column) also into the DGCNN grouper's point embedding,
-    # so that the point proxies the transformer encodes carry it, not only the BEV pillars
-    grouper_intensity: bool = False
     n_queries: int = 768
     dec_depth: int = 0  # transformer decoder blocks over the queries (v1: 1)
     patch_size: int = 4  # points out of every query: M = n_queries * patch_size
@@ -112,8 +109,6 @@ class ModelConfig:
                 f"patch_layout='grid' needs query_mode='anchors' and a square patch_size, got "
                 f"{self.query_mode!r}, {self.patch_size}"
             )
-        if self.grouper_intensity and not self.bev_intensity:
-            raise ValueError("grouper_intensity needs bev_intensity (the input's 4th column, the relative intensity)")
         if self.k_geo > self.n_proxies:
             raise ValueError(f"k_geo ({self.k_geo}) must be <= n_proxies ({self.n_proxies})")
 

@@ -45,19 +45,14 @@ class EdgeConv(nn.Module):
 
 
 class DGCNNGrouper(nn.Module):
-    """(B, N, 3) normalised points [and (B, N, n_extra) per-point inputs] -> (proxy_xyz (B, P, 3), proxy_feat
-    (B, P, C)). The extra inputs (the relative intensity) enter only the points' embedding; neighbourhoods
-    and subsampling stay geometric."""
+    """(B, N, 3) normalised points -> (proxy_xyz (B, P, 3), proxy_feat (B, P, C))."""
 
-    def __init__(
-        self, n_mid: int, n_proxies: int, k: int, dims: tuple[int, int, int, int], use_fps: bool, n_extra: int = 0
-    ) -> None:
+    def __init__(self, n_mid: int, n_proxies: int, k: int, dims: tuple[int, int, int, int], use_fps: bool) -> None:
         super().__init__()
         self.n_mid = n_mid
         self.n_proxies = n_proxies
         self.use_fps = use_fps
-        self.n_extra = n_extra
-        self.embed = nn.Sequential(nn.Linear(3 + n_extra, dims[0]), nn.LeakyReLU(0.2), nn.Linear(dims[0], dims[0]))
+        self.embed = nn.Sequential(nn.Linear(3, dims[0]), nn.LeakyReLU(0.2), nn.Linear(dims[0], dims[0]))
         self.conv1 = EdgeConv(dims[0], dims[1], k)  # n_points -> n_mid
         self.conv2 = EdgeConv(dims[1], dims[2], k)  # n_mid -> n_mid
         self.conv3 = EdgeConv(dims[2], dims[3], k)  # n_mid -> n_proxies
@@ -68,15 +63,8 @@ class DGCNNGrouper(nn.Module):
             return index_points(xyz, idx), index_points(feat, idx)
         return xyz[:, :n], feat[:, :n]
 
-    def forward(self, xyz: Tensor, extra: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """`extra` (B, N, >= n_extra): its first n_extra columns are embedded with the point (needed when
-        n_extra > 0; ignored otherwise)."""
-        if self.n_extra > 0:
-            if extra is None:
-                raise ValueError(f"this grouper embeds {self.n_extra} extra input(s) per point; none given")
-            f0 = self.embed(torch.cat([xyz, extra[..., : self.n_extra]], dim=-1))  # (B, N, C0)
-        else:
-            f0 = self.embed(xyz)  # (B, N, C0)
+    def forward(self, xyz: Tensor) -> tuple[Tensor, Tensor]:
+        f0 = self.embed(xyz)  # (B, N, C0)
         m_xyz, m_f0 = self._subsample(xyz, f0, self.n_mid)
         f1 = self.conv1(m_xyz, m_f0, xyz, f0)  # (B, n_mid, C1)
         f2 = self.conv2(m_xyz, f1, m_xyz, f1)  # (B, n_mid, C2)

@@ -68,8 +68,7 @@ class TerrainNet(nn.Module):
         self.register_buffer("offset_scale", offset_scale, persistent=False)
         d = cfg.dim
 
-        self.grouper = DGCNNGrouper(cfg.n_mid, cfg.n_proxies, cfg.k_group, cfg.group_dims, cfg.downsample == "fps",
-                                    n_extra=1 if cfg.grouper_intensity else 0)
+        self.grouper = DGCNNGrouper(cfg.n_mid, cfg.n_proxies, cfg.k_group, cfg.group_dims, cfg.downsample == "fps")
         self.pos_embed = nn.Sequential(nn.Linear(3, d), nn.GELU(), nn.Linear(d, d))
         self.input_proj = nn.Linear(cfg.group_dims[-1], d)
         self.encoder = nn.ModuleList(
@@ -130,7 +129,7 @@ class TerrainNet(nn.Module):
         xyz = (points_xyz[..., :3] - center) / self.norm_scale  # (B, N, 3), about [-1, 1]
         point_extra = points_xyz[..., 3:]  # (B, N, n_inputs - 3): the relative intensity, or nothing
 
-        p_xyz, p_feat = self.grouper(xyz, point_extra)  # (B, P, 3), (B, P, C)
+        p_xyz, p_feat = self.grouper(xyz)  # (B, P, 3), (B, P, C)
         p_pos = self.pos_embed(p_xyz)
         x = self.input_proj(p_feat)
         for blk in self.encoder:

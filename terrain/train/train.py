@@ -221,7 +221,6 @@ GROWABLE_KEYS: dict[str, str] = {
     "bev_free_space": "queries.bev.stem.0.weight",
     "bev_ground_relative": "queries.bev.point.0.weight",
     "bev_intensity": "queries.bev.point.0.weight",
-    "grouper_intensity": "grouper.embed.0.weight",
 }
 # Config keys a fine-tune may change freely over its initial weights: they change how much is computed
 # (input points, neighbours per edge convolution or geometric branch), not the shape of any weight.

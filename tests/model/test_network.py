@@ -24,8 +24,6 @@ def test_config_roundtrip_and_validation() -> None:
         ModelConfig(dim=30, heads=4, group_dims=(8, 8, 8, 30))
     with pytest.raises(ValueError, match="n_points >= n_mid"):
         ModelConfig(n_mid=8192)
-    with pytest.raises(ValueError, match="grouper_intensity needs bev_intensity"):
-        ModelConfig(grouper_intensity=True)
 
 
 def test_a_config_saved_before_v2_still_means_the_v1_model() -> None:
@@ -216,30 +214,6 @@ def test_the_free_space_and_ground_inputs_script_and_keep_batch_independence() -
         pred_1, _ = model(x[1:])
     assert torch.allclose(pred, pred_s, atol=1e-5) and torch.allclose(conf, conf_s, atol=1e-6)
     assert torch.allclose(pred[1:], pred_1, atol=1e-5)
-
-
-def test_the_grouper_embeds_the_intensity_it_is_given_and_scripts() -> None:
-    """grouper_intensity: the point proxies, not only the BEV pillars, depend on the relative intensity;
-    the TorchScript file computes the same."""
-    cfg = tiny_grid(n_queries=12, bev_intensity=True, grouper_intensity=True)
-    torch.manual_seed(0)
-    model = TerrainNet(cfg).eval()
-    with torch.no_grad():
-        model.grouper.embed[0].weight[:, 3].normal_(0.0, 1.0)  # grown from zero in a fine-tune: made to matter
-    x = probe_input(cfg.n_points, batch=2, intensity=True)
-    other = x.clone()
-    other[..., 3] = torch.flip(other[..., 3], dims=[1])  # the same points, other intensities
-    with torch.no_grad(), torchscript_warnings_silenced():
-        scripted = torch.jit.script(model)
-        xyz = (x[..., :3] - model.norm_center) / model.norm_scale
-        _, f = model.grouper(xyz, x[..., 3:])
-        _, f_other = model.grouper(xyz, other[..., 3:])
-        pred, conf = model(x)
-        pred_s, conf_s = scripted(x)
-    assert not torch.allclose(f, f_other, atol=1e-4)
-    assert torch.allclose(pred, pred_s, atol=1e-5) and torch.allclose(conf, conf_s, atol=1e-6)
-    with pytest.raises(ValueError, match="embeds 1 extra input"):
-        model.grouper(xyz)
 
 
 def test_height_above_ground_is_measured_from_the_lowest_return_nearby() -> None:

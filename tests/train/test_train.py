@@ -190,31 +190,27 @@ def test_extra_caches_are_mixed_in_and_init_from_starts_from_given_weights(
         train(_cfg(caches, tmp_path / "bad", steps=1, init_from=str(base / "ckpt_last.pt")), other)
 
 
-@pytest.mark.parametrize(
-    "keys",
-    [("bev_free_space",), ("bev_ground_relative",), ("bev_intensity",), ("bev_intensity", "grouper_intensity")],
-)
+@pytest.mark.parametrize("key", ["bev_free_space", "bev_ground_relative", "bev_intensity"])
 def test_init_from_may_switch_a_new_input_on_and_starts_as_the_initial_model(
-    keys: tuple[str, ...], caches: tuple[Path, Path], tmp_path: Path
+    key: str, caches: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    """A new input (free-space channel, ground-relative height, relative intensity, and the intensity in the
-    grouper's point embedding too) over weights without it: its weights start at zero, so the grown model's
-    first forward equals the initial model's (whatever the new input's values); switching it off again is
-    refused."""
+    """A new input (free-space channel, ground-relative height, relative intensity) over weights without
+    it: its weights start at zero, so the grown model's first forward equals the initial model's (whatever
+    the new input's values); switching it off again is refused."""
     base = tmp_path / "base"
     train(_cfg(caches, base, steps=2), TINY)
-    grown_cfg = ModelConfig.from_dict({**TINY.to_dict(), **dict.fromkeys(keys, True)})
+    grown_cfg = ModelConfig.from_dict({**TINY.to_dict(), key: True})
     train(_cfg(caches, tmp_path / "grown", steps=0, init_from=str(base / "ckpt_last.pt")), grown_cfg)
     a, _ = load_model(base / "ckpt_last.pt")
     b, _ = load_model(tmp_path / "grown" / "ckpt_last.pt")
-    assert all(getattr(b.cfg, k) and not getattr(a.cfg, k) for k in keys)
+    assert getattr(b.cfg, key) and not getattr(a.cfg, key)
     x = torch.rand(2, TINY.n_points, 3) * torch.tensor([51.2, 51.2, 3.0]) - torch.tensor([0.0, 25.6, 2.0])
-    xb = torch.cat([x, 3.0 * torch.rand(2, TINY.n_points, 1)], dim=-1) if "bev_intensity" in keys else x
+    xb = torch.cat([x, 3.0 * torch.rand(2, TINY.n_points, 1)], dim=-1) if key == "bev_intensity" else x
     with torch.no_grad():
         (pa, ca), (pb, cb) = a.eval()(x), b.eval()(xb)
     # equal up to float rounding (the convolution sums one more, zero-weighted, channel)
     assert torch.allclose(pa, pb, atol=1e-5) and torch.allclose(ca, cb, atol=1e-6)
-    with pytest.raises(ValueError, match=rf"differs from this run's in \[{', '.join(repr(k) for k in keys)}\]"):
+    with pytest.raises(ValueError, match=rf"differs from this run's in \['{key}'\]"):
         train(_cfg(caches, tmp_path / "shrunk", steps=1, init_from=str(tmp_path / "grown" / "ckpt_last.pt")), TINY)
 
 
