@@ -62,6 +62,8 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
+_Asked = tuple[str | None, int | None, bool]  # a query's model, version and "x, y, z rows", for its labels
+
 class ZenohTransport:
     """Serves `Pipeline.predict` over Zenoh: queryable `<prefix>/*/predict` and the scan streams."""
 
@@ -214,15 +216,16 @@ class ZenohTransport:
         received_s = time.monotonic()
         with self._inflight_cv:
             self._inflight += 1
-        asked: tuple[str | None, int | None] = (None, None)  # model and version, for the metric labels
+        # model, version and whether the scan is of x, y, z rows: the version an error is labelled with
+        asked: _Asked = (None, None, False)
         try:
             key = str(query.key_expr)
             if not self._accepting:
                 raise ServiceError(503, "shutting_down", "the service is shutting down", retry_after_s=1.0)
             model = model_from_key(key, self._settings.zenoh_prefix)
-            asked = (model, None)
+            asked = (model, None, False)
             params = parse_query_params(query.parameters.get)
-            asked = (model, params.version)
+            asked = (model, params.version, params.fields == "xyz")
             payload = query.payload.to_bytes() if query.payload is not None else b""
             coro = self._predict_query(params.request(model, received_s), payload)
             try:
@@ -245,14 +248,14 @@ class ZenohTransport:
         return result, json.dumps(result_attachment(result), separators=(",", ":")).encode()
 
     def _submit_reply(self, query: zenoh.Query, fut: _Answer | None, exc: ServiceError | None,
-                      asked: tuple[str | None, int | None], received_s: float) -> None:
+                      asked: _Asked, received_s: float) -> None:
         try:
             self._io.submit(self._reply, query, fut, exc, asked, received_s)
         except RuntimeError:  # pool shut down (stop timed out): answer inline rather than leave it hanging
             self._reply(query, fut, exc, asked, received_s)
 
     def _reply(self, query: zenoh.Query, fut: _Answer | None, exc: ServiceError | None,
-               asked: tuple[str | None, int | None], received_s: float) -> None:
+               asked: _Asked, received_s: float) -> None:
         """IO thread: record and send the one reply, and finalize the query."""
         try:
             with query:
@@ -271,7 +274,7 @@ class ZenohTransport:
                         query.reply(str(query.key_expr), result.encode(), attachment=attachment)
                         return
                 assert exc is not None
-                self._record("zenoh", exc, *asked, received_s)
+                self._record("zenoh", exc, asked[0], asked[1], received_s, xyz_only=asked[2])
                 query.reply_err(error_payload(exc))
         except zenoh.ZError as e:  # the caller went away or timed out: nothing left to tell it
             log.info("zenoh reply to %s failed: %s", query, e)
@@ -332,13 +335,13 @@ class ZenohTransport:
             log.debug("could not count a dropped stream frame", exc_info=True)
 
     def _record(self, transport: str, outcome: PredictResult | ServiceError, model: str | None = None,
-                version: int | None = None, received_s: float = 0.0) -> None:
+                version: int | None = None, received_s: float = 0.0, *, xyz_only: bool = False) -> None:
         """The one record of each query and stream scan, where it is answered (or dropped)."""
         try:
             if isinstance(outcome, PredictResult):
                 self._metrics.observe_result(transport, outcome)
             else:
-                labels = self._pipeline.store.metric_labels(model, version)
+                labels = self._pipeline.store.metric_labels(model, version, xyz_only=xyz_only)
                 self._metrics.observe_error(transport, outcome, time.monotonic() - received_s, *labels)
         except Exception:  # noqa: BLE001 - metrics must never break the transport
             log.debug("could not record a request", exc_info=True)

@@ -11,7 +11,7 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from svc_testlib import make_settings, offline_answer, serve
+from svc_testlib import free_port, make_settings, offline_answer, open_zenoh_client, serve
 from tiny_configs import tiny_grid
 
 from service.model_store import ModelStore, takes_xyz
@@ -128,3 +128,28 @@ def test_the_service_routes_xyz_scans_to_the_version_that_takes_them(store_xyz_t
                        headers={**OCTET, "Inference-Header-Content-Length": str(len(head))})
             assert r.status_code == 200, r.text
             assert r.headers["X-Model-Version"] == str(version)
+
+
+def test_a_refused_xyz_scan_is_labelled_with_the_version_it_went_to(store_xyz_then_intensity: Path) -> None:
+    """The error metrics of an x, y, z request name the version that would have answered it (v1), over HTTP
+    and Zenoh alike, not the latest (v2)."""
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    few = np.tile(np.array([[5.0, 0.0, -1.0]], "<f4"), (10, 1)).tobytes()  # 10 points: 422 too_few_points
+    settings = make_settings(store_xyz_then_intensity, zenoh_enabled=True, zenoh_listen=[endpoint])
+    with serve(settings) as srv, httpx.Client(timeout=60) as c:
+        r = c.post(f"{srv.url}/v1/models/{NAME}/predict?fields=xyz", content=few, headers=OCTET)
+        assert r.status_code == 422 and r.json()["code"] == "too_few_points"
+        session = open_zenoh_client(endpoint, queryable_key=f"terrain/{NAME}/predict")
+        try:
+            replies = list(session.get(f"terrain/{NAME}/predict?fields=xyz", payload=few, timeout=30.0))
+        finally:
+            session.close()
+        assert len(replies) == 1 and replies[0].err is not None
+        assert isinstance(replies[0].err, zenoh.ReplyError)
+        metrics = c.get(f"{srv.url}/metrics").text
+        for transport in ("http", "zenoh"):
+            line = next(m for m in metrics.splitlines() if m.startswith("terrain_request_duration_seconds_count")
+                        and f'transport="{transport}"' in m and 'outcome="too_few_points"' in m)
+            assert f'model="{NAME}"' in line and 'version="1"' in line, line
