@@ -36,7 +36,7 @@ class _Store:
             raise ServiceError(404, "unknown_model", f"unknown model {name!r}")
         return object()
 
-    def metric_labels(self, name: object, version: int | None = None) -> tuple[str, str]:
+    def metric_labels(self, name: object, version: int | None = None, *, xyz_only: bool = False) -> tuple[str, str]:
         return ("m", "7") if name == "m" else ("_unknown", "")
 
 
