@@ -82,12 +82,12 @@ def main() -> int:
                 setting = m.metrics["crossval_real_folds"][name]
                 thr, gap = float(setting["threshold"]), float(setting["gap_m"])
                 px = int(m.model_config.get("mirror_support_px", 0))
-                v_model, v_pred, v_conf = model, pred, conf
-                if v in run_for:  # another recipe's fold models (forward_scan feeds each its own input columns)
-                    v_model, _ = load_model(Path(run_for[v]) / name / "ckpt_last.pt")
-                    v_pred, v_conf = forward_scan(v_model, sample.scan_xyzi, spec)
-                if px:
-                    v_pred, v_conf = forward_scan(MirrorAgreement(v_model, px).eval(), sample.scan_xyzi, spec)
+                # another recipe's fold model (forward_scan feeds each its own input columns), mirrored or not
+                v_model = load_model(Path(run_for[v]) / name / "ckpt_last.pt")[0] if v in run_for else model
+                v_pred, v_conf = pred, conf
+                if px or v_model is not model:
+                    served = MirrorAgreement(v_model, px).eval() if px else v_model
+                    v_pred, v_conf = forward_scan(served, sample.scan_xyzi, spec)
                 v_base, veto_bev = baseline_evidence(sample.scan_xyzi, m.fusion)
                 label = (f"v{v}'s rule (>= {thr:g}, {gap:g} m{', veto' if veto_bev is not None else ''}"
                          f"{', mirrored' if px else ''})")

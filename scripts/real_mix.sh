@@ -54,13 +54,21 @@ real_mix_export() {
   fi
 }
 
-# fused_nested_choice RUN SUMMARY: v12's nested choice of fusion gap and threshold (the veto, v11's cheaper
-# baseline, v12's grid; scripts/fusion_nested.py, ~8 min) over RUN's outer and inner folds, written to SUMMARY
-# unless it exists; prints "THRESHOLD GAP_M", the final choice
-fused_nested_choice() {
-  local run=$1 summary=$2
+# fused_nested_export RUN VERSION DESCRIPTION: v12's nested choice of fusion gap and threshold (the veto, v11's
+# cheaper baseline, v12's grid; scripts/fusion_nested.py, ~8 min) over RUN's outer and inner folds, written to
+# RUN/summary_fusion_veto.json unless it exists, then RUN/final exported with it as model_store/pointr-terrain/
+# VERSION (unless that exists; the served sampler: 0.2 m voxels, bucket FPS h = 5). THRESHOLD and GAP in
+# DESCRIPTION become the chosen values.
+fused_nested_export() {
+  local run=$1 version=$2 description=$3 summary=$1/summary_fusion_veto.json choice thr gap
   [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" --gaps 0,0.4,0.8,1.2,1.6 \
     --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
-    --summary "$summary" >&2
-  $B/python -c "import json; s = json.load(open('$summary')); print(s['final_threshold'], s['final_gap_m'])"
+    --summary "$summary"
+  choice=$($B/python -c "import json; s = json.load(open('$summary')); print(s['final_threshold'], s['final_gap_m'])")
+  read -r thr gap <<< "$choice"
+  description=${description//THRESHOLD/$thr}
+  [ -d "model_store/pointr-terrain/$version" ] || $B/terrain-model export --checkpoint "$run/final/ckpt_last.pt" \
+    --store model_store --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" \
+    --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$summary" \
+    --preprocess voxel_m=0.2 --preprocess bucket_height=5 --description "${description//GAP/$gap}"
 }

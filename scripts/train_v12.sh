@@ -6,22 +6,15 @@
 #   bash scripts/train_v12.sh       # ~10 min here once v9's runs exist
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/real_mix.sh  # B, fused_nested_choice
+source scripts/real_mix.sh  # B, fused_nested_export
 # v9's fold models (runs/, not in git): train_v9.sh trains what is missing (and train_v8.sh before it)
 [ -f runs/cv-v6-k8/inner3/fold2/ckpt_last.pt ] && [ -f runs/cv-v6-k8/final/ckpt_last.pt ] || bash scripts/train_v9.sh
 RUN=runs/cv-v6-k8
-SUMMARY=$RUN/summary_fusion_veto.json
-choice=$(fused_nested_choice "$RUN" "$SUMMARY")  # fails the script if the choice does
-read -r thr gap <<< "$choice"
-[ -d model_store/pointr-terrain/12 ] || $B/terrain-model export --checkpoint "$RUN/final/ckpt_last.pt" \
-  --store model_store --version 12 --confidence-threshold "$thr" --fusion-gap-m "$gap" \
-  --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$SUMMARY" \
-  --preprocess voxel_m=0.2 --preprocess bucket_height=5 \
-  --description "PoinTr-style terrain extension v12: v9's network, weights and sampler (v6's recipe: v2 \
+fused_nested_export "$RUN" 12 "PoinTr-style terrain extension v12: v9's network, weights and sampler (v6's recipe: v2 \
 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI pairs and future-frame targets of \
 sequences 00-07, 8 neighbours per edge convolution; one point per 0.2 m voxel, then bucket FPS with kd-tree height \
-5). Its answer: the points with confidence >= $thr, plus the points of the label-free geometric baseline without \
-its ray extension (the closed visible road) within $gap m (bird's-eye view) of one of them, and none of either on a \
+5). Its answer: the points with confidence >= THRESHOLD, plus the points of the label-free geometric baseline without \
+its ray extension (the closed visible road) within GAP m (bird's-eye view) of one of them, and none of either on a \
 pixel where the scan itself sees something that is not road (a return off the baseline's road region, or one above \
 its ground band: a car, a hedge, a curb's top). The gap and threshold were chosen together by nested \
 cross-validation against the full baseline (docs/model.md, v12)."

@@ -3,6 +3,8 @@
 - `write_version(store, version, ...)` / `copy_version(...)`: a tiny TorchScript model with the store's
   interface (forward(points_xyz [B, N, 3]) -> (pred_xyz [B, M, 3], confidence [B, M])); its output depends on
   the input (a PointNet-like max pool), so batched and single calls can be compared meaningfully.
+- `export_tiny_net(store, ...)`: a real (tiny) TerrainNet through the real export, for the versions that need
+  one (intensity, mirroring); `offline_answer(version_dir, scan)`: what such a version's file answers offline
 - `make_settings(store, **overrides)`: Settings for tests (Zenoh off, no polling, no warm-up, small delays)
 - `serve(settings)`: context manager running the whole runtime (HTTP on 127.0.0.1:<free port>) in a thread
 - `gate_inference(runtime)`: hold the inference thread inside its next batch until released
@@ -106,6 +108,33 @@ def copy_version(store: Path, src_version: int, dst_version: int, name: str = FI
     dst = Path(store) / name / str(dst_version)
     tmp.rename(dst)  # atomic appearance: the poller never sees half a folder
     return dst
+
+
+def export_tiny_net(
+    store: Path,
+    version: int | None = None,
+    *,
+    net: torch.nn.Module | None = None,
+    seed: int = 0,
+    intensity: bool = False,
+    missing_intensity: str = "refuse",
+    mirror_support_px: int = 0,
+) -> Path:
+    """Export a tiny TerrainNet (`tests/tiny_configs.tiny_grid`, seeded; or `net`, one of those) as `version`
+    of FIXTURE_MODEL in `store`, by the real export: preprocessing of its n_points with min_points 32 (and the
+    intensity column when `intensity`), threshold 0.3. Returns the version folder."""
+    from tiny_configs import tiny_grid
+
+    from terrain.model.network import TerrainNet
+    from terrain.train.export import export_model
+
+    if net is None:
+        torch.manual_seed(seed)
+        net = TerrainNet(tiny_grid(bev_intensity=intensity)).eval()
+    extra = {"missing_intensity": missing_intensity} if intensity else {}
+    spec = PreprocessSpec(n_points=net.n_points, min_points=32, intensity=intensity, **extra)
+    return export_model(net, Path(store), FIXTURE_MODEL, preprocess=spec, confidence_threshold=0.3, version=version,
+                        mirror_support_px=mirror_support_px)
 
 
 def offline_answer(version_dir: Path, scan: Any) -> Any:

@@ -11,12 +11,11 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from svc_testlib import make_settings, offline_answer, serve
+from svc_testlib import export_tiny_net, make_settings, offline_answer, serve
 from tiny_configs import tiny_grid
 
 from terrain.model.network import TerrainNet
-from terrain.train.export import export_model
-from terrain_spec import ModelManifest, PreprocessSpec, preprocess
+from terrain_spec import ModelManifest, preprocess
 
 OCTET = {"Content-Type": "application/octet-stream"}
 NAME = "pointr-terrain"
@@ -31,8 +30,7 @@ def intensity_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with torch.no_grad():  # the intensity input's weights (grown from zero in a fine-tune) made to matter
         net.queries.bev.point[0].weight[:, -1].normal_(0.0, 1.0)
     for version, missing in ((1, "refuse"), (2, "ones")):
-        spec = PreprocessSpec(n_points=cfg.n_points, min_points=32, intensity=True, missing_intensity=missing)
-        export_model(net, root, NAME, preprocess=spec, confidence_threshold=0.3, version=version)
+        export_tiny_net(root, version, net=net, intensity=True, missing_intensity=missing)
     return root
 
 

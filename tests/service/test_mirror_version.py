@@ -8,13 +8,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import torch
-from svc_testlib import make_settings, offline_answer, serve
+from svc_testlib import export_tiny_net, make_settings, offline_answer, serve
 from tiny_configs import tiny_grid
 
-from terrain.model.network import TerrainNet
-from terrain.train.export import export_model
-from terrain_spec import ModelManifest, PreprocessSpec
+from terrain_spec import ModelManifest
 
 OCTET = {"Content-Type": "application/octet-stream"}
 NAME = "pointr-terrain"
@@ -23,10 +20,7 @@ NAME = "pointr-terrain"
 @pytest.fixture(scope="module")
 def mirror_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("mirror") / "model_store"
-    torch.manual_seed(0)
-    cfg = tiny_grid()
-    spec = PreprocessSpec(n_points=cfg.n_points, min_points=32)
-    export_model(TerrainNet(cfg).eval(), root, NAME, preprocess=spec, confidence_threshold=0.3, mirror_support_px=2)
+    export_tiny_net(root, mirror_support_px=2)
     return root
 
 

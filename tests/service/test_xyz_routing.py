@@ -10,34 +10,21 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import torch
-from svc_testlib import free_port, make_settings, offline_answer, open_zenoh_client, serve
-from tiny_configs import tiny_grid
+from svc_testlib import export_tiny_net, free_port, make_settings, offline_answer, open_zenoh_client, serve
 
 from service.model_store import ModelStore, takes_xyz
-from terrain.model.network import TerrainNet
-from terrain.train.export import export_model
 from terrain_spec import ModelManifest, PreprocessSpec
 
 OCTET = {"Content-Type": "application/octet-stream"}
 NAME = "pointr-terrain"
 
 
-def _export(root: Path, version: int, *, intensity: bool, missing: str = "refuse", seed: int = 0) -> Path:
-    torch.manual_seed(seed)
-    net = TerrainNet(tiny_grid(bev_intensity=intensity)).eval()
-    spec = PreprocessSpec(n_points=net.cfg.n_points, min_points=32, intensity=intensity,
-                          **({"missing_intensity": missing} if intensity else {}))
-    export_model(net, root, NAME, preprocess=spec, confidence_threshold=0.3, version=version)
-    return root / NAME / str(version)
-
-
 @pytest.fixture(scope="module")
 def store_xyz_then_intensity(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """v1 takes x, y, z; v2 needs intensities (refuses x, y, z scans)."""
     root = tmp_path_factory.mktemp("routing") / "model_store"
-    _export(root, 1, intensity=False)
-    _export(root, 2, intensity=True, seed=1)
+    export_tiny_net(root, 1, intensity=False)
+    export_tiny_net(root, 2, intensity=True, seed=1)
     return root
 
 
@@ -61,11 +48,11 @@ def test_latest_loads_the_highest_and_the_highest_that_takes_xyz(tmp_path: Path,
     assert store.get(NAME, 2, xyz_only=True).version == 2
 
     # another intensity version on top: v1 stays the x, y, z one, v2 (intensity, not the highest) goes
-    _export(root, 3, intensity=True, seed=2)
+    export_tiny_net(root, 3, intensity=True, seed=2)
     report = store.scan()
     assert store.versions(NAME) == [1, 3] and report.unloaded == [(NAME, 2)] and report.loaded == [(NAME, 3)]
     # a version that takes x, y, z on top of all: it alone is loaded
-    _export(root, 4, intensity=False, seed=3)
+    export_tiny_net(root, 4, intensity=False, seed=3)
     store.scan()
     assert store.versions(NAME) == [4] and store.describe(NAME)["latest_xyz"] == 4
 
