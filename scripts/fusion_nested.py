@@ -15,6 +15,9 @@ outer folds' curves. No outer fold's test pair plays a part in choosing its own 
 against the default baseline. `--veto seen-nonroad` (v12) keeps every point of the answer off the pixels where
 the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py). `--mirror-support-px 2`
 runs every model with test-time mirroring (terrain/model/mirror.py; docs/model.md, "After v12").
+`--rule precision` (v14, v15) chooses the setting with the highest observed acc among those whose worst margin
+is >= `--margin-floor` (5 %) instead of the widest worst margin; `--from-sweep FILE` chooses again from the
+curves an earlier run wrote to RUN/FILE, in seconds, without running a model.
 Writes a markdown table on stdout, RUN/fusion_sweep.json (every curve) and,
 with --summary, the manifest metrics of an export (`terrain-model export --metrics`). ~1 min per fold model here.
 """
@@ -35,7 +38,14 @@ sys.path.insert(0, str(REPO))
 from scripts.heldout_sweep import parse_thresholds  # noqa: E402
 from terrain.model.metrics import aggregate, scene_metrics  # noqa: E402
 from terrain.train.eval_report import better  # noqa: E402
-from terrain.train.nested import JUDGED, judged_mean, margins, maximin  # noqa: E402
+from terrain.train.nested import (  # noqa: E402
+    JUDGED,
+    PRECISION_FLOOR,
+    judged_mean,
+    margins,
+    maximin,
+    precision_first,
+)
 from terrain_spec import (  # noqa: E402
     FusionSpec,
     PreprocessSpec,
@@ -89,10 +99,20 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
     return {k: aggregate(r) for k, r in rows.items()}, aggregate(base_rows)
 
 
-def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float]) -> tuple[str, dict[str, float]]:
-    """The grid point with the largest worst relative margin over the baseline (ties: the smaller gap,
-    then the lower threshold: the one closer to the network alone)."""
-    return maximin(curve, baseline, lambda k: tuple(-float(v) for v in k.split("@")))
+RULES = ("maximin", "precision")
+
+
+def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float], rule: str = "maximin",
+           floor: float = PRECISION_FLOOR) -> tuple[str, dict[str, float]]:
+    """The grid point of `rule` (terrain/train/nested.py): maximin, the largest worst relative margin over the
+    baseline, or precision, the highest observed acc among the points whose worst margin is >= `floor`
+    (ties: the smaller gap, then the lower threshold: the one closer to the network alone)."""
+    def tiebreak(k: str) -> tuple[float, ...]:
+        return tuple(-float(v) for v in k.split("@"))
+
+    if rule == "precision":
+        return precision_first(curve, baseline, tiebreak, floor)
+    return maximin(curve, baseline, tiebreak)
 
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
@@ -125,38 +145,56 @@ def main() -> int:
                    help="no answer point where the scan sees something that is not road (v12: seen-nonroad)")
     p.add_argument("--mirror-support-px", type=int, default=0,
                    help="> 0: every model runs with test-time mirroring, support within this many BEV pixels (e.g. 2)")
+    p.add_argument("--rule", default="maximin", choices=RULES,
+                   help="maximin (v10-v13): the widest worst margin; precision (v14, v15): the highest observed acc "
+                   "whose worst margin is >= --margin-floor")
+    p.add_argument("--margin-floor", type=float, default=PRECISION_FLOOR,
+                   help="the precision rule's floor on the worst relative margin (0.05 = 5 %%)")
+    p.add_argument("--from-sweep", default=None, metavar="FILE",
+                   help="choose again from the curves of RUN/FILE (an earlier --sweep-out) without running a model; "
+                   "its grid, sampler, baseline, veto and mirroring replace those options")
     p.add_argument("--sweep-out", default="fusion_sweep.json", help="file name of every curve, in RUN")
     p.add_argument("--summary", type=Path, default=None, help="write the manifest metrics here")
     args = p.parse_args()
     from terrain.train.overrides import parse_overrides
 
-    baseline = parse_overrides(args.baseline, BaselineConfig)
-    gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
-    spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
-    outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, args.veto, args.mirror_support_px)
+    if args.from_sweep:
+        sweep = json.loads((args.run / args.from_sweep).read_text())
+        outer, inner_of = sweep["outer"], sweep["inner"]
+        baseline, veto, mirror_px = sweep["baseline"], sweep["veto"], sweep["mirror_support_px"]
+        spec = PreprocessSpec.from_dict(sweep["preprocess"])
+    else:
+        baseline = parse_overrides(args.baseline, BaselineConfig)
+        veto, mirror_px = args.veto, args.mirror_support_px
+        gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
+        spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
+        outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, veto, mirror_px)
+        inner_of = {name: run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds,
+                                     baseline, veto, mirror_px) for name in outer}
+        (args.run / args.sweep_out).write_text(json.dumps(
+            {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
+             "veto": veto, "mirror_support_px": mirror_px, "outer": outer, "inner": inner_of}, indent=1) + "\n")
     folds: dict[str, Any] = {}
     for name, fold in outer.items():
-        inner = run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds, baseline,
-                           args.veto, args.mirror_support_px)
+        inner = inner_of[name]
         inner_seqs = sorted(s for f in inner.values() for s in f["test"])
         if set(inner_seqs) & set(fold["test"]):
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
         curve = {k: judged_mean([f["curve"][k] for f in inner.values()]) for k in fold["curve"]}
-        chosen, m = choose(curve, judged_mean([f["baseline"] for f in inner.values()]))
+        chosen, m = choose(curve, judged_mean([f["baseline"] for f in inner.values()]), args.rule, args.margin_floor)
         gap_m, thr = (float(v) for v in chosen.split("@"))
         folds[name] = {"test": fold["test"], "gap_m": gap_m, "threshold": thr, "inner_sequences": inner_seqs,
                        "inner_worst_margin": min(m.values()), "model": fold["curve"][chosen],
-                       "baseline-scan": fold["baseline"], "inner": inner}
+                       "baseline-scan": fold["baseline"]}
     res_mean = {"model": judged_mean([f["model"] for f in folds.values()]),
                 "baseline-scan": judged_mean([f["baseline-scan"] for f in folds.values()])}
     outer_curve = {k: judged_mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
-    final, m_final = choose(outer_curve, res_mean["baseline-scan"])
+    final, m_final = choose(outer_curve, res_mean["baseline-scan"], args.rule, args.margin_floor)
     gap_final, thr_final = (float(v) for v in final.split("@"))
-    (args.run / args.sweep_out).write_text(json.dumps(
-        {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
-         "veto": args.veto, "mirror_support_px": args.mirror_support_px,
-         "outer": outer,
-         "inner": {n: f.pop("inner") for n, f in folds.items()}}, indent=1) + "\n")
+    rule_text = ("maximin relative margin over the label-free baseline on the eight judged means"
+                 if args.rule == "maximin" else
+                 f"the highest observed acc among the settings whose worst relative margin over the label-free "
+                 f"baseline on the eight judged means is >= {args.margin_floor:g}")
 
     lines = ["| fold (test) | gap (m) @ threshold | " + " | ".join(JUDGED) + " |", "|---" * (len(JUDGED) + 2) + "|"]
     for name, f in folds.items():
@@ -170,7 +208,7 @@ def main() -> int:
     print("\n".join(lines))
     print(f"\nNested: the fused answer beats the label-free baseline on {len(wins)}/{len(JUDGED)} means, worst "
           f"margin {min(margins(res_mean['model'], res_mean['baseline-scan']).values()):+.1%}.")
-    print(f"Final setting (maximin on the outer folds' curves): gap {gap_final:g} m, threshold {thr_final:g}, "
+    print(f"Final setting ({args.rule} on the outer folds' curves): gap {gap_final:g} m, threshold {thr_final:g}, "
           f"worst margin {min(m_final.values()):+.1%}.")
     if args.summary is not None:
         summary = {
@@ -180,15 +218,17 @@ def main() -> int:
             "final_threshold": thr_final,
             "final_gap_m": gap_final,
             "fusion_baseline": baseline,  # the fusion's baseline settings beyond the default (n_points = M)
-            "fusion_veto": args.veto,
-            "mirror_support_px": args.mirror_support_px,  # test-time mirroring (0: none)
+            "fusion_veto": veto,
+            "mirror_support_px": mirror_px,  # test-time mirroring (0: none)
             # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
             "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
-            "threshold_rule": "nested cross-validation over (fusion gap, threshold), maximin relative margin over "
-            "the label-free baseline on the eight judged means (scripts/fusion_nested.py, terrain/train/nested.py)",
-            "crossval_preprocess": {"voxel_m": args.voxel_m, "bucket_height": args.bucket_height,
+            "threshold_rule": f"nested cross-validation over (fusion gap, threshold), {rule_text} "
+            "(scripts/fusion_nested.py, terrain/train/nested.py)",
+            "crossval_preprocess": {"voxel_m": spec.voxel_m, "bucket_height": spec.bucket_height,
                                     "rescored_by": "scripts/fusion_nested.py"},
         }
+        if args.rule != "maximin":  # v10-v13's summaries stay as they were written
+            summary["selection_rule"] = {"rule": args.rule, "margin_floor": args.margin_floor}
         args.summary.write_text(json.dumps(summary, indent=1) + "\n")
         print(f"wrote {args.summary}")
     return 0

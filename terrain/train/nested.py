@@ -11,6 +11,12 @@ The rule is maximin: for each threshold, the relative margin over the baseline o
 judged metrics (positive: the model is better), and the threshold whose smallest margin is largest.
 It asks for a model that beats the baseline on every metric at once, as robustly as the curve allows,
 and trades no metric against another by a weight.
+
+`precision_first` (v14, v15) keeps maximin's demand as a floor and spends the slack above it on precision:
+among the settings whose smallest margin is at least `floor` (5 %: over twice what two training seeds move
+the binding metric, docs/model.md), the one with the highest observed acc; maximin's choice where none
+clears the floor. Maximin pushes the threshold down until coverage, the metric it binds on, stops
+gaining, so it pays for margins nobody asked for with precision, which issue 9's aims ask for.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from terrain.train.crossval import TABLE
 
 # the metrics a threshold must beat the baseline on: the cross-validation table's columns
 JUDGED = tuple(key for key, _, _ in TABLE)
+PRECISION = "acc_obs"  # what precision_first maximises: the observed-cell acc
+PRECISION_FLOOR = 0.05  # its default floor on the smallest relative margin
 
 
 def margins(model: Mapping[str, float], baseline: Mapping[str, float]) -> dict[str, float]:
@@ -52,6 +60,24 @@ def maximin(
     if not curve:
         raise ValueError("an operating curve needs at least one setting")
     best = max(curve, key=lambda k: (min(margins(curve[k], baseline).values()), *tiebreak(k)))
+    return best, margins(curve[best], baseline)
+
+
+def precision_first(
+    curve: Mapping[str, Mapping[str, float]], baseline: Mapping[str, float],
+    tiebreak: Callable[[str], tuple[float, ...]], floor: float = PRECISION_FLOOR,
+) -> tuple[str, dict[str, float]]:
+    """The key of `curve` with the highest observed acc among those whose worst relative margin over
+    `baseline` is at least `floor`, and its margins (ties: the largest `tiebreak(key)`); the maximin key
+    when no key clears the floor."""
+    if not curve:
+        raise ValueError("an operating curve needs at least one setting")
+    if not math.isfinite(floor):
+        raise ValueError(f"the margin floor must be a finite fraction (0.05 = 5 %), got {floor}")
+    cleared = [k for k in curve if min(margins(curve[k], baseline).values()) >= floor]
+    if not cleared:
+        return maximin(curve, baseline, tiebreak)
+    best = max(cleared, key=lambda k: (float(curve[k][PRECISION]), *tiebreak(k)))
     return best, margins(curve[best], baseline)
 
 

@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from terrain.train.nested import JUDGED, margins, maximin_threshold
+from terrain.model.metrics import HIGHER_IS_BETTER
+from terrain.train.nested import JUDGED, margins, maximin, maximin_threshold, precision_first
 
 BASE = {
     "acc_obs": 0.5,
@@ -24,6 +25,11 @@ def row(**changes: float) -> dict[str, float]:
     """BASE with some metrics changed; w04, w08, w12 stand for within_0.4/0.8/1.2_pct."""
     names = {"w04": "within_0.4_pct", "w08": "within_0.8_pct", "w12": "within_1.2_pct"}
     return {**BASE, **{names.get(k, k): v for k, v in changes.items()}}
+
+
+def better_by(e: float) -> dict[str, float]:
+    """BASE with every judged metric better by the relative margin `e`."""
+    return {k: v * (1 + e) if HIGHER_IS_BETTER[k] else v * (1 - e) for k, v in BASE.items()}
 
 
 def test_margins_are_relative_and_signed_by_the_metric_direction() -> None:
@@ -58,3 +64,34 @@ def test_ties_go_to_the_lower_threshold_and_an_empty_curve_is_refused() -> None:
     assert maximin_threshold({"0.2": same, "0.15": same}, BASE)[0] == pytest.approx(0.15)
     with pytest.raises(ValueError, match="at least one threshold"):
         maximin_threshold({}, BASE)
+
+
+def test_precision_first_takes_the_most_precise_setting_that_keeps_the_floor_on_every_margin() -> None:
+    curve = {
+        # maximin's choice: the widest worst margin (+10 % coverage), the least precise
+        "1.6@0.1": row(w04=66.0, w08=77.0, w12=82.5, acc_obs=0.6, cd_pt_obs_m=1.2, acc=0.14, cd_pt_m=1.8, cd_m=5.0),
+        # more precise, every margin still >= +5 % (coverage +5 %)
+        "0.8@0.2": row(w04=63.0, w08=73.5, w12=78.75, acc_obs=0.7, cd_pt_obs_m=1.0, acc=0.15, cd_pt_m=1.7, cd_m=5.2),
+        # the most precise, but coverage only +2 %: under the floor
+        "0.4@0.3": row(w04=61.2, w08=71.4, w12=76.5, acc_obs=0.8, cd_pt_obs_m=0.6, acc=0.16, cd_pt_m=1.6, cd_m=5.5),
+    }
+    assert maximin(curve, BASE, lambda k: ())[0] == "1.6@0.1"
+    best, m = precision_first(curve, BASE, lambda k: (), floor=0.05)
+    assert best == "0.8@0.2" and min(m.values()) == pytest.approx(0.05)
+    assert precision_first(curve, BASE, lambda k: (), floor=0.02)[0] == "0.4@0.3"
+
+
+def test_precision_first_is_maximin_where_no_setting_keeps_the_floor() -> None:
+    curve = {"0.1": {**better_by(0.01), "acc_obs": 0.9}, "0.2": better_by(0.03)}  # worst margins +1 % / +3 %
+    assert precision_first(curve, BASE, lambda k: (), floor=0.05) == maximin(curve, BASE, lambda k: ())
+    assert precision_first(curve, BASE, lambda k: (), floor=0.05)[0] == "0.2"
+
+
+def test_precision_first_ties_go_to_the_tiebreak_and_bad_input_is_refused() -> None:
+    same = row(w04=66.0, w08=77.0, w12=82.5, acc_obs=0.6, cd_pt_obs_m=1.2, acc=0.14, cd_pt_m=1.8, cd_m=5.0)
+    lower_first = lambda k: (-float(k),)  # noqa: E731
+    assert precision_first({"0.2": same, "0.15": same}, BASE, lower_first)[0] == "0.15"
+    with pytest.raises(ValueError, match="at least one setting"):
+        precision_first({}, BASE, lower_first)
+    with pytest.raises(ValueError, match="finite fraction"):
+        precision_first({"0.2": same}, BASE, lower_first, floor=math.nan)
