@@ -54,21 +54,44 @@ real_mix_export() {
   fi
 }
 
+VETO_SWEEP=(--gaps 0,0.4,0.8,1.2,1.6 --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad
+  --sweep-out fusion_sweep_veto.json)  # v12's grid: every fold model's curves, RUN/fusion_sweep_veto.json
+VETO_EXPORT=(--store model_store --fusion-baseline directions=none --fusion-veto seen-nonroad
+  --preprocess voxel_m=0.2 --preprocess bucket_height=5)  # the served sampler, v11's baseline, v12's veto
+
+# fused_choice SUMMARY: "THRESHOLD GAP" of a fusion_nested.py summary
+fused_choice() {
+  $B/python -c "import json; s = json.load(open('$1')); print(s['final_threshold'], s['final_gap_m'])"
+}
+
 # fused_nested_export RUN VERSION DESCRIPTION: v12's nested choice of fusion gap and threshold (the veto, v11's
 # cheaper baseline, v12's grid; scripts/fusion_nested.py, ~8 min) over RUN's outer and inner folds, written to
 # RUN/summary_fusion_veto.json unless it exists, then RUN/final exported with it as model_store/pointr-terrain/
 # VERSION (unless that exists; the served sampler: 0.2 m voxels, bucket FPS h = 5). THRESHOLD and GAP in
 # DESCRIPTION become the chosen values.
 fused_nested_export() {
-  local run=$1 version=$2 description=$3 summary=$1/summary_fusion_veto.json choice thr gap
-  [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" --gaps 0,0.4,0.8,1.2,1.6 \
-    --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad --sweep-out fusion_sweep_veto.json \
-    --summary "$summary"
-  choice=$($B/python -c "import json; s = json.load(open('$summary')); print(s['final_threshold'], s['final_gap_m'])")
-  read -r thr gap <<< "$choice"
+  local run=$1 version=$2 description=$3 summary=$1/summary_fusion_veto.json thr gap
+  [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}" --summary "$summary"
+  read -r thr gap <<< "$(fused_choice "$summary")"
   description=${description//THRESHOLD/$thr}
   [ -d "model_store/pointr-terrain/$version" ] || $B/terrain-model export --checkpoint "$run/final/ckpt_last.pt" \
-    --store model_store --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" \
-    --fusion-baseline directions=none --fusion-veto seen-nonroad --metrics "$summary" \
-    --preprocess voxel_m=0.2 --preprocess bucket_height=5 --description "${description//GAP/$gap}"
+    --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" --metrics "$summary" "${VETO_EXPORT[@]}" \
+    --description "${description//GAP/$gap}"
+}
+
+# precision_export RUN VERSION NETWORK_FROM DESCRIPTION: the precision rule's nested choice of gap and threshold
+# (fusion_nested.py --rule precision: the most precise setting whose worst margin keeps 5 %) from RUN's curves
+# (v12's grid; computed first, ~8 min, where RUN has none), written to RUN/summary_fusion_precision.json unless it
+# exists; then the network of the store version NETWORK_FROM, bit for bit, exported with it as VERSION (unless that
+# exists). THRESHOLD and GAP in DESCRIPTION become the chosen values.
+precision_export() {
+  local run=$1 version=$2 from=$3 description=$4 summary=$1/summary_fusion_precision.json thr gap
+  [ -f "$run/fusion_sweep_veto.json" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}"
+  [ -f "$summary" ] || $B/python scripts/fusion_nested.py "$run" --from-sweep fusion_sweep_veto.json \
+    --rule precision --summary "$summary"
+  read -r thr gap <<< "$(fused_choice "$summary")"
+  description=${description//THRESHOLD/$thr}
+  [ -d "model_store/pointr-terrain/$version" ] || $B/terrain-model export --network-from "$from" \
+    --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" --metrics "$summary" "${VETO_EXPORT[@]}" \
+    --description "${description//GAP/$gap}"
 }
