@@ -154,7 +154,8 @@ class StreamWorker:
 
     The network runs once per scan for all configured outputs (one `Pipeline.predict`), so
     publishing both `predicted` and `extended` costs one forward.
-    Each scan is recorded once: `on_result` when published, `on_error(exc, received_s)` when refused.
+    Each scan is recorded once: `on_result` when published, `on_error(exc, received_s, xyz_only)` when refused
+    (`xyz_only`: the scan came as x, y, z rows, so its error is labelled with the version it would have gone to).
     `on_published(frame, fields, result)`, when given, gets each published scan and its first result
     (the operator view's hub: it only keeps references, service/operator_view.py).
     Bad scans and refused requests are logged (at most once per source and second) and counted in
@@ -171,7 +172,7 @@ class StreamWorker:
         io: Executor,
         on_drop: Callable[[str], None],
         on_result: Callable[[PredictResult], None],
-        on_error: Callable[[ServiceError, float], None],
+        on_error: Callable[[ServiceError, float, bool], None],
         on_published: Callable[[StreamFrame, str, PredictResult], None] | None = None,
     ) -> None:
         self._pipeline = pipeline
@@ -186,12 +187,14 @@ class StreamWorker:
         self._last_log: dict[str, float] = {}
 
     async def process(self, frame: StreamFrame) -> None:
+        xyz_only = False  # until the attachment says otherwise
         try:
             meta = parse_stream_meta(frame.attachment)
+            xyz_only = meta.fields == "xyz"
             req = PredictRequest(self._model, outputs=self._outputs, fields=meta.fields, received_at=frame.received_s)
             results = await self._pipeline.predict(req, frame.payload)
         except ServiceError as exc:  # recorded as a request, counted as a dropped frame
-            self._on_error(exc, frame.received_s)
+            self._on_error(exc, frame.received_s, xyz_only)
             self._drop(frame, exc.code, exc.detail)
             return
         except Exception as exc:  # noqa: BLE001 - one broken scan must not end the stream

@@ -128,7 +128,8 @@ class ZenohTransport:
             io=self._pub_io,
             on_drop=self._count_drop,
             on_result=lambda result: self._record("zenoh_stream", result),
-            on_error=lambda exc, received_s: self._record("zenoh_stream", exc, s.zenoh_stream_model, None, received_s),
+            on_error=lambda exc, received_s, xyz_only: self._record("zenoh_stream", exc, s.zenoh_stream_model, None,
+                                                                    received_s, xyz_only=xyz_only),
             on_published=self._offer_view if self._view is not None else None,
         )
         streams = "off"

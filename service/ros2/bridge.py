@@ -187,7 +187,7 @@ class RosBridge:
         try:
             results = await self._pipeline.predict(req, cloud.points)
         except ServiceError as exc:
-            self._record(exc, frame.received_s)
+            self._record(exc, frame.received_s, xyz_only=cloud.fields == "xyz")
             self._drop(frame.key, exc.code, exc.detail)
             return
         except Exception as exc:  # noqa: BLE001 - one broken scan must not end the stream
@@ -279,12 +279,14 @@ class RosBridge:
             LOG_INTERVAL_S,
         )
 
-    def _record(self, outcome: PredictResult | ServiceError, received_s: float) -> None:
+    def _record(self, outcome: PredictResult | ServiceError, received_s: float, *, xyz_only: bool = False) -> None:
+        """The one record of each message; a refused cloud without intensity is labelled with the version it
+        would have gone to (`latest_xyz`), as over HTTP."""
         try:
             if isinstance(outcome, PredictResult):
                 self._metrics.observe_result(_TRANSPORT, outcome)
             else:
-                labels = self._pipeline.store.metric_labels(self._settings.ros_model, None)
+                labels = self._pipeline.store.metric_labels(self._settings.ros_model, None, xyz_only=xyz_only)
                 self._metrics.observe_error(_TRANSPORT, outcome, time.monotonic() - received_s, *labels)
         except Exception:  # noqa: BLE001 - metrics must never break the bridge
             log.debug("could not record a ROS 2 request", exc_info=True)

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import zenoh
 from service_proc import ServiceProcess, free_port
-from svc_testlib import FIXTURE_MODEL, write_version
+from svc_testlib import FIXTURE_MODEL, export_tiny_net, write_version
 from test_ros2_codec import HEADER, Header, Time, cdr, make_cloud
 
 from service.ros2 import keys
@@ -333,3 +333,32 @@ def test_ros_answers_show_on_the_operator_page(service: ServiceProcess, robot1: 
     frame = next(f for f in frames if f["source"] == "/robot1/lidar/points")
     assert frame["kind"] == "ros2" and frame["n_input"] == real_scan.shape[0]
     assert frame["n_predicted"] == predicted.width and frame["model"] == FIXTURE_MODEL
+
+
+def test_a_refused_cloud_without_intensity_is_labelled_with_the_version_it_went_to(tmp_path: Path) -> None:
+    """A store whose latest version needs intensities (v2) answers a PointCloud2 without an intensity field with
+    the highest version that takes x, y, z (v1); a refused one is labelled with v1 in the request metrics, as
+    over HTTP and Zenoh (tests/service/test_xyz_routing.py)."""
+    export_tiny_net(tmp_path / "store", 1, intensity=False)
+    export_tiny_net(tmp_path / "store", 2, intensity=True, seed=1)
+    try:
+        svc = ServiceProcess(tmp_path / "store", tmp_path / "service.log", timeout_s=60,
+                             TERRAIN_ROS_ENABLED="true", TERRAIN_WARMUP="false")
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        robot = Robot(svc.zenoh_endpoint, "robot7")
+        try:
+            few = np.tile(np.array([[5.0, 0.0, -1.0, 0.0]], "<f4"), (10, 1))  # 10 points: 422 too_few_points
+            robot.publish(cdr(make_cloud(few, intensity=False, data_big_endian=False, point_step=16)))
+            refused = {"transport": "ros2", "outcome": "too_few_points"}
+            deadline = time.monotonic() + 30
+            while metric(svc, "terrain_request_duration_seconds_count", **refused) == 0:
+                assert time.monotonic() < deadline, "the refused cloud was not recorded"
+                time.sleep(0.05)
+            assert metric(svc, "terrain_request_duration_seconds_count", **refused, version="1") == 1
+            assert metric(svc, "terrain_request_duration_seconds_count", **refused, version="2") == 0
+        finally:
+            robot.close()
+    finally:
+        svc.stop()

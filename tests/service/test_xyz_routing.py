@@ -5,6 +5,7 @@ version. Real exports, the real service on a socket, both HTTP protocols."""
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 import httpx
@@ -118,8 +119,8 @@ def test_the_service_routes_xyz_scans_to_the_version_that_takes_them(store_xyz_t
 
 
 def test_a_refused_xyz_scan_is_labelled_with_the_version_it_went_to(store_xyz_then_intensity: Path) -> None:
-    """The error metrics of an x, y, z request name the version that would have answered it (v1), over HTTP
-    and Zenoh alike, not the latest (v2)."""
+    """The error metrics of an x, y, z request name the version that would have answered it (v1), over HTTP,
+    Zenoh queries and Zenoh streams alike, not the latest (v2)."""
     import zenoh
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -128,15 +129,21 @@ def test_a_refused_xyz_scan_is_labelled_with_the_version_it_went_to(store_xyz_th
     with serve(settings) as srv, httpx.Client(timeout=60) as c:
         r = c.post(f"{srv.url}/v1/models/{NAME}/predict?fields=xyz", content=few, headers=OCTET)
         assert r.status_code == 422 and r.json()["code"] == "too_few_points"
-        session = open_zenoh_client(endpoint, queryable_key=f"terrain/{NAME}/predict")
+        session = open_zenoh_client(endpoint, queryable_key=f"terrain/{NAME}/predict",
+                                    stream_key="robot/probe/lidar/points")
         try:
             replies = list(session.get(f"terrain/{NAME}/predict?fields=xyz", payload=few, timeout=30.0))
+            session.put("robot/r1/lidar/points", few, attachment=b'{"fields": "xyz"}')  # a stream scan, refused too
+            deadline = time.monotonic() + 30
+            while 'transport="zenoh_stream"' not in c.get(f"{srv.url}/metrics").text:
+                assert time.monotonic() < deadline, "the refused stream scan was not recorded"
+                time.sleep(0.05)
         finally:
             session.close()
         assert len(replies) == 1 and replies[0].err is not None
         assert isinstance(replies[0].err, zenoh.ReplyError)
         metrics = c.get(f"{srv.url}/metrics").text
-        for transport in ("http", "zenoh"):
+        for transport in ("http", "zenoh", "zenoh_stream"):
             line = next(m for m in metrics.splitlines() if m.startswith("terrain_request_duration_seconds_count")
                         and f'transport="{transport}"' in m and 'outcome="too_few_points"' in m)
             assert f'model="{NAME}"' in line and 'version="1"' in line, line
