@@ -6,7 +6,7 @@ another on the same folds, without the nested choice (which needs the inner fold
 For every RUN (a `terrain-model crossval` folder with fold0..fold3) and each outer fold, the fold's model
 runs once per frame of its two held-out sequences, as served (the version's sampler and test-time
 mirroring; the model's own input columns), and is scored two ways: fused as the version fuses (its
-fusion, at the gap, threshold and veto widening its nested cross-validation chose for that fold: the manifest's
+fusion, at the gap and threshold its nested cross-validation chose for that fold: the manifest's
 `metrics.crossval_real_folds`), and the network alone at the network-alone thresholds of
 `--alone-thresholds` (v9's nested ones by default). The label-free baseline is scored beside them.
 Prints per-fold rows and the means over folds (the tables' numbers); `--out` writes them as JSON. Two
@@ -51,10 +51,7 @@ def fold_rows(checkpoint: Path, cache_root: str, sequences: list[str], manifest:
 
     assert manifest.fusion is not None
     model, _ = load_model(checkpoint)
-    # the fold's own veto widening where the version chose one per fold (v16, v17), else the manifest's
-    widen = int(fold.get("veto_dilation_px", manifest.fusion.veto_dilation_px))
-    fusion = replace(manifest.fusion, baseline=replace(manifest.fusion.baseline, n_points=model.cfg.n_predicted),
-                     veto_dilation_px=widen)
+    fusion = replace(manifest.fusion, baseline=replace(manifest.fusion.baseline, n_points=model.cfg.n_predicted))
     reference = FusionSpec(baseline=BaselineConfig(n_points=model.cfg.n_predicted))
     mirror_px = int(manifest.model_config.get("mirror_support_px", 0))
     if mirror_px:  # the version runs its network with test-time mirroring: so does its fold model here

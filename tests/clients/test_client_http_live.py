@@ -62,7 +62,7 @@ def test_extended_output_is_the_input_then_the_prediction(client, scan):
 
 def test_xyz_arrays_and_every_file_format_are_accepted(client, scan, scan_path, tmp_path):
     (m,) = (m for m in client.models() if m.name == "pointr-terrain")
-    # x, y, z rows go to the highest version that takes them (v16 while the default v17 needs intensities)
+    # x, y, z rows go to the highest version that takes them (v14 while the default v15 needs intensities)
     assert client.predict(scan[:, :3]).version == m.latest_xyz
     for path in (scan_path, save_points(tmp_path / "s.npy", scan), save_points(tmp_path / "s.pcd", scan)):
         pred = client.predict(path)  # x, y, z, intensity rows in every format: the latest version

@@ -1,7 +1,7 @@
 """pointr-terrain/14 and /15 are v12's and v13's networks, bit for bit, at the gap and threshold that the
 precision rule chooses by the same nested cross-validation (scripts/train_v14.sh, scripts/train_v15.sh):
 among the settings that beat the full label-free baseline by >= 5 % on every judged mean of the inner folds,
-the one with the highest observed acc. v17 (v15 with the veto widened) is the default now (test_shipped_v17.py)."""
+the one with the highest observed acc. v15 is the default; a scan of x, y, z rows goes to v14 (tests/service)."""
 
 from __future__ import annotations
 

@@ -69,7 +69,7 @@ def test_shipped_model_serves_a_real_scan_and_swaps_versions(shipped_store: Path
 def test_shipped_store_answers_xyz_scans_with_the_highest_version_that_takes_them(
     shipped_store: Path, real_scan: np.ndarray
 ) -> None:
-    """The default version needs intensities (v13, v15, v17); a scan of x, y, z rows goes to `latest_xyz`."""
+    """The default version needs intensities (v13, v15); a scan of x, y, z rows goes to `latest_xyz`."""
     from service.model_store import takes_xyz
 
     versions = sorted(int(p.name) for p in (shipped_store / DEFAULT_MODEL).iterdir() if p.name.isdigit())
@@ -86,7 +86,7 @@ def test_shipped_store_answers_xyz_scans_with_the_highest_version_that_takes_the
         assert r.status_code == 200 and r.headers["X-Model-Version"] == str(xyz_version)
         pinned = c.post(f"{url}/versions/{xyz_version}/predict?fields=xyz", content=xyz.tobytes(), headers=OCTET)
         assert pinned.status_code == 200 and pinned.content == r.content
-        # a driver that sends zero intensities: as x, y, z rows too (v17 would read relative intensity 1)
+        # a driver that sends zero intensities: as x, y, z rows too (v15 would read relative intensity 1)
         zeros = real_scan.copy()
         zeros[:, 3] = 0.0
         r = c.post(f"{url}/predict", content=zeros.tobytes(), headers=OCTET)
