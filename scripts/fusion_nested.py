@@ -15,7 +15,6 @@ outer folds' curves. No outer fold's test pair plays a part in choosing its own 
 against the default baseline. `--veto seen-nonroad` (v12) keeps every point of the answer off the pixels where
 the scan sees something that is not road, at gap 0 too (terrain_spec/fusion.py). `--mirror-support-px 2`
 runs every model with test-time mirroring (terrain/model/mirror.py; docs/model.md, "After v12").
-`--veto-dilations 0,1,2,3` (v16, v17) sweeps the veto's widening in pixels as a third setting.
 `--rule precision` (v14, v15) chooses the setting with the highest observed acc among those whose worst margin
 is >= `--margin-floor` (5 %) instead of the widest worst margin; `--from-sweep FILE` chooses again from the
 curves an earlier run wrote to RUN/FILE, in seconds, without running a model.
@@ -55,27 +54,18 @@ from terrain_spec import (  # noqa: E402
     fuse,
 )
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
-from terrain_spec.fusion import VETOES, dilate_veto  # noqa: E402
+from terrain_spec.fusion import VETOES  # noqa: E402
 
 
-def key(gap_m: float, threshold: float, dilation_px: int | None = None) -> str:
-    """A grid point: "gap@threshold", or "gap@threshold@dilation" where the veto's dilation is swept too."""
-    return f"{gap_m:g}@{threshold:g}" if dilation_px is None else f"{gap_m:g}@{threshold:g}@{dilation_px:d}"
-
-
-def parse_key(k: str) -> tuple[float, float, int]:
-    """(gap_m, threshold, veto dilation in pixels; 0 where the key has none) of a grid point."""
-    parts = k.split("@")
-    return float(parts[0]), float(parts[1]), int(parts[2]) if len(parts) > 2 else 0
+def key(gap_m: float, threshold: float) -> str:
+    return f"{gap_m:g}@{threshold:g}"
 
 
 def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: PreprocessSpec,
                 gaps: tuple[float, ...], thresholds: tuple[float, ...],
                 baseline: dict[str, Any], veto: str = "none",
-                mirror_support_px: int = 0,
-                dilations: tuple[int, ...] | None = None) -> tuple[dict[str, Any], dict[str, float]]:
-    """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means;
-    with `dilations`, {"gap@threshold@dilation": ...}: the veto's pixels widened by each, terrain_spec/fusion.py).
+                mirror_support_px: int = 0) -> tuple[dict[str, Any], dict[str, float]]:
+    """({"gap@threshold": mean metrics} of one fold model on its held-out sequences, the baseline's means).
     `baseline`: settings of the fusion's baseline (BaselineConfig fields); the reference baseline that
     the means are judged against is always the default one. `mirror_support_px` > 0: the model runs with
     test-time mirroring (terrain/model/mirror.py), as a version exported with it serves."""
@@ -92,8 +82,7 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
     cache = TargetCache(cache_root)
     reference = FusionSpec(baseline=BaselineConfig(n_points=n_predicted))
     fusion = FusionSpec(baseline=BaselineConfig(**{"n_points": n_predicted, **baseline}), veto=veto)
-    widen = (None,) if dilations is None else dilations
-    rows: dict[str, list[dict[str, float]]] = {key(g, t, d): [] for d in widen for g in gaps for t in thresholds}
+    rows: dict[str, list[dict[str, float]]] = {key(g, t): [] for g in gaps for t in thresholds}
     base_rows = []
     for i, entry in enumerate(cache.entries):
         if str(entry.get("sequence")) not in sequences:
@@ -103,12 +92,10 @@ def fold_curves(checkpoint: Path, cache_root: str, sequences: list[str], spec: P
         base_rows.append(scene_metrics(ref_xyz, sample))
         base_xyz, veto_bev = (ref_xyz, None) if fusion == reference else baseline_evidence(sample.scan_xyzi, fusion)
         pred, conf = forward_scan(model, sample.scan_xyzi, spec)
-        for d in widen:
-            veto_d = veto_bev if d is None or veto_bev is None else dilate_veto(veto_bev, d)
-            for g in gaps:
-                for t in thresholds:
-                    fused = fuse(pred, conf, t, base_xyz, g, veto_d)[0]  # g = 0: the kept points alone
-                    rows[key(g, t, d)].append(scene_metrics(fused.astype(np.float64), sample))
+        for g in gaps:
+            for t in thresholds:
+                fused = fuse(pred, conf, t, base_xyz, g, veto_bev)[0]  # g = 0: the kept points alone
+                rows[key(g, t)].append(scene_metrics(fused.astype(np.float64), sample))
     return {k: aggregate(r) for k, r in rows.items()}, aggregate(base_rows)
 
 
@@ -120,8 +107,8 @@ def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float], rule:
     """The grid point of `rule` (terrain/train/nested.py): maximin, the largest worst relative margin over the
     baseline, or precision, the highest observed acc among the points whose worst margin is >= `floor`
     (ties: the smaller gap, then the lower threshold: the one closer to the network alone)."""
-    def tiebreak(k: str) -> tuple[float, ...]:  # the smaller gap, the lower threshold, the narrower veto
-        return tuple(-float(v) for v in parse_key(k))
+    def tiebreak(k: str) -> tuple[float, ...]:
+        return tuple(-float(v) for v in k.split("@"))
 
     if rule == "precision":
         return precision_first(curve, baseline, tiebreak, floor)
@@ -130,7 +117,7 @@ def choose(curve: dict[str, dict[str, float]], baseline: dict[str, float], rule:
 
 def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
                thresholds: tuple[float, ...], baseline: dict[str, Any], veto: str = "none",
-               mirror_support_px: int = 0, dilations: tuple[int, ...] | None = None) -> dict[str, Any]:
+               mirror_support_px: int = 0) -> dict[str, Any]:
     record = json.loads((run / "crossval.json").read_text())
     cache = record["args"]["eval_cache"]
     out: dict[str, Any] = {}
@@ -138,7 +125,7 @@ def run_curves(run: Path, spec: PreprocessSpec, gaps: tuple[float, ...],
         if name == "final" or "test" not in fold:
             continue
         curve, base = fold_curves(run / name / "ckpt_last.pt", cache, fold["test"], spec, gaps, thresholds, baseline,
-                                  veto, mirror_support_px, dilations)
+                                  veto, mirror_support_px)
         out[name] = {"test": fold["test"], "curve": curve, "baseline": base}
         print(f"{run.name}/{name} {fold['test']} scored", flush=True)
     return out
@@ -158,9 +145,6 @@ def main() -> int:
                    help="no answer point where the scan sees something that is not road (v12: seen-nonroad)")
     p.add_argument("--mirror-support-px", type=int, default=0,
                    help="> 0: every model runs with test-time mirroring, support within this many BEV pixels (e.g. 2)")
-    p.add_argument("--veto-dilations", default=None, metavar="K,K,...",
-                   help="sweep the veto's dilation in BEV pixels too (v16, v17: 0,1,2,3; with --veto seen-nonroad); "
-                   "default: the veto as seen, and the grid keys of v10-v15")
     p.add_argument("--rule", default="maximin", choices=RULES,
                    help="maximin (v10-v13): the widest worst margin; precision (v14, v15): the highest observed acc "
                    "whose worst margin is >= --margin-floor")
@@ -179,25 +163,17 @@ def main() -> int:
         outer, inner_of = sweep["outer"], sweep["inner"]
         baseline, veto, mirror_px = sweep["baseline"], sweep["veto"], sweep["mirror_support_px"]
         spec = PreprocessSpec.from_dict(sweep["preprocess"])
-        dilations = tuple(sweep["veto_dilations"]) if "veto_dilations" in sweep else None
     else:
         baseline = parse_overrides(args.baseline, BaselineConfig)
         veto, mirror_px = args.veto, args.mirror_support_px
-        dilations = None if args.veto_dilations is None else tuple(
-            sorted({int(k) for k in args.veto_dilations.split(",") if k.strip()}))
-        if dilations is not None and veto == "none":
-            raise SystemExit("--veto-dilations widens the veto: it needs --veto seen-nonroad")
         gaps = tuple(sorted({float(g) for g in args.gaps.split(",") if g.strip()}))
         spec = PreprocessSpec(n_points=4096, voxel_m=args.voxel_m, bucket_height=args.bucket_height)
-        outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, veto, mirror_px, dilations)
+        outer = run_curves(args.run, spec, gaps, args.thresholds, baseline, veto, mirror_px)
         inner_of = {name: run_curves(args.run / f"inner{name.removeprefix('fold')}", spec, gaps, args.thresholds,
-                                     baseline, veto, mirror_px, dilations) for name in outer}
-        sweep = {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
-                 "veto": veto, "mirror_support_px": mirror_px}
-        if dilations is not None:
-            sweep["veto_dilations"] = dilations
-        sweep_text = json.dumps({**sweep, "outer": outer, "inner": inner_of}, indent=1)
-        (args.run / args.sweep_out).write_text(sweep_text + "\n")
+                                     baseline, veto, mirror_px) for name in outer}
+        (args.run / args.sweep_out).write_text(json.dumps(
+            {"gaps": gaps, "thresholds": args.thresholds, "preprocess": spec.to_dict(), "baseline": baseline,
+             "veto": veto, "mirror_support_px": mirror_px, "outer": outer, "inner": inner_of}, indent=1) + "\n")
     folds: dict[str, Any] = {}
     for name, fold in outer.items():
         inner = inner_of[name]
@@ -206,17 +182,15 @@ def main() -> int:
             raise SystemExit(f"inner folds of {name} score {fold['test']}, its own test sequences")
         curve = {k: judged_mean([f["curve"][k] for f in inner.values()]) for k in fold["curve"]}
         chosen, m = choose(curve, judged_mean([f["baseline"] for f in inner.values()]), args.rule, args.margin_floor)
-        gap_m, thr, dil = parse_key(chosen)
+        gap_m, thr = (float(v) for v in chosen.split("@"))
         folds[name] = {"test": fold["test"], "gap_m": gap_m, "threshold": thr, "inner_sequences": inner_seqs,
                        "inner_worst_margin": min(m.values()), "model": fold["curve"][chosen],
                        "baseline-scan": fold["baseline"]}
-        if dilations is not None:
-            folds[name]["veto_dilation_px"] = dil
     res_mean = {"model": judged_mean([f["model"] for f in folds.values()]),
                 "baseline-scan": judged_mean([f["baseline-scan"] for f in folds.values()])}
     outer_curve = {k: judged_mean([f["curve"][k] for f in outer.values()]) for k in next(iter(outer.values()))["curve"]}
     final, m_final = choose(outer_curve, res_mean["baseline-scan"], args.rule, args.margin_floor)
-    gap_final, thr_final, dil_final = parse_key(final)
+    gap_final, thr_final = (float(v) for v in final.split("@"))
     rule_text = ("maximin relative margin over the label-free baseline on the eight judged means"
                  if args.rule == "maximin" else
                  f"the highest observed acc among the settings whose worst relative margin over the label-free "
@@ -226,8 +200,6 @@ def main() -> int:
     for name, f in folds.items():
         for pred in ("model", "baseline-scan"):
             setting = f"{f['gap_m']:g} @ {f['threshold']:g}" if pred == "model" else "baseline"
-            if pred == "model" and "veto_dilation_px" in f:
-                setting += f" @ {f['veto_dilation_px']} px"
             lines.append(f"| {name} ({','.join(f['test'])}) | {setting} | "
                          + " | ".join(f"{f[pred][k]:.3f}" for k in JUDGED) + " |")
     for pred in ("model", "baseline-scan"):
@@ -236,15 +208,12 @@ def main() -> int:
     print("\n".join(lines))
     print(f"\nNested: the fused answer beats the label-free baseline on {len(wins)}/{len(JUDGED)} means, worst "
           f"margin {min(margins(res_mean['model'], res_mean['baseline-scan']).values()):+.1%}.")
-    widened = "" if dilations is None else f", veto widened by {dil_final} px"
-    widened_by = "" if dilations is None else ", veto dilation"
-    print(f"Final setting ({args.rule} on the outer folds' curves): gap {gap_final:g} m, threshold {thr_final:g}"
-          f"{widened}, worst margin {min(m_final.values()):+.1%}.")
+    print(f"Final setting ({args.rule} on the outer folds' curves): gap {gap_final:g} m, threshold {thr_final:g}, "
+          f"worst margin {min(m_final.values()):+.1%}.")
     if args.summary is not None:
         summary = {
-            "crossval_real_folds": {n: {k: f[k] for k in ("test", "gap_m", "threshold", "veto_dilation_px",
-                                                         "inner_sequences", "inner_worst_margin") if k in f}
-                                    for n, f in folds.items()},
+            "crossval_real_folds": {n: {k: f[k] for k in ("test", "gap_m", "threshold", "inner_sequences",
+                                                         "inner_worst_margin")} for n, f in folds.items()},
             "crossval_real_mean": res_mean,
             "final_threshold": thr_final,
             "final_gap_m": gap_final,
@@ -253,13 +222,11 @@ def main() -> int:
             "mirror_support_px": mirror_px,  # test-time mirroring (0: none)
             # what the final setting was chosen on (not an estimate for unseen sequences: the nested mean is)
             "crossval_real_outer_curve_at_final": {k: outer_curve[final][k] for k in JUDGED},
-            "threshold_rule": f"nested cross-validation over (fusion gap, threshold{widened_by}), {rule_text} "
+            "threshold_rule": f"nested cross-validation over (fusion gap, threshold), {rule_text} "
             "(scripts/fusion_nested.py, terrain/train/nested.py)",
             "crossval_preprocess": {"voxel_m": spec.voxel_m, "bucket_height": spec.bucket_height,
                                     "rescored_by": "scripts/fusion_nested.py"},
         }
-        if dilations is not None:
-            summary["final_veto_dilation_px"] = dil_final
         if args.rule != "maximin":  # v10-v13's summaries stay as they were written
             summary["selection_rule"] = {"rule": args.rule, "margin_floor": args.margin_floor}
         args.summary.write_text(json.dumps(summary, indent=1) + "\n")

@@ -54,14 +54,14 @@ real_mix_export() {
   fi
 }
 
-VETO_SWEEP=(--gaps 0,0.4,0.8,1.2,1.6 --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad)
+VETO_SWEEP=(--gaps 0,0.4,0.8,1.2,1.6 --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad
+  --sweep-out fusion_sweep_veto.json)  # v12's grid: every fold model's curves, RUN/fusion_sweep_veto.json
 VETO_EXPORT=(--store model_store --fusion-baseline directions=none --fusion-veto seen-nonroad
   --preprocess voxel_m=0.2 --preprocess bucket_height=5)  # the served sampler, v11's baseline, v12's veto
 
-# fused_choice SUMMARY: "THRESHOLD GAP VETO_DILATION_PX" of a fusion_nested.py summary
+# fused_choice SUMMARY: "THRESHOLD GAP" of a fusion_nested.py summary
 fused_choice() {
-  $B/python -c "import json; s = json.load(open('$1')); print(s['final_threshold'], s['final_gap_m'], \
-s.get('final_veto_dilation_px', 0))"
+  $B/python -c "import json; s = json.load(open('$1')); print(s['final_threshold'], s['final_gap_m'])"
 }
 
 # fused_nested_export RUN VERSION DESCRIPTION: v12's nested choice of fusion gap and threshold (the veto, v11's
@@ -71,9 +71,8 @@ s.get('final_veto_dilation_px', 0))"
 # DESCRIPTION become the chosen values.
 fused_nested_export() {
   local run=$1 version=$2 description=$3 summary=$1/summary_fusion_veto.json thr gap
-  [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}" \
-    --sweep-out fusion_sweep_veto.json --summary "$summary"
-  read -r thr gap _ <<< "$(fused_choice "$summary")"
+  [ -f "$summary" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}" --summary "$summary"
+  read -r thr gap <<< "$(fused_choice "$summary")"
   description=${description//THRESHOLD/$thr}
   [ -d "model_store/pointr-terrain/$version" ] || $B/terrain-model export --checkpoint "$run/final/ckpt_last.pt" \
     --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" --metrics "$summary" "${VETO_EXPORT[@]}" \
@@ -82,31 +81,17 @@ fused_nested_export() {
 
 # precision_export RUN VERSION NETWORK_FROM DESCRIPTION: the precision rule's nested choice of gap and threshold
 # (fusion_nested.py --rule precision: the most precise setting whose worst margin keeps 5 %) from RUN's curves
-# (v12's grid, RUN/fusion_sweep_veto.json; computed first, ~8 min, where RUN has none), written to
-# RUN/summary_fusion_precision.json unless it exists; then the network of the store version NETWORK_FROM, bit for
-# bit, exported with it as VERSION (unless that exists). THRESHOLD and GAP in DESCRIPTION become the chosen values.
+# (v12's grid; computed first, ~8 min, where RUN has none), written to RUN/summary_fusion_precision.json unless it
+# exists; then the network of the store version NETWORK_FROM, bit for bit, exported with it as VERSION (unless that
+# exists). THRESHOLD and GAP in DESCRIPTION become the chosen values.
 precision_export() {
-  _precision_export "$@" fusion_sweep_veto.json summary_fusion_precision.json
-}
-
-# widened_export RUN VERSION NETWORK_FROM DESCRIPTION: the same with the veto's widening (0-3 BEV pixels) a third
-# setting of the grid (RUN/fusion_sweep_veto_dilate.json, ~25 min where missing; RUN/summary_fusion_dilate.json);
-# DILATION in DESCRIPTION becomes the chosen pixels (v16, v17)
-widened_export() {
-  _precision_export "$@" fusion_sweep_veto_dilate.json summary_fusion_dilate.json --veto-dilations 0,1,2,3
-}
-
-_precision_export() {  # RUN VERSION NETWORK_FROM DESCRIPTION SWEEP SUMMARY [sweep options]
-  local run=$1 version=$2 from=$3 description=$4 sweep=$5 summary=$1/$6 thr gap dil
-  shift 6
-  [ -f "$run/$sweep" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}" "$@" \
-    --sweep-out "$sweep"
-  [ -f "$summary" ] || $B/python scripts/fusion_nested.py "$run" --from-sweep "$sweep" --rule precision \
-    --summary "$summary"
-  read -r thr gap dil <<< "$(fused_choice "$summary")"
+  local run=$1 version=$2 from=$3 description=$4 summary=$1/summary_fusion_precision.json thr gap
+  [ -f "$run/fusion_sweep_veto.json" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}"
+  [ -f "$summary" ] || $B/python scripts/fusion_nested.py "$run" --from-sweep fusion_sweep_veto.json \
+    --rule precision --summary "$summary"
+  read -r thr gap <<< "$(fused_choice "$summary")"
   description=${description//THRESHOLD/$thr}
-  description=${description//DILATION/$dil}
   [ -d "model_store/pointr-terrain/$version" ] || $B/terrain-model export --network-from "$from" \
-    --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" --fusion-veto-dilation-px "$dil" \
-    --metrics "$summary" "${VETO_EXPORT[@]}" --description "${description//GAP/$gap}"
+    --version "$version" --confidence-threshold "$thr" --fusion-gap-m "$gap" --metrics "$summary" "${VETO_EXPORT[@]}" \
+    --description "${description//GAP/$gap}"
 }

@@ -275,8 +275,7 @@ class ModelStore:
             "confidence_threshold": m.confidence_threshold,
             "fusion": None
             if m.fusion is None
-            else {"kind": m.fusion.kind, "gap_m": m.fusion.gap_m, "veto": m.fusion.veto,
-                  "veto_dilation_px": m.fusion.veto_dilation_px},
+            else {"kind": m.fusion.kind, "gap_m": m.fusion.gap_m, "veto": m.fusion.veto},
         }
 
     # --- syncing with the folder ---

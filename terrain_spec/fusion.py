@@ -17,8 +17,6 @@ baseline's road region, or one above its ground band: a parked car, a hedge, a c
 be where the scan sees a car standing. A vetoed network point is dropped before it confirms anything.
 The baseline's segmentation finds those pixels in its own run, so the veto costs a fraction of a
 millisecond (docs/model.md, v12: most of the answer's errors on judged columns were there).
-`veto_dilation_px` k > 0 (v16, v17) widens the vetoed pixels by k pixels (0.2 m each, 4-connected steps): a
-return is where an obstacle's surface is, and its footprint reaches past the pixel the beam hit.
 
 Declared by a manifest's `fusion` (absent: the network's points alone) and run by the service and by
 `terrain-model eval` alike. numpy + scipy, no torch; scipy loads on the first fused answer, not on import.
@@ -35,7 +33,6 @@ import numpy as np
 from terrain_spec.baseline_config import BaselineConfig
 
 FUSION_KINDS = ("baseline-agreement",)
-MAX_VETO_DILATION_PX = 10  # 2 m: wider than any obstacle's unseen footprint needs
 # "none": the network's points are kept by confidence alone; "seen-nonroad": no answer point on a pixel
 # where the scan sees something that is not road (GeometricBaseline.predict_with_nonroad)
 VETOES = ("none", "seen-nonroad")
@@ -49,7 +46,6 @@ class FusionSpec:
     gap_m: float = 1.6  # a baseline point is confirmed by a kept network point this close (x, y), metres
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     veto: str = "none"  # VETOES: the pixels where no point of the answer may lie
-    veto_dilation_px: int = 0  # the veto's pixels widened by this many BEV pixels (0.2 m each); 0: as seen
 
     def __post_init__(self) -> None:
         if self.kind not in FUSION_KINDS:
@@ -58,19 +54,11 @@ class FusionSpec:
             raise ValueError(f"fusion gap_m must be a distance in (0, 10] metres, got {self.gap_m}")
         if self.veto not in VETOES:
             raise ValueError(f"fusion veto must be one of {VETOES}, got {self.veto!r}")
-        if isinstance(self.veto_dilation_px, bool) or not isinstance(self.veto_dilation_px, int) \
-                or not 0 <= self.veto_dilation_px <= MAX_VETO_DILATION_PX:
-            raise ValueError(f"fusion veto_dilation_px must be an integer number of pixels in [0, "
-                             f"{MAX_VETO_DILATION_PX}], got {self.veto_dilation_px!r}")
-        if self.veto_dilation_px and self.veto == "none":
-            raise ValueError("fusion veto_dilation_px widens a veto: it needs veto 'seen-nonroad', got 'none'")
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"kind": self.kind, "gap_m": self.gap_m, "baseline": self.baseline.to_dict()}
         if self.veto != "none":  # a version without a veto (v10, v11) writes the manifest it always did
             d["veto"] = self.veto
-        if self.veto_dilation_px:  # nor one with the veto as seen (v12-v15)
-            d["veto_dilation_px"] = self.veto_dilation_px
         return d
 
     @classmethod
@@ -97,7 +85,6 @@ class FusionSpec:
             gap_m=float(d.get("gap_m", cls.gap_m)),
             baseline=BaselineConfig(**known),
             veto=d.get("veto", cls.veto),
-            veto_dilation_px=d.get("veto_dilation_px", cls.veto_dilation_px),
         )
 
 
@@ -109,18 +96,7 @@ def baseline_evidence(scan: np.ndarray, spec: FusionSpec) -> tuple[np.ndarray, n
     baseline = GeometricBaseline(spec.baseline)
     if spec.veto == "none":  # no veto image to build
         return baseline.predict(scan), None
-    points, veto_bev = baseline.predict_with_nonroad(scan)
-    return points, dilate_veto(veto_bev, spec.veto_dilation_px)
-
-
-def dilate_veto(veto_bev: np.ndarray, k_px: int) -> np.ndarray:
-    """The (256, 256) bool veto pixels widened by `k_px` 4-connected steps (a pixel within k_px pixels of a set one,
-    in the city-block metric, is set); k_px 0: `veto_bev` itself."""
-    if k_px <= 0:
-        return veto_bev
-    from scipy.ndimage import binary_dilation
-
-    return binary_dilation(veto_bev, iterations=k_px)
+    return baseline.predict_with_nonroad(scan)
 
 
 def baseline_points(scan: np.ndarray, spec: FusionSpec) -> np.ndarray:
@@ -175,12 +151,10 @@ def fuse(
 
 __all__ = [
     "FUSION_KINDS",
-    "MAX_VETO_DILATION_PX",
     "VETOES",
     "FusionSpec",
     "baseline_evidence",
     "baseline_points",
-    "dilate_veto",
     "fuse",
     "timed_baseline",
     "vetoed",

@@ -88,7 +88,7 @@ class ModelInfo:
     metrics: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     max_points: int = 0  # the most points one answer holds: M, plus a fused version's baseline points
-    fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m", "veto", "veto_dilation_px"} of a fused version (v10 on)
+    fusion: Mapping[str, Any] | None = None  # {"kind", "gap_m", "veto"} of a fused version (v10 on), else None
     # the version that answers scans of x, y, z rows (fields="xyz") with no version pinned: `latest` unless
     # that version needs intensities; None when no loaded version takes x, y, z
     latest_xyz: int | None = None

@@ -110,8 +110,6 @@ def _models(args: argparse.Namespace) -> int:
         fusion = f"\tfused_with_baseline_within_m={m.fusion['gap_m']:g}" if m.fusion else ""
         if m.fusion and m.fusion.get("veto", "none") != "none":  # v12 on; older servers send no veto
             fusion += f"\tveto={m.fusion['veto']}"
-        if m.fusion and m.fusion.get("veto_dilation_px", 0):  # v16 on: the veto widened by this many pixels
-            fusion += f"\tveto_widened_px={m.fusion['veto_dilation_px']}"
         if m.latest_xyz != m.latest:  # the latest needs intensities: x, y, z scans go to another version
             fusion += f"\tlatest_xyz={m.latest_xyz if m.latest_xyz is not None else 'none'}"
         print(f"{m.name}\tversions={versions}\tlatest={m.latest}\tn_points={m.n_points}\t"

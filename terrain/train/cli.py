@@ -148,12 +148,6 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         "(terrain_spec/fusion.py; with --fusion-gap-m)",
     )
     p.add_argument(
-        "--fusion-veto-dilation-px",
-        type=int,
-        default=0,
-        help="widen the veto's pixels by this many 0.2 m BEV pixels (with --fusion-veto seen-nonroad); default 0",
-    )
-    p.add_argument(
         "--mirror-support-px",
         type=int,
         default=0,
@@ -221,8 +215,7 @@ def _export_settings(args: argparse.Namespace, model: Any) -> tuple[Any, Any]:
     fusion = None
     if args.fusion_gap_m is not None:
         settings = {"n_points": model.cfg.n_predicted, **parse_overrides(args.fusion_baseline, BaselineConfig)}
-        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto,
-                            veto_dilation_px=args.fusion_veto_dilation_px)
+        fusion = FusionSpec(gap_m=args.fusion_gap_m, baseline=BaselineConfig(**settings), veto=args.fusion_veto)
     preprocess = {"n_points": model.cfg.n_points, "intensity": model.cfg.bev_intensity}
     return PreprocessSpec(**{**preprocess, **parse_overrides(args.preprocess, PreprocessSpec)}), fusion
 

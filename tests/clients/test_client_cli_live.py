@@ -47,8 +47,6 @@ def test_models_and_health(service):
     assert ("\tfused_with_baseline_within_m=" in r.stdout) == (info["fusion"] is not None)
     veto = (info["fusion"] or {}).get("veto", "none")
     assert (f"\tveto={veto}" in r.stdout) == (veto != "none")
-    widened = (info["fusion"] or {}).get("veto_dilation_px", 0)
-    assert (f"\tveto_widened_px={widened}" in r.stdout) == (widened > 0)
     r = run("health", "--url", service.url)
     assert r.returncode == 0 and json.loads(r.stdout) == {"url": service.url, "live": True, "ready": True}
 

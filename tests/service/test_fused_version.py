@@ -4,7 +4,6 @@ request's threshold moves both."""
 
 import json
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import httpx
@@ -15,7 +14,7 @@ from scipy.spatial import cKDTree
 from svc_testlib import make_settings, serve
 
 from service.config import DEFAULT_MODEL, DEFAULT_MODEL_STORE
-from terrain_spec import FusionSpec, ModelManifest, baseline_evidence, baseline_points, fuse, preprocess
+from terrain_spec import ModelManifest, baseline_evidence, baseline_points, fuse, preprocess
 from terrain_spec.fusion import vetoed
 from terrain_spec.store import load_torchscript, version_numbers
 
@@ -33,20 +32,18 @@ def fused_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def offline(store: Path, scan: np.ndarray, threshold: float | None = None,
-            fusion: FusionSpec | None = None) -> tuple[np.ndarray, int]:
-    """((K, 4) x, y, z, confidence: what the version should answer, computed without the service (with its
-    manifest's fusion, or `fusion`); how many of them are the network's own)."""
+def offline(store: Path, scan: np.ndarray, threshold: float | None = None) -> tuple[np.ndarray, int]:
+    """((K, 4) x, y, z, confidence: what the version should answer, computed without the service;
+    how many of them are the network's own)."""
     vdir = store / DEFAULT_MODEL / str(FUSED[-1])
     m = ModelManifest.read(vdir)
     assert m.fusion is not None
-    fusion = m.fusion if fusion is None else fusion
     module = load_torchscript(vdir / m.model_file)
     with torch.inference_mode():
         pred, conf = module(torch.from_numpy(preprocess(scan, m.preprocess).network_input)[None])
     thr = m.confidence_threshold if threshold is None else threshold
-    base_xyz, veto_bev = baseline_evidence(scan, fusion)  # veto_bev None unless the manifest has a veto
-    xyz, c = fuse(pred[0].numpy(), conf[0].numpy(), thr, base_xyz, fusion.gap_m, veto_bev)
+    base_xyz, veto_bev = baseline_evidence(scan, m.fusion)  # veto_bev None unless the manifest has a veto
+    xyz, c = fuse(pred[0].numpy(), conf[0].numpy(), thr, base_xyz, m.fusion.gap_m, veto_bev)
     return np.concatenate([xyz, c[:, None]], axis=1), int((conf[0] >= thr).sum())
 
 
@@ -72,9 +69,6 @@ def test_the_service_answers_the_fused_points(fused_store: Path, real_scan: np.n
         if m.fusion.veto != "none":  # v12 on: no answered point where the scan sees something that is not road
             veto_bev = baseline_evidence(real_scan, m.fusion)[1]
             assert veto_bev is not None and veto_bev.any() and not vetoed(rows[:, :3], veto_bev).any()
-        if m.fusion.veto_dilation_px:  # v16 on: the widened veto keeps out points that the seen pixels let in
-            seen_only = offline(fused_store, real_scan, fusion=replace(m.fusion, veto_dilation_px=0))[0]
-            assert seen_only.shape[0] > rows.shape[0]
         # the baseline's own run time is reported beside the stages, and counted in its histogram
         timing = dict(part.split(";dur=") for part in r.headers["Server-Timing"].split(", "))
         assert set(timing) == {"queue", "preprocess", "inference", "baseline", "total"}

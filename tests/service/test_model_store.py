@@ -172,5 +172,3 @@ def test_a_fused_version_runs_its_baseline_before_it_serves(store: Path, monkeyp
     assert ms.scan().loaded == [(FIXTURE_MODEL, 3)]
     assert ms.get(FIXTURE_MODEL).manifest.fusion is not None
     assert ms.describe(FIXTURE_MODEL)["max_points"] == N_PREDICTED + 256
-    assert ms.describe(FIXTURE_MODEL)["fusion"] == {"kind": "baseline-agreement", "gap_m": 1.6, "veto": "none",
-                                                    "veto_dilation_px": 0}

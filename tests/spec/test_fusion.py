@@ -122,19 +122,7 @@ def test_missing_baseline_settings_take_the_baselines_defaults() -> None:
         ({"baseline": {"sensor_height_m": [1.0]}}, "fusion.baseline.sensor_height_m must be [low, high] metres"),
         ({"veto": "cars"}, "fusion veto must be one of ('none', 'seen-nonroad'), got 'cars'"),
         ({"veto": True}, "fusion veto must be one of ('none', 'seen-nonroad'), got True"),
-        (
-            {"gap": 1.2},
-            "fusion has unknown keys ['gap']; expected some of ['baseline', 'gap_m', 'kind', 'veto', "
-            "'veto_dilation_px']",
-        ),
-        (
-            {"veto": "seen-nonroad", "veto_dilation_px": -1},
-            "fusion veto_dilation_px must be an integer number of pixels in [0, 10], got -1",
-        ),
-        ({"veto": "seen-nonroad", "veto_dilation_px": 11}, "in [0, 10], got 11"),
-        ({"veto": "seen-nonroad", "veto_dilation_px": 1.5}, "in [0, 10], got 1.5"),
-        ({"veto": "seen-nonroad", "veto_dilation_px": True}, "in [0, 10], got True"),
-        ({"veto_dilation_px": 2}, "fusion veto_dilation_px widens a veto: it needs veto 'seen-nonroad', got 'none'"),
+        ({"gap": 1.2}, "fusion has unknown keys ['gap']; expected some of ['baseline', 'gap_m', 'kind', 'veto']"),
     ],
 )
 def test_a_bad_fusion_is_an_invalid_manifest_naming_what_is_wrong(fusion: Any, message: str) -> None:
@@ -276,45 +264,3 @@ def test_a_veto_comes_back_from_the_manifest_and_none_writes_no_key() -> None:
     assert d["fusion"]["veto"] == "seen-nonroad" and ModelManifest.from_dict(d).fusion == spec
     assert "veto" not in _manifest(FusionSpec())["fusion"]  # v10's and v11's manifests, as they were written
     assert ModelManifest.from_dict(_manifest(None) | {"fusion": {"veto": "none"}}).fusion == FusionSpec()
-
-
-def test_a_widened_veto_sets_every_pixel_within_k_city_block_steps() -> None:
-    from terrain_spec.fusion import dilate_veto
-
-    veto = np.zeros((256, 256), dtype=bool)
-    veto[100, 100] = True
-    assert dilate_veto(veto, 0) is veto
-    wide = dilate_veto(veto, 2)
-    ii, jj = np.nonzero(wide)
-    assert wide.sum() == 13 and (np.abs(ii - 100) + np.abs(jj - 100) <= 2).all()  # a diamond of radius 2
-    assert wide[100, 102] and wide[98, 100] and wide[101, 101] and not wide[101, 102] and not wide[100, 103]
-    # a network point 0.4 m (2 pixels) beside a seen car pixel is dropped by the widened veto, 0.6 m is kept
-    pred = _pts((0.2 * 100 + 0.1, -25.6 + 0.2 * 102 + 0.1), (0.2 * 100 + 0.1, -25.6 + 0.2 * 103 + 0.1))
-    conf = np.full(2, 0.9, dtype=np.float32)
-    np.testing.assert_array_equal(fuse(pred, conf, 0.1, pred[:0], 0.0, wide)[0], pred[1:])
-    np.testing.assert_array_equal(fuse(pred, conf, 0.1, pred[:0], 0.0, veto)[0], pred)
-
-
-def test_baseline_evidence_widens_the_veto_by_the_specs_pixels_and_keeps_the_points() -> None:
-    from terrain_spec import baseline_evidence
-    from terrain_spec.fusion import dilate_veto
-
-    scan = _street_with_a_parked_car()
-    plain = FusionSpec(baseline=BaselineConfig(n_points=60, d_y_m=0.0), veto="seen-nonroad")
-    points, veto_bev = baseline_evidence(scan, plain)
-    wide_points, wide_bev = baseline_evidence(scan, FusionSpec(baseline=plain.baseline, veto="seen-nonroad",
-                                                               veto_dilation_px=2))
-    assert veto_bev is not None and wide_bev is not None
-    np.testing.assert_array_equal(wide_points, points)
-    np.testing.assert_array_equal(wide_bev, dilate_veto(veto_bev, 2))
-    assert wide_bev.sum() > veto_bev.sum() and (wide_bev | veto_bev == wide_bev).all()
-
-
-def test_a_veto_dilation_comes_back_from_the_manifest_and_zero_writes_no_key() -> None:
-    import json
-
-    spec = FusionSpec(gap_m=0.8, baseline=BaselineConfig(n_points=3072, directions="none"), veto="seen-nonroad",
-                      veto_dilation_px=2)
-    d = json.loads(json.dumps(_manifest(spec)))
-    assert d["fusion"]["veto_dilation_px"] == 2 and ModelManifest.from_dict(d).fusion == spec
-    assert "veto_dilation_px" not in _manifest(FusionSpec(veto="seen-nonroad"))["fusion"]  # v12-v15, as written
