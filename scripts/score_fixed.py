@@ -9,7 +9,8 @@ mirroring; the model's own input columns), and is scored two ways: fused as the 
 fusion, at the gap and threshold its nested cross-validation chose for that fold: the manifest's
 `metrics.crossval_real_folds`), and the network alone at the network-alone thresholds of
 `--alone-thresholds` (v9's nested ones by default). The label-free baseline is scored beside them.
-Prints per-fold rows and the means over folds (the tables' numbers); `--out` writes them as JSON. Two
+Prints per-fold rows and the means over folds (the tables' numbers, and the pooled observed precision); `--out`
+writes them as JSON. Two
 runs that differ by less than two training seeds do (docs/model.md, "What is missing") have not been
 shown to differ. ~1 min per run of four fold models here.
 """
@@ -40,6 +41,9 @@ from terrain_spec import (  # noqa: E402
 from terrain_spec.baseline import BaselineConfig  # noqa: E402
 
 V9_ALONE = "0.09,0.14,0.2,0.17"  # v9's nested per-fold thresholds (docs/model.md, v9)
+# the observed precision pooled over each fold's judged points, and the fold's scenes with none (the means over
+# folds): the check on a scene-mean gain (terrain.model.metrics.pooled_observed, docs/evaluation.md)
+POOLED = ("acc_obs_pooled", "cd_pt_obs_pooled_m", "n_scenes_unjudged")
 
 
 def fold_rows(checkpoint: Path, cache_root: str, sequences: list[str], manifest: ModelManifest, fold: dict[str, Any],
@@ -98,13 +102,14 @@ def main() -> int:
             per_fold[name] = {kind: aggregate(r) for kind, r in rows.items()}
             for kind, m in per_fold[name].items():
                 print(f"{run.name} {name} {kind:8s} " + "  ".join(f"{j} {m[j]:.3f}" for j in JUDGED), flush=True)
-        mean = {kind: {j: float(np.mean([per_fold[f][kind][j] for f in per_fold])) for j in JUDGED}
+        mean = {kind: {j: float(np.mean([per_fold[f][kind][j] for f in per_fold])) for j in (*JUDGED, *POOLED)}
                 for kind in ("fused", "alone", "baseline")}
         out["runs"][str(run)] = {"folds": per_fold, "mean": mean}
-    print("\n| run | scored | " + " | ".join(JUDGED) + " |\n|---|---|" + "---|" * len(JUDGED))
+    cols = (*JUDGED, *POOLED)
+    print("\n| run | scored | " + " | ".join(cols) + " |\n|---|---|" + "---|" * len(cols))
     for run, r in out["runs"].items():
         for kind, m in r["mean"].items():
-            print(f"| {Path(run).name} | {kind} | " + " | ".join(f"{m[j]:.3f}" for j in JUDGED) + " |")
+            print(f"| {Path(run).name} | {kind} | " + " | ".join(f"{m[j]:.3f}" for j in cols) + " |")
     if args.out:
         args.out.write_text(json.dumps(out, indent=1) + "\n")
     return 0

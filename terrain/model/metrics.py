@@ -217,7 +217,8 @@ def aggregate(per_scene: Sequence[Mapping[str, float]]) -> dict[str, float]:
     """Means over scenes of every metric (NaN = undefined entries skipped, inf propagated).
 
     Also returns `n_scenes`, `n_scenes_empty_pred` (scenes whose acc/cd_pt were undefined),
-    `n_scenes_empty_target` (scenes whose coverage/cd were undefined) and the mean counts.
+    `n_scenes_empty_target` (scenes whose coverage/cd were undefined), the mean counts and the pooled
+    observed-cell figures of `pooled_observed`.
     A metric undefined on every scene is NaN.
     """
     out: dict[str, float] = {"n_scenes": float(len(per_scene))}
@@ -227,4 +228,22 @@ def aggregate(per_scene: Sequence[Mapping[str, float]]) -> dict[str, float]:
         out[key] = float(vals.mean()) if vals.size else math.nan
     out["n_scenes_empty_pred"] = float(sum(1 for m in per_scene if float(m.get("n_pred", 1)) == 0))
     out["n_scenes_empty_target"] = float(sum(1 for m in per_scene if float(m.get("n_target", 1)) == 0))
+    out.update(pooled_observed(per_scene))
+    return out
+
+
+def pooled_observed(per_scene: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """acc_obs and cd_pt_obs pooled over every judged prediction instead of averaged over scenes (each scene
+    weighted by its `n_pred_obs`), and `n_scenes_unjudged`, the scenes with observed cells but no prediction on
+    one. The scene mean skips such a scene, so removing a hard scene's last judged points raises it without any
+    precision gained; the pooled figures do not move that way (docs/evaluation.md). NaN without observed cells."""
+    judged = [m for m in per_scene if math.isfinite(float(m.get("n_pred_obs", math.nan)))]
+    weights = np.array([float(m["n_pred_obs"]) for m in judged], dtype=np.float64)
+    out = {"acc_obs_pooled": math.nan, "cd_pt_obs_pooled_m": math.nan,
+           "n_scenes_unjudged": float((weights == 0).sum()) if judged else math.nan}
+    if weights.sum() > 0:
+        w = weights > 0
+        for key, pooled in (("acc_obs", "acc_obs_pooled"), ("cd_pt_obs_m", "cd_pt_obs_pooled_m")):
+            vals = np.array([float(m[key]) for m in judged], dtype=np.float64)[w]
+            out[pooled] = float((vals * weights[w]).sum() / weights[w].sum())
     return out

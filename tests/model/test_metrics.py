@@ -290,3 +290,27 @@ def test_scene_metrics_reads_observed_columns_from_a_sample() -> None:
     m = M.scene_metrics(np.array([[3.1, -0.5, -1.7], [3.5, -0.5, -1.7]]), s)
     # (3.5, -0.5) is pixel row 17: road but not observed (rows 0-15), so only the first one is judged
     assert m["acc_obs"] == 1.0 and m["n_pred_obs"] == 1
+
+
+def test_the_pooled_observed_figures_weigh_each_judged_point_once_and_count_unjudged_scenes() -> None:
+    from terrain.model.metrics import aggregate, pooled_observed
+
+    scenes = [
+        {"acc_obs": 1.0, "cd_pt_obs_m": 0.1, "n_pred_obs": 300.0},  # a first frame: many judged points, right
+        {"acc_obs": 0.0, "cd_pt_obs_m": 3.0, "n_pred_obs": 3.0},  # a last frame: a few, wrong
+        {"acc_obs": math.nan, "cd_pt_obs_m": math.nan, "n_pred_obs": 0.0},  # observed cells, no judged point
+        {"acc_obs": math.nan, "cd_pt_obs_m": math.nan, "n_pred_obs": math.nan},  # a synthetic scene: none observed
+    ]
+    out = pooled_observed(scenes)
+    assert out["acc_obs_pooled"] == pytest.approx(300 / 303)
+    assert out["cd_pt_obs_pooled_m"] == pytest.approx((300 * 0.1 + 3 * 3.0) / 303)
+    assert out["n_scenes_unjudged"] == 1.0
+    agg = aggregate(scenes)
+    assert agg["acc_obs"] == pytest.approx(0.5)  # the scene mean: the three wrong points weigh as much as 300
+    assert {k: agg[k] for k in out} == out
+    # removing the wrong scene's last judged points raises the scene mean to 1, the pooled figure barely
+    emptied = [scenes[0], {"acc_obs": math.nan, "cd_pt_obs_m": math.nan, "n_pred_obs": 0.0}, *scenes[2:]]
+    assert aggregate(emptied)["acc_obs"] == 1.0 and pooled_observed(emptied)["acc_obs_pooled"] == 1.0
+    assert pooled_observed(emptied)["n_scenes_unjudged"] == 2.0  # what gives it away
+    nothing = pooled_observed(scenes[3:])
+    assert math.isnan(nothing["acc_obs_pooled"]) and math.isnan(nothing["n_scenes_unjudged"])
