@@ -54,8 +54,9 @@ real_mix_export() {
   fi
 }
 
+VETO_CURVES=fusion_sweep_veto.json  # in RUN: every fold model's curves on v12's grid
 VETO_SWEEP=(--gaps 0,0.4,0.8,1.2,1.6 --thresholds 0.05:0.3:0.01 --baseline directions=none --veto seen-nonroad
-  --sweep-out fusion_sweep_veto.json)  # v12's grid: every fold model's curves, RUN/fusion_sweep_veto.json
+  --sweep-out "$VETO_CURVES")  # v12's grid
 VETO_EXPORT=(--store model_store --fusion-baseline directions=none --fusion-veto seen-nonroad
   --preprocess voxel_m=0.2 --preprocess bucket_height=5)  # the served sampler, v11's baseline, v12's veto
 
@@ -86,8 +87,8 @@ fused_nested_export() {
 # exists). THRESHOLD and GAP in DESCRIPTION become the chosen values.
 precision_export() {
   local run=$1 version=$2 from=$3 description=$4 summary=$1/summary_fusion_precision.json thr gap
-  [ -f "$run/fusion_sweep_veto.json" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}"
-  [ -f "$summary" ] || $B/python scripts/fusion_nested.py "$run" --from-sweep fusion_sweep_veto.json \
+  [ -f "$run/$VETO_CURVES" ] || OMP_NUM_THREADS=2 $B/python scripts/fusion_nested.py "$run" "${VETO_SWEEP[@]}"
+  [ -f "$summary" ] || $B/python scripts/fusion_nested.py "$run" --from-sweep "$VETO_CURVES" \
     --rule precision --summary "$summary"
   read -r thr gap <<< "$(fused_choice "$summary")"
   description=${description//THRESHOLD/$thr}

@@ -7,9 +7,9 @@
 #   bash scripts/train_v14.sh     # seconds once runs/cv-v6-k8 has its curves (train_v12.sh); resumable
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/real_mix.sh  # B, precision_export
+source scripts/real_mix.sh  # B, VETO_CURVES, precision_export
 # v12's fold models and curves (runs/, not in git): train_v12.sh makes what is missing
-[ -f runs/cv-v6-k8/fusion_sweep_veto.json ] || bash scripts/train_v12.sh
+[ -f "runs/cv-v6-k8/$VETO_CURVES" ] || bash scripts/train_v12.sh
 precision_export runs/cv-v6-k8 14 model_store/pointr-terrain/12 "PoinTr-style terrain extension v14: v12's network, \
 weights and sampler (v6's recipe: v2 fine-tuned 600 steps x 8 on KITTI-like synthetic worlds + real SemanticKITTI \
 pairs and future-frame targets of sequences 00-07, 8 neighbours per edge convolution; one point per 0.2 m voxel, then \

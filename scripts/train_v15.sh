@@ -7,9 +7,9 @@
 #   bash scripts/train_v15.sh     # seconds once runs/cv-v13-int has its curves (train_v13.sh); resumable
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/real_mix.sh  # B, precision_export
+source scripts/real_mix.sh  # B, VETO_CURVES, precision_export
 # v13's fold models and curves (runs/, not in git): train_v13.sh makes what is missing
-[ -f runs/cv-v13-int/fusion_sweep_veto.json ] || bash scripts/train_v13.sh
+[ -f "runs/cv-v13-int/$VETO_CURVES" ] || bash scripts/train_v13.sh
 [ -d model_store/pointr-terrain/14 ] || bash scripts/train_v14.sh  # the x, y, z version beside it
 precision_export runs/cv-v13-int 15 model_store/pointr-terrain/13 "PoinTr-style terrain extension v15: v13's network, \
 weights and sampler (v12's recipe with each sampled point's intensity relative to the sample's mean as a fourth input \

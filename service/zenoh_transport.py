@@ -64,6 +64,7 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
 
 _Asked = tuple[str | None, int | None, bool]  # a query's model, version and "x, y, z rows", for its labels
 
+
 class ZenohTransport:
     """Serves `Pipeline.predict` over Zenoh: queryable `<prefix>/*/predict` and the scan streams."""
 

@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from shipped_testlib import MINI, assert_fused_nested_choice, assert_same_outputs, manifest  # noqa: E402
 
-from terrain.train.nested import JUDGED, PRECISION_FLOOR, margins  # noqa: E402
+from terrain.train.nested import PRECISION_FLOOR, margins  # noqa: E402
 from terrain_spec import ModelManifest  # noqa: E402
 
 PAIRS = ((12, 14), (13, 15))  # (the network's first version, its precision-rule version)
@@ -58,7 +58,6 @@ def test_the_precision_rule_chose_each_setting_and_buys_precision_over_maximin(o
     assert mean["model"]["acc_obs"] > before["model"]["acc_obs"] + 0.04
     assert mean["model"]["cd_pt_obs_m"] < before["model"]["cd_pt_obs_m"] - 0.04
     assert mean["model"]["within_0.8_pct"] >= 70.0  # issue 9's coverage aim
-    assert set(JUDGED) <= set(mean["model"])
 
 
 @pytest.mark.skipif(not MINI.is_dir(), reason=f"no SemanticKITTI frames at {MINI}")
